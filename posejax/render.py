@@ -1,0 +1,120 @@
+"""Headless rendering with pyrender: one camera model for every stage.
+
+Procedural captures, synthesized photos and fidelity checks all render
+through `Renderer`, so a pose in the DESIGN.md conventions (R_WC, camera
+centre p, OpenCV camera axes) and pinhole intrinsics mean the same pixels
+everywhere. EGL is the default platform: Mesa's llvmpipe on a CPU machine,
+the NVIDIA driver on a GPU one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import numpy as np  # pylint: disable=g-import-not-at-top,wrong-import-position
+
+from posejax import geometry  # pylint: disable=wrong-import-position
+
+
+@dataclasses.dataclass(frozen=True)
+class Pinhole:
+  """Pinhole intrinsics in pixels, principal point from the top-left corner
+  (OpenCV/COLMAP: pixel centres at integer + 0.5 of the continuous frame)."""
+  width: int
+  height: int
+  fx: float
+  fy: float
+  cx: float
+  cy: float
+
+  @property
+  def K(self) -> np.ndarray:  # pylint: disable=invalid-name
+    return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]])
+
+  def scaled(self, factor: float) -> "Pinhole":
+    """The same camera imaging at `factor` times the resolution."""
+    return Pinhole(round(self.width * factor), round(self.height * factor),
+                   self.fx * factor, self.fy * factor, self.cx * factor,
+                   self.cy * factor)
+
+  def cropped(self, left: int, top: int, width: int, height: int) -> "Pinhole":
+    return Pinhole(width, height, self.fx, self.fy, self.cx - left,
+                   self.cy - top)
+
+  def to_dict(self) -> dict:
+    return dataclasses.asdict(self)
+
+  @classmethod
+  def from_dict(cls, d: dict) -> "Pinhole":
+    return cls(int(d["width"]), int(d["height"]), float(d["fx"]),
+               float(d["fy"]), float(d["cx"]), float(d["cy"]))
+
+
+def project(cam: Pinhole, r_wc, p, points_w) -> np.ndarray:
+  """World points [N, 3] -> pixel coordinates [N, 2] and depth [N]."""
+  x_c = (np.asarray(points_w) - p) @ np.asarray(r_wc)  # = R_CW (X - p)
+  uv = x_c[:, :2] / x_c[:, 2:3] * [cam.fx, cam.fy] + [cam.cx, cam.cy]
+  return uv, x_c[:, 2]
+
+
+def gl_camera_pose(r_wc, p) -> np.ndarray:
+  """4x4 camera-to-world in OpenGL camera axes, as pyrender wants it."""
+  pose = np.eye(4)
+  pose[:3, :3] = geometry.opengl_from_opencv(np.asarray(r_wc, np.float64))
+  pose[:3, 3] = p
+  return pose
+
+
+class Renderer:
+  """An offscreen pyrender renderer for one camera size.
+
+  `scene` is a pyrender.Scene the caller built (meshes, point clouds,
+  lights); `render` moves one camera through it. Reuse one Renderer for many
+  frames: creating the GL context costs far more than a frame.
+  """
+
+  def __init__(self, cam: Pinhole, znear: float = 0.05, zfar: float = 1000.0,
+               point_size: float = 1.0):
+    import pyrender  # pylint: disable=g-import-not-at-top
+    self._pyrender = pyrender
+    self.cam = cam
+    self._camera = pyrender.IntrinsicsCamera(cam.fx, cam.fy, cam.cx, cam.cy,
+                                             znear=znear, zfar=zfar)
+    self._gl = pyrender.OffscreenRenderer(cam.width, cam.height,
+                                          point_size=point_size)
+    self._node = None
+    self._scene = None
+
+  def render(self, scene, r_wc, p, flat: bool = False,
+             bg_color=(0, 0, 0, 0)) -> tuple[np.ndarray, np.ndarray]:
+    """Returns (rgb uint8 [H, W, 3], depth float32 [H, W], 0 where empty).
+
+    flat=True renders vertex/texture colours unlit (point clouds, fidelity
+    checks); otherwise the scene's lights shade it.
+    """
+    pyrender = self._pyrender
+    if self._scene is not scene:
+      if self._scene is not None and self._node is not None:
+        self._scene.remove_node(self._node)
+      self._node = scene.add(self._camera, pose=gl_camera_pose(r_wc, p))
+      self._scene = scene
+    else:
+      scene.set_pose(self._node, gl_camera_pose(r_wc, p))
+    scene.bg_color = bg_color
+    flags = pyrender.RenderFlags.FLAT if flat else pyrender.RenderFlags.NONE
+    color, depth = self._gl.render(scene, flags=flags)
+    return np.ascontiguousarray(color[..., :3]), depth
+
+  def close(self) -> None:
+    if self._scene is not None and self._node is not None:
+      self._scene.remove_node(self._node)
+    self._gl.delete()
+
+  def __enter__(self):
+    return self
+
+  def __exit__(self, *exc):
+    self.close()

@@ -1,0 +1,180 @@
+"""Shards: labelled photos as memory-mappable .npy files (docs/formats.md).
+
+A shard directory holds, per split, numbered shards of three arrays:
+
+    <dir>/<split>/<index:05d>.images.npy   uint8  [n, H, W, 3]
+    <dir>/<split>/<index:05d>.poses.npy    float32 [n, 10]  geometry.LABEL_COLUMNS
+    <dir>/<split>/<index:05d>.names.npy    unicode [n]      stable image ids
+    <dir>/<split>/<index:05d>.json         count + sha256 of each file
+
+The per-shard JSON is written last, by rename, so a shard is complete exactly
+when its JSON exists: a killed writer leaves only `.tmp` files, which a rerun
+overwrites. `manifest.json` is assembled from the shard JSONs once every
+shard of every split is there; readers only trust the manifest.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pathlib
+from typing import Any, Iterable
+
+import numpy as np
+
+FORMAT = "posejax-shards/1"
+POSE_WIDTH = 10  # x, y, z, qw, qx, qy, qz, pitch, yaw, roll
+_ARRAYS = ("images", "poses", "names")
+
+
+class ShardError(ValueError):
+  """A shard directory that is missing, incomplete or corrupt."""
+
+
+def _sha256(path: pathlib.Path) -> str:
+  h = hashlib.sha256()
+  with open(path, "rb") as f:
+    for block in iter(lambda: f.read(1 << 22), b""):
+      h.update(block)
+  return h.hexdigest()
+
+
+def write_json_atomic(path: pathlib.Path, data: Any) -> None:
+  """Writes JSON to a temporary name, then renames it into place."""
+  path = pathlib.Path(path)
+  tmp = path.with_name(path.name + ".tmp")
+  tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str))
+  os.replace(tmp, path)
+
+
+def shard_stem(root: pathlib.Path, split: str, index: int) -> pathlib.Path:
+  return pathlib.Path(root) / split / f"{index:05d}"
+
+
+def shard_done(root: pathlib.Path, split: str, index: int) -> bool:
+  return shard_stem(root, split, index).with_suffix(".json").exists()
+
+
+def write_shard(root, split: str, index: int, images: np.ndarray,
+                poses: np.ndarray, names: Iterable[str]) -> dict:
+  """Writes one complete shard; returns its record."""
+  images = np.ascontiguousarray(images, dtype=np.uint8)
+  poses = np.ascontiguousarray(poses, dtype=np.float32)
+  names = np.asarray(list(names), dtype=str)
+  n = len(images)
+  if images.ndim != 4 or images.shape[-1] != 3:
+    raise ShardError(f"images must be [n, H, W, 3] uint8, got {images.shape}")
+  if poses.shape != (n, POSE_WIDTH) or names.shape != (n,):
+    raise ShardError(f"shard {split}/{index}: {n} images but poses "
+                     f"{poses.shape} and names {names.shape}")
+  stem = shard_stem(root, split, index)
+  stem.parent.mkdir(parents=True, exist_ok=True)
+  record = {"index": index, "count": n, "files": {}, "sha256": {}}
+  for key, array in zip(_ARRAYS, (images, poses, names)):
+    final = stem.parent / f"{stem.name}.{key}.npy"
+    tmp = stem.parent / f"{stem.name}.{key}.tmp.npy"
+    np.save(tmp, array)
+    os.replace(tmp, final)
+    record["files"][key] = final.name
+    record["sha256"][key] = _sha256(final)
+  write_json_atomic(stem.with_suffix(".json"), record)
+  return record
+
+
+def write_manifest(root, splits: dict[str, int], meta: dict) -> dict:
+  """Collects the shard records of `splits` ({split: num_shards}).
+
+  `meta` carries what the generator knows: image size, intrinsics after
+  resize/crop, the generating config and seed. Raises ShardError naming the
+  first missing shard.
+  """
+  root = pathlib.Path(root)
+  manifest = {"format": FORMAT, **meta, "splits": {}}
+  for split, num_shards in splits.items():
+    records = []
+    for index in range(num_shards):
+      path = shard_stem(root, split, index).with_suffix(".json")
+      if not path.exists():
+        raise ShardError(f"{path}: shard {index} of split {split!r} is "
+                         "missing; rerun the generator to finish it")
+      records.append(json.loads(path.read_text()))
+    manifest["splits"][split] = {
+        "count": sum(r["count"] for r in records), "shards": records}
+  write_json_atomic(root / "manifest.json", manifest)
+  return manifest
+
+
+def read_manifest(root) -> dict:
+  path = pathlib.Path(root) / "manifest.json"
+  if not path.exists():
+    raise ShardError(f"{path} does not exist: not a complete shard directory")
+  try:
+    manifest = json.loads(path.read_text())
+  except json.JSONDecodeError as e:
+    raise ShardError(f"{path} is not valid JSON: {e}") from None
+  if manifest.get("format") != FORMAT:
+    raise ShardError(f"{path}: format {manifest.get('format')!r}, expected "
+                     f"{FORMAT!r}")
+  return manifest
+
+
+class ShardedSplit:
+  """One split of a shard directory as a random-access sequence.
+
+  Arrays are memory-mapped, so opening 100k photos costs nothing and
+  `__getitem__` reads one image from the page cache.
+  """
+
+  def __init__(self, root, split: str, verify: bool = False):
+    self.root = pathlib.Path(root)
+    self.split = split
+    self.manifest = read_manifest(self.root)
+    if split not in self.manifest["splits"]:
+      raise ShardError(f"{self.root}/manifest.json has no split {split!r}; "
+                       f"it has {sorted(self.manifest['splits'])}")
+    self.images, self.poses, self.names = [], [], []
+    for record in self.manifest["splits"][split]["shards"]:
+      arrays = []
+      for key in _ARRAYS:
+        path = self.root / split / record["files"][key]
+        if not path.exists():
+          raise ShardError(f"{path} listed in the manifest is missing")
+        if verify and _sha256(path) != record["sha256"][key]:
+          raise ShardError(f"{path}: checksum does not match the manifest")
+        arrays.append(np.load(path, mmap_mode="r"))
+      if any(len(a) != record["count"] for a in arrays):
+        raise ShardError(f"{self.root / split}: shard {record['index']} "
+                         "has arrays of the wrong length")
+      for store, array in zip((self.images, self.poses, self.names), arrays):
+        store.append(array)
+    counts = [len(a) for a in self.images]
+    self._starts = np.cumsum([0] + counts)
+    if not counts or self._starts[-1] == 0:
+      raise ShardError(f"{self.root}: split {split!r} is empty")
+
+  def __len__(self) -> int:
+    return int(self._starts[-1])
+
+  @property
+  def image_shape(self) -> tuple[int, int, int]:
+    return tuple(self.images[0].shape[1:])
+
+  def _locate(self, i: int) -> tuple[int, int]:
+    if not -len(self) <= i < len(self):
+      raise IndexError(f"index {i} out of range for {len(self)} images")
+    i %= len(self)
+    shard = int(np.searchsorted(self._starts, i, side="right") - 1)
+    return shard, i - int(self._starts[shard])
+
+  def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+    shard, j = self._locate(int(i))
+    return {"image": np.asarray(self.images[shard][j]),
+            "pose": np.asarray(self.poses[shard][j]),
+            "name": str(self.names[shard][j])}
+
+  def all_poses(self) -> np.ndarray:
+    return np.concatenate([np.asarray(p) for p in self.poses])
+
+  def all_names(self) -> list[str]:
+    return [str(n) for names in self.names for n in names]
