@@ -1,0 +1,215 @@
+"""Scores a trained run on a labelled split: `python -m posejax.evaluate`.
+
+    python -m posejax.evaluate --workdir runs/x [--split testA|testB|DIR:SPLIT]
+
+`testA` is the real held-out frames (`<scene_dir>/shards`), `testB` the
+synthesized test photos (`<scene_dir>/synth/<synth_name>`; a run trained
+without synthesized photos, like PoseNet*, is scored on the preset's
+synthesis), `train` the real train frames, and `DIR:SPLIT` any shard
+directory (relative paths are tried against the scene dir too, so
+`synth/dusk:testA` works). Writes `W/eval/<name>.json` (summary, timing,
+model size) and `W/eval/<name>.csv` (one row per frame).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import pathlib
+import re
+import sys
+import time
+
+import numpy as np
+import tqdm
+
+from posejax import geometry
+from posejax import metrics
+from posejax import shards
+
+
+class EvalError(ValueError):
+  """A workdir or split that cannot be evaluated."""
+
+
+def default_synth_name(config) -> str:
+  name = str(config.get("synth_name", "") or "")
+  return name or str(config.get("preset", "demo"))
+
+
+def resolve_split(config, spec: str) -> tuple[pathlib.Path, str, str]:
+  """Split spec -> (shard dir, split inside it, eval name)."""
+  scene_dir = pathlib.Path(str(config.scene_dir))
+  if spec in ("testA", "train"):
+    return scene_dir / "shards", spec, spec
+  if spec == "testB":
+    return scene_dir / "synth" / default_synth_name(config), "testB", "testB"
+  if ":" not in spec:
+    raise EvalError(f"split {spec!r}: use testA, testB, train or DIR:SPLIT")
+  root, split = spec.rsplit(":", 1)
+  path = pathlib.Path(root)
+  if not path.exists() and not path.is_absolute() and (scene_dir / path).exists():
+    path = scene_dir / path
+  name = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{path.name}-{split}")
+  return path, split, name
+
+
+def load_split(config, spec: str) -> tuple[shards.ShardedSplit, str]:
+  root, split, name = resolve_split(config, spec)
+  try:
+    return shards.ShardedSplit(root, split), name
+  except shards.ShardError as e:
+    raise EvalError(str(e)) from None
+
+
+def predict_split(predictor, data: shards.ShardedSplit, batch_size: int = 32,
+                  progress: bool = True) -> tuple[np.ndarray, dict]:
+  """Runs `predictor` over a split in batches.
+
+  Returns ([N, 10] predicted label rows, timing). The first batch pays for
+  compilation, so the per-image time is measured on the batches after it
+  (or on a second pass over the only batch).
+  """
+  n = len(data)
+  starts = list(range(0, n, batch_size))
+  preds, timed_s, timed_n = [], 0.0, 0
+  for k, start in enumerate(tqdm.tqdm(starts, desc=f"predict {data.split}",
+                                      unit="batch", disable=not progress)):
+    images = np.stack([data[i]["image"] for i in range(start,
+                                                       min(n, start + batch_size))])
+    t0 = time.perf_counter()
+    out = np.asarray(predictor(images))
+    dt = time.perf_counter() - t0
+    if out.shape != (len(images), len(geometry.LABEL_COLUMNS)):
+      raise EvalError(f"predictor returned {out.shape} for {len(images)} "
+                      f"images; expected [{len(images)}, 10] label rows")
+    preds.append(out)
+    if k > 0:
+      timed_s, timed_n = timed_s + dt, timed_n + len(images)
+  if timed_n == 0:  # a single batch: time it again, now compiled
+    t0 = time.perf_counter()
+    np.asarray(predictor(images))
+    timed_s, timed_n = time.perf_counter() - t0, len(images)
+  return np.concatenate(preds), {
+      "inference_ms_per_image": 1000.0 * timed_s / timed_n,
+      "batch_size": batch_size, "timed_images": timed_n}
+
+
+def latency_ms(predictor, image: np.ndarray, runs: int) -> dict:
+  """Batch-1 latency percentiles over `runs` calls after one warm-up."""
+  batch = image[None]
+  np.asarray(predictor(batch))
+  times = []
+  for _ in range(runs):
+    t0 = time.perf_counter()
+    np.asarray(predictor(batch))
+    times.append(1000.0 * (time.perf_counter() - t0))
+  return {"latency_p50_ms": float(np.percentile(times, 50)),
+          "latency_p99_ms": float(np.percentile(times, 99)),
+          "latency_runs": runs}
+
+
+def write_frames_csv(path: pathlib.Path, names, pred, true, pos_err, rot_err):
+  cols = geometry.LABEL_COLUMNS
+  tmp = path.with_name(path.name + ".tmp")
+  with open(tmp, "w", newline="") as f:
+    w = csv.writer(f)
+    w.writerow(["name", "position_error_m", "rotation_error_deg"] +
+               [f"pred_{c}" for c in cols] + [f"true_{c}" for c in cols])
+    for i, name in enumerate(names):
+      w.writerow([name, f"{pos_err[i]:.6g}", f"{rot_err[i]:.6g}"] +
+                 [f"{v:.9g}" for v in pred[i]] + [f"{v:.9g}" for v in true[i]])
+  os.replace(tmp, path)
+
+
+def read_frames_csv(path) -> dict[str, np.ndarray]:
+  """A per-frame CSV back as arrays: names, errors, pred and true rows."""
+  with open(path, newline="") as f:
+    rows = list(csv.reader(f))
+  if not rows or rows[0][:3] != ["name", "position_error_m",
+                                 "rotation_error_deg"]:
+    raise EvalError(f"{path}: not a per-frame evaluation CSV")
+  body = np.asarray([[float(v) for v in r[1:]] for r in rows[1:]],
+                    np.float64).reshape(-1, 22)
+  return {"names": [r[0] for r in rows[1:]], "position_error_m": body[:, 0],
+          "rotation_error_deg": body[:, 1], "pred": body[:, 2:12],
+          "true": body[:, 12:22]}
+
+
+def evaluate(predictor, workdir, spec: str = "testA", batch_size: int = 32,
+             latency_runs: int = 0, progress: bool = True) -> dict:
+  """Scores `predictor` on split `spec`; writes and returns the summary."""
+  workdir = pathlib.Path(workdir)
+  config = predictor.config
+  data, name = load_split(config, spec)
+  pred, timing = predict_split(predictor, data, batch_size, progress)
+  true = data.all_poses().astype(np.float64)
+  pos_err, rot_err = metrics.errors(pred, true)
+  num_params = int(getattr(predictor, "num_params", 0))
+  summary = {
+      **metrics.summarize(pos_err, rot_err), **timing,
+      "split": spec, "shard_dir": str(data.root), "shard_split": data.split,
+      "image_size": list(data.image_shape),
+      "model": str(config.model.name), "preset": str(config.get("preset", "")),
+      "step": getattr(predictor, "step", None),
+      "num_params": num_params, "model_size_mb": num_params * 4 / 2**20,
+  }
+  if latency_runs:
+    summary.update(latency_ms(predictor, data[0]["image"], latency_runs))
+  out_dir = workdir / "eval"
+  out_dir.mkdir(parents=True, exist_ok=True)
+  write_frames_csv(out_dir / f"{name}.csv", data.all_names(), pred, true,
+                   pos_err, rot_err)
+  shards.write_json_atomic(out_dir / f"{name}.json", summary)
+  return summary
+
+
+def format_summary(s: dict) -> str:
+  recalls = ", ".join(f"{m:g}m/{d:g}deg {100 * s[metrics.recall_key(m, d)]:.1f}%"
+                      for m, d in metrics.THRESHOLDS)
+  return (f"{s['split']} ({s['count']} frames): median {s['median_position_m']:.3f} m"
+          f" / {s['median_rotation_deg']:.2f} deg, mean "
+          f"{s['mean_position_m']:.3f} m / {s['mean_rotation_deg']:.2f} deg; "
+          f"recall {recalls}; {s['inference_ms_per_image']:.2f} ms/image, "
+          f"{s['model_size_mb']:.1f} MB")
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(
+      prog="python -m posejax.evaluate", description=__doc__.split("\n")[0])
+  parser.add_argument("--workdir", required=True)
+  parser.add_argument("--split", action="append", default=None,
+                      help="testA, testB, train or DIR:SPLIT (repeatable; "
+                      "default testA)")
+  parser.add_argument("--step", type=int, default=None,
+                      help="checkpoint step (default: the latest)")
+  parser.add_argument("--batch_size", type=int, default=32)
+  parser.add_argument("--latency_runs", type=int, default=0,
+                      help="also time this many batch-1 calls (p50, p99)")
+  args = parser.parse_args(argv)
+  workdir = pathlib.Path(args.workdir)
+  if not (workdir / "config.json").exists():
+    print(f"error: {workdir}: no config.json; not a training workdir",
+          file=sys.stderr)
+    return 2
+  from posejax import inference  # pylint: disable=g-import-not-at-top
+  try:
+    predictor = inference.load(workdir, step=args.step)
+  except Exception as e:  # pylint: disable=broad-except
+    print(f"error: {workdir}: cannot load a trained model: {e}", file=sys.stderr)
+    return 2
+  for spec in args.split or ["testA"]:
+    try:
+      summary = evaluate(predictor, workdir, spec, args.batch_size,
+                         args.latency_runs)
+    except (EvalError, shards.ShardError, ValueError) as e:
+      print(f"error: {workdir}: split {spec}: {e}", file=sys.stderr)
+      return 2
+    print(format_summary(summary))
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

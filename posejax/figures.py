@@ -1,0 +1,225 @@
+"""Result figures as PNG: scene maps, error CDFs, training curves.
+
+    python -m posejax.figures map --workdir runs/x [--split testA] --out map.png
+    python -m posejax.figures cdf runs/a runs/b [--split testA] --out cdf.png
+    python -m posejax.figures curves runs/a runs/b --out curves.png
+
+Inputs are the on-disk artifacts only (points.ply, eval/<split>.csv,
+metrics.jsonl), so a figure can be redrawn without a model or a GPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless; must precede pyplot
+
+import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top,wrong-import-position
+import numpy as np  # pylint: disable=g-import-not-at-top,wrong-import-position
+
+from posejax import geometry  # pylint: disable=wrong-import-position
+from posejax import metrics  # pylint: disable=wrong-import-position
+
+
+class FigureError(ValueError):
+  """An input a figure cannot be drawn from."""
+
+
+def _save(fig, out) -> pathlib.Path:
+  out = pathlib.Path(out)
+  out.parent.mkdir(parents=True, exist_ok=True)
+  tmp = out.with_name(out.stem + ".tmp.png")
+  fig.savefig(tmp, dpi=110, bbox_inches="tight")
+  plt.close(fig)
+  os.replace(tmp, out)
+  return out
+
+
+def read_points(path, max_points: int = 60_000, seed: int = 0):
+  """points.ply (a point cloud or a mesh's vertices) -> ([N, 3], [N, 3] rgb 0-1)."""
+  import trimesh  # pylint: disable=g-import-not-at-top
+  path = pathlib.Path(path)
+  if not path.exists():
+    raise FigureError(f"{path} does not exist")
+  try:
+    geom = trimesh.load(path, process=False)
+  except Exception as e:  # pylint: disable=broad-except
+    raise FigureError(f"{path}: cannot read: {e}") from None
+  xyz = np.asarray(geom.vertices, np.float64)
+  colors = None
+  visual = getattr(geom, "visual", None)
+  vc = getattr(visual, "vertex_colors", None) if visual is not None else None
+  if vc is None:
+    vc = getattr(geom, "colors", None)
+  if vc is not None and len(vc) == len(xyz):
+    colors = np.asarray(vc, np.float64)[:, :3] / 255.0
+  if colors is None:
+    colors = np.full((len(xyz), 3), 0.5)
+  if len(xyz) > max_points:
+    keep = np.random.default_rng(seed).choice(len(xyz), max_points,
+                                              replace=False)
+    xyz, colors = xyz[keep], colors[keep]
+  return xyz, colors
+
+
+def headings(rows) -> np.ndarray:
+  """[N, 10] label rows -> [N, 2] unit top-down viewing directions."""
+  r_wc, _ = geometry.pose_from_label(np.asarray(rows, np.float64))
+  d = r_wc[..., :2, 2]  # the optical axis (camera z) in world x, y
+  return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
+
+
+def map_figure(out, true_rows, pred_rows=None, points=None, colors=None,
+               title: str = "", arrow_m: float | None = None) -> pathlib.Path:
+  """Top-down map: scene points, the true path, predictions with headings."""
+  true_rows = np.asarray(true_rows, np.float64)
+  fig, ax = plt.subplots(figsize=(7, 7))
+  if points is not None and len(points):
+    ax.scatter(points[:, 0], points[:, 1], s=0.3, c=colors, alpha=0.5,
+               linewidths=0, rasterized=True)
+  extent = np.ptp(true_rows[:, :2], axis=0).max() if len(true_rows) > 1 else 1
+  arrow_m = arrow_m or max(extent, 1e-3) / 25
+  t = true_rows[:, :2]
+  ax.plot(t[:, 0], t[:, 1], "-", color="black", lw=1, label="true path")
+  dt = headings(true_rows) * arrow_m
+  ax.quiver(t[:, 0], t[:, 1], dt[:, 0], dt[:, 1], color="black", angles="xy",
+            scale_units="xy", scale=1, width=0.003)
+  if pred_rows is not None:
+    pred_rows = np.asarray(pred_rows, np.float64)
+    p = pred_rows[:, :2]
+    for a, b in zip(t, p):  # residual lines show which frame went where
+      ax.plot([a[0], b[0]], [a[1], b[1]], "-", color="tab:red", lw=0.4,
+              alpha=0.6)
+    dp = headings(pred_rows) * arrow_m
+    ax.quiver(p[:, 0], p[:, 1], dp[:, 0], dp[:, 1], color="tab:red",
+              angles="xy", scale_units="xy", scale=1, width=0.003,
+              label="predicted")
+  ax.set_aspect("equal")
+  ax.set_xlabel("x (m)")
+  ax.set_ylabel("y (m)")
+  ax.legend(loc="upper right")
+  ax.set_title(title or "top-down map")
+  return _save(fig, out)
+
+
+def cdf_figure(out, curves: dict, title: str = "") -> pathlib.Path:
+  """Error CDFs, one line per model: {label: (position_m, rotation_deg)}."""
+  if not curves:
+    raise FigureError("cdf_figure needs at least one model")
+  fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+  for label, (pos, rot) in curves.items():
+    for ax, values in zip(axes, (pos, rot)):
+      v, f = metrics.cdf(values)
+      ax.step(np.concatenate([[0], v]), np.concatenate([[0], f]), where="post",
+              label=f"{label} (median {np.median(values):.2f})")
+  for ax, unit in zip(axes, ("position error (m)", "rotation error (deg)")):
+    ax.set_xscale("symlog", linthresh=0.1)
+    ax.set_xlabel(unit)
+    ax.set_ylabel("fraction of frames")
+    ax.set_ylim(0, 1.01)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+  fig.suptitle(title or "error CDF")
+  return _save(fig, out)
+
+
+def read_metrics(path) -> list[dict]:
+  path = pathlib.Path(path)
+  if not path.exists():
+    raise FigureError(f"{path} does not exist")
+  out = []
+  for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    if line.strip():
+      try:
+        out.append(json.loads(line))
+      except json.JSONDecodeError as e:
+        raise FigureError(f"{path}:{lineno}: not JSON: {e}") from None
+  return out
+
+
+def curves_figure(out, runs: dict, keys=("train/loss",
+                                         "testA/median_position_m",
+                                         "testA/median_rotation_deg")
+                  ) -> pathlib.Path:
+  """Training curves from metrics.jsonl: {label: [records]}, one panel a key."""
+  present = [k for k in keys if any(k in r for recs in runs.values()
+                                    for r in recs)]
+  if not present:
+    raise FigureError(f"none of {list(keys)} is logged in the runs given")
+  fig, axes = plt.subplots(1, len(present), figsize=(5 * len(present), 4),
+                           squeeze=False)
+  for ax, key in zip(axes[0], present):
+    for label, recs in runs.items():
+      pts = [(r["step"], r[key]) for r in recs if key in r and "step" in r]
+      if pts:
+        s, v = zip(*pts)
+        ax.plot(s, v, label=label)
+    ax.set_xlabel("step")
+    ax.set_title(key)
+    if key.endswith("loss"):
+      ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+  return _save(fig, out)
+
+
+def _run_label(workdir: pathlib.Path) -> str:
+  return workdir.name
+
+
+def main(argv=None) -> int:
+  from posejax import configlib  # pylint: disable=g-import-not-at-top
+  from posejax import evaluate  # pylint: disable=g-import-not-at-top
+  parser = argparse.ArgumentParser(prog="python -m posejax.figures",
+                                   description=__doc__.split("\n")[0])
+  sub = parser.add_subparsers(dest="kind", required=True)
+  m = sub.add_parser("map")
+  m.add_argument("--workdir", required=True)
+  m.add_argument("--split", default="testA")
+  m.add_argument("--out", required=True)
+  c = sub.add_parser("cdf")
+  c.add_argument("workdirs", nargs="+")
+  c.add_argument("--split", default="testA")
+  c.add_argument("--out", required=True)
+  k = sub.add_parser("curves")
+  k.add_argument("workdirs", nargs="+")
+  k.add_argument("--out", required=True)
+  args = parser.parse_args(argv)
+  try:
+    if args.kind == "map":
+      w = pathlib.Path(args.workdir)
+      config = configlib.from_json_file(w / "config.json")
+      _, _, name = evaluate.resolve_split(config, args.split)
+      frames = evaluate.read_frames_csv(w / "eval" / f"{name}.csv")
+      ply = pathlib.Path(str(config.scene_dir)) / "points.ply"
+      pts, cols = read_points(ply) if ply.exists() else (None, None)
+      map_figure(args.out, frames["true"], frames["pred"], pts, cols,
+                 title=f"{w.name} on {args.split}")
+    elif args.kind == "cdf":
+      curves = {}
+      for w in map(pathlib.Path, args.workdirs):
+        config = configlib.from_json_file(w / "config.json")
+        _, _, name = evaluate.resolve_split(config, args.split)
+        f = evaluate.read_frames_csv(w / "eval" / f"{name}.csv")
+        curves[_run_label(w)] = (f["position_error_m"], f["rotation_error_deg"])
+      cdf_figure(args.out, curves, title=f"error CDF on {args.split}")
+    else:
+      runs = {_run_label(pathlib.Path(w)):
+              read_metrics(pathlib.Path(w) / "metrics.jsonl")
+              for w in args.workdirs}
+      curves_figure(args.out, runs)
+  except (FigureError, evaluate.EvalError, configlib.ConfigError, OSError) as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 2
+  print(f"wrote {args.out}")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

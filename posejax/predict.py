@@ -1,0 +1,145 @@
+"""Poses for new photos from a trained run: `python -m posejax.predict`.
+
+    python -m posejax.predict --workdir runs/x IMAGES... --out poses.csv \
+        [--format csv|cambridge|colmap]
+
+Images of any size go through posejax.imaging.square_image at the run's
+shard size (the resize and crop every training photo went through); the
+predictor then applies the training crop and mean itself. Formats:
+
+- csv: labels/*.csv columns, name,x,y,z,qw,qx,qy,qz,pitch,yaw,roll.
+- cambridge: Cambridge Landmarks dataset_*.txt: `name x y z qw qx qy qz`,
+  camera centre and world-to-camera quaternion, after three header lines.
+- colmap: a COLMAP images.txt (IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME
+  and an empty points line), t = -R_CW c; all images use CAMERA_ID 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import sys
+
+import numpy as np
+import tqdm
+from PIL import Image
+
+from posejax import geometry
+from posejax import imaging
+from posejax import labels
+
+FORMATS = ("csv", "cambridge", "colmap")
+
+
+class PredictError(ValueError):
+  """An image or run that cannot be used."""
+
+
+def shard_size(predictor) -> int:
+  """The square size the run's shards had (what the predictor expects)."""
+  size = getattr(predictor, "image_size", None)
+  if size:
+    return int(size)
+  scene_json = pathlib.Path(str(predictor.config.scene_dir)) / "scene.json"
+  try:
+    return int(json.loads(scene_json.read_text())["shard_size"])
+  except (OSError, KeyError, ValueError) as e:
+    raise PredictError(f"{scene_json}: cannot read shard_size ({e}); the "
+                       "run's input size is unknown") from None
+
+
+def read_image(path, size: int) -> np.ndarray:
+  path = pathlib.Path(path)
+  try:
+    with Image.open(path) as im:
+      rgb = np.asarray(im.convert("RGB"))
+  except (OSError, ValueError) as e:
+    raise PredictError(f"{path}: cannot read image: {e}") from None
+  return imaging.square_image(rgb, size)
+
+
+def predict_files(predictor, paths, batch_size: int = 16,
+                  progress: bool = True) -> np.ndarray:
+  """[N, 10] label rows for image files, in order."""
+  size = shard_size(predictor)
+  rows = []
+  for start in tqdm.tqdm(range(0, len(paths), batch_size), unit="batch",
+                         desc="predict", disable=not progress):
+    batch = np.stack([read_image(p, size)
+                      for p in paths[start:start + batch_size]])
+    rows.append(np.asarray(predictor(batch), np.float64))
+  return np.concatenate(rows)
+
+
+def write_poses(path, names, rows: np.ndarray, fmt: str) -> None:
+  """Writes label rows in `fmt` to a temporary name, then renames."""
+  path = pathlib.Path(path)
+  if fmt == "csv":
+    labels.write(path, names, rows)
+    return
+  if fmt not in FORMATS:
+    raise PredictError(f"unknown format {fmt!r}; use one of {FORMATS}")
+  q = geometry.canonical_quat(rows[:, 3:7])
+  lines = []
+  if fmt == "cambridge":
+    lines += ["Visual Landmark Dataset V1",
+              "ImageFile, Camera Position [X Y Z W P Q R]", ""]
+    for name, row, qi in zip(names, rows, q):
+      lines.append(" ".join([name] + [f"{v:.9g}" for v in (*row[:3], *qi)]))
+  else:
+    t = geometry.colmap_t_from_center(geometry.matrix_from_quat(q), rows[:, :3])
+    lines += ["# Image list with two lines of data per image:",
+              "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+              "#   POINTS2D[] as (X, Y, POINT3D_ID)",
+              f"# Number of images: {len(names)}, predicted by posejax"]
+    for i, (name, qi, ti) in enumerate(zip(names, q, t), start=1):
+      values = " ".join(f"{v:.9g}" for v in (*qi, *ti))
+      lines += [f"{i} {values} 1 {name}", ""]
+  path.parent.mkdir(parents=True, exist_ok=True)
+  tmp = path.with_name(path.name + ".tmp")
+  tmp.write_text("\n".join(lines) + "\n")
+  os.replace(tmp, path)
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(prog="python -m posejax.predict",
+                                   description=__doc__.split("\n")[0])
+  parser.add_argument("--workdir", required=True)
+  parser.add_argument("images", nargs="+", help="image files (any size)")
+  parser.add_argument("--out", required=True)
+  parser.add_argument("--format", choices=FORMATS, default="csv")
+  parser.add_argument("--step", type=int, default=None)
+  parser.add_argument("--batch_size", type=int, default=16)
+  args = parser.parse_args(argv)
+  workdir = pathlib.Path(args.workdir)
+  if not (workdir / "config.json").exists():
+    print(f"error: {workdir}: no config.json; not a training workdir",
+          file=sys.stderr)
+    return 2
+  for p in args.images:
+    if not pathlib.Path(p).is_file():
+      print(f"error: {p}: no such image file", file=sys.stderr)
+      return 2
+  from posejax import inference  # pylint: disable=g-import-not-at-top
+  try:
+    predictor = inference.load(workdir, step=args.step)
+  except Exception as e:  # pylint: disable=broad-except
+    print(f"error: {workdir}: cannot load a trained model: {e}", file=sys.stderr)
+    return 2
+  try:
+    rows = predict_files(predictor, args.images, args.batch_size)
+  except PredictError as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 2
+  names = [pathlib.Path(p).name for p in args.images]
+  if len(set(names)) < len(names):  # same file name in two folders
+    names = [str(p) for p in args.images]
+  write_poses(args.out, names, rows, args.format)
+  print(f"wrote {len(rows)} poses to {args.out} ({args.format})")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

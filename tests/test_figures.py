@@ -1,0 +1,81 @@
+"""Figures: PNGs drawn from on-disk artifacts, with what they claim to show."""
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from posejax import figures
+from posejax import geometry
+
+
+def _path_rows(n=30, seed=0):
+  rng = np.random.default_rng(seed)
+  t = np.linspace(0, 2 * np.pi, n)
+  p = np.stack([10 * np.cos(t), 10 * np.sin(t), np.full(n, 1.6)], -1)
+  pyr = np.stack([np.zeros(n), np.rad2deg(t), np.zeros(n)], -1)
+  rows = geometry.label_from_pose(geometry.matrix_from_euler(pyr), p)
+  noisy = rows.copy()
+  noisy[:, :3] += rng.normal(scale=0.5, size=(n, 3))
+  return rows, noisy
+
+
+def _red_pixels(path):
+  a = np.asarray(Image.open(path).convert("RGB")).astype(int)
+  # matplotlib's tab:red is (214, 39, 40).
+  return int(np.sum((np.abs(a - [214, 39, 40]).sum(-1) < 60)))
+
+
+def test_map_draws_points_path_and_predictions(tmp_path):
+  import trimesh
+  true, pred = _path_rows()
+  rng = np.random.default_rng(0)
+  xyz = rng.uniform(-12, 12, size=(5000, 3))
+  rgb = np.tile([[0, 128, 255, 255]], (5000, 1)).astype(np.uint8)
+  ply = tmp_path / "points.ply"
+  trimesh.PointCloud(xyz, colors=rgb).export(ply)
+  pts, cols = figures.read_points(ply, max_points=1000)
+  assert pts.shape == (1000, 3) and cols.shape == (1000, 3)
+  np.testing.assert_allclose(cols[0], [0, 128 / 255, 1.0], atol=1e-6)
+  without = figures.map_figure(tmp_path / "a.png", true, None, pts, cols)
+  with_pred = figures.map_figure(tmp_path / "b.png", true, pred, pts, cols)
+  assert Image.open(without).format == "PNG"
+  assert _red_pixels(with_pred) > 50 * max(_red_pixels(without), 1)
+  assert not list(tmp_path.glob("*.tmp.png"))
+
+
+def test_headings_follow_yaw():
+  # yaw 0 looks along +y, yaw 90 along -x (DESIGN.md conventions).
+  pyr = np.array([[0.0, 0.0, 0.0], [0.0, 90.0, 0.0], [30.0, 180.0, 5.0]])
+  rows = geometry.label_from_pose(geometry.matrix_from_euler(pyr),
+                                  np.zeros((3, 3)))
+  np.testing.assert_allclose(figures.headings(rows),
+                             [[0, 1], [-1, 0], [0, -1]], atol=1e-9)
+
+
+def test_cdf_and_curves(tmp_path):
+  rng = np.random.default_rng(0)
+  out = figures.cdf_figure(tmp_path / "cdf.png", {
+      "a": (rng.exponential(1, 50), rng.exponential(2, 50)),
+      "b": (rng.exponential(3, 50), rng.exponential(5, 50))})
+  assert Image.open(out).size[0] > 500
+  run = tmp_path / "run"
+  run.mkdir()
+  (run / "metrics.jsonl").write_text("\n".join(
+      json.dumps({"step": s, "train/loss": 10 / (s + 1),
+                  **({"testA/median_position_m": 5 / (s + 1)} if s % 5 == 0
+                     else {})}) for s in range(20)))
+  recs = figures.read_metrics(run / "metrics.jsonl")
+  assert len(recs) == 20
+  out = figures.curves_figure(tmp_path / "curves.png", {"run": recs})
+  assert Image.open(out).format == "PNG"
+  with pytest.raises(figures.FigureError, match="none of"):
+    figures.curves_figure(tmp_path / "x.png", {"run": [{"step": 0}]})
+
+
+def test_bad_metrics_file_names_the_line(tmp_path):
+  p = tmp_path / "metrics.jsonl"
+  p.write_text('{"step": 0}\nnot json\n')
+  with pytest.raises(figures.FigureError, match=r"metrics.jsonl:2"):
+    figures.read_metrics(p)
