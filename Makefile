@@ -3,10 +3,10 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench clean
+.PHONY: demo test test-slow clean
 
 $(STAMP): pyproject.toml requirements.lock scripts/bootstrap.sh
-	bash scripts/bootstrap.sh test
+	bash scripts/bootstrap.sh test,bench
 	touch $@
 
 demo: $(STAMP)
@@ -17,9 +17,6 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow || [ $$? -eq 5 ]  # none marked slow is fine here
-
-bench: $(STAMP)
-	bash scripts/bootstrap.sh test,bench
 
 clean:
 	rm -rf $(VENV) runs

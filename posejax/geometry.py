@@ -61,7 +61,9 @@ def wrap_deg(a):
   """Wraps angles (degrees) to (-180, 180]."""
   xp = _xp(a)
   a = xp.asarray(a)
-  return a - 360.0 * xp.ceil((a - 180.0) / 360.0)
+  # mod, not a - 360 * ceil(...): the latter can round past 180 by an ulp.
+  r = xp.mod(a + 180.0, 360.0) - 180.0
+  return xp.where(r <= -180.0, r + 360.0, r)
 
 
 def matrix_from_euler(pyr_deg):
@@ -137,7 +139,9 @@ def canonical_quat(q):
   nonzero = xp.abs(q) > 1e-12
   first = xp.argmax(nonzero, axis=-1)
   lead = xp.take_along_axis(q, first[..., None], axis=-1)
-  return xp.where(lead < 0, -q, q)
+  q = xp.where(lead < 0, -q, q)
+  # A qw within 1e-12 of zero may keep a negative sign; |qw| moves it by less.
+  return xp.concatenate([xp.abs(q[..., :1]), q[..., 1:]], axis=-1)
 
 
 def matrix_from_quat(q_wxyz):

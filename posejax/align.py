@@ -1,0 +1,168 @@
+"""The SfM -> world similarity: z up (gravity), metres where a scale is known.
+
+Two ways to find it, as in the paper's pipeline:
+- `from_true_centres`: Umeyama on camera centres against known positions
+  (procedural scenes, imported transforms.json / COLMAP models) -- the
+  paper's differential-GPS analogue; the world frame is then theirs.
+- `from_gravity`: a hand-held camera's image-up axes average to world up
+  over a walk; a ground plane fitted to the points below the cameras
+  sharpens that, and the cameras' height above it sets the scale from
+  `camera_height`. Yaw is free: the first mapped camera looks along +y.
+  The origin is the centroid of the mapping cameras (DESIGN.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from posejax import geometry
+
+
+class AlignError(ValueError):
+  """No usable alignment could be found; the message says what to pass."""
+
+
+@dataclasses.dataclass
+class Alignment:
+  """x_world = scale * R @ x_sfm + t."""
+  scale: float
+  R: np.ndarray  # pylint: disable=invalid-name
+  t: np.ndarray
+  method: str
+  metric: bool
+  info: dict = dataclasses.field(default_factory=dict)
+
+  def apply(self, r_wc, p):
+    """Poses (R_WC, centre) in SfM coordinates -> world."""
+    return geometry.apply_sim3(self.scale, self.R, self.t, r_wc, p)
+
+  def points(self, xyz):
+    return self.scale * np.asarray(xyz) @ self.R.T + self.t
+
+  def to_dict(self) -> dict:
+    return {"scale": float(self.scale), "R": self.R.tolist(),
+            "t": self.t.tolist(), "method": self.method,
+            "metric": bool(self.metric), **self.info}
+
+
+def from_true_centres(sfm_centres, true_centres, metric: bool = True,
+                      method: str = "umeyama_true_poses") -> Alignment:
+  """Sim(3) taking SfM camera centres onto the known ones."""
+  sfm_centres = np.asarray(sfm_centres, np.float64)
+  true_centres = np.asarray(true_centres, np.float64)
+  try:
+    s, rot, t = geometry.umeyama_sim3(sfm_centres, true_centres)
+  except ValueError as e:
+    raise AlignError(f"cannot align to the true poses: {e}") from None
+  resid = geometry.position_error_m(s * sfm_centres @ rot.T + t, true_centres)
+  return Alignment(s, rot, t, method, metric, {
+      "num_correspondences": int(len(sfm_centres)),
+      "residual_median": float(np.median(resid)),
+      "residual_max": float(np.max(resid))})
+
+
+def _fit_ground(points, up, scale_hint, rng, iters=500):
+  """RANSAC plane among points, normal within 25 deg of `up`.
+
+  Returns (unit normal pointing up, offset d with n.x = d, inlier count) or
+  None. The plane with the most support wins; a wall cannot, because its
+  normal is horizontal.
+  """
+  if len(points) < 30:
+    return None
+  thr = 0.01 * scale_hint
+  best = None
+  cos_max = np.cos(np.deg2rad(25.0))
+  for _ in range(iters):
+    a, b, c = points[rng.choice(len(points), 3, replace=False)]
+    n = np.cross(b - a, c - a)
+    norm = np.linalg.norm(n)
+    if norm < 1e-12:
+      continue
+    n = n / norm
+    if n @ up < 0:
+      n = -n
+    if n @ up < cos_max:
+      continue
+    d = n @ a
+    count = int(np.sum(np.abs(points @ n - d) < thr))
+    if best is None or count > best[2]:
+      best = (n, d, count)
+  if best is None or best[2] < max(20, 0.05 * len(points)):
+    return None
+  # Least-squares refit on the inliers.
+  n, d, _ = best
+  inl = points[np.abs(points @ n - d) < thr]
+  mu = inl.mean(0)
+  n = np.linalg.svd(inl - mu)[2][-1]
+  n = n if n @ up > 0 else -n
+  return n, float(n @ mu), len(inl)
+
+
+def _rotation_to_z(up, forward):
+  """Rotation taking `up` to +z and `forward`'s horizontal part to +y."""
+  z = up / np.linalg.norm(up)
+  f = forward - (forward @ z) * z
+  if np.linalg.norm(f) < 1e-9:  # looking straight up or down
+    f = np.cross(z, [1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.cross(
+        z, [0.0, 1.0, 0.0])
+  y = f / np.linalg.norm(f)
+  x = np.cross(y, z)
+  return np.stack([x, y, z])  # rows: world axes in SfM coordinates
+
+
+def from_gravity(r_wc, centres, points, camera_height: float | None = None,
+                 scale: float | None = None, seed: int = 0) -> Alignment:
+  """Gravity-up alignment of an SfM model without known poses.
+
+  r_wc [N, 3, 3] and centres [N, 3]: the mapping cameras in SfM coordinates;
+  points [M, 3]: the sparse cloud. camera_height (metres above the fitted
+  ground) or scale (metres per SfM unit) makes the result metric.
+  """
+  if camera_height is not None and scale is not None:
+    raise AlignError("give --camera_height or --scale, not both")
+  r_wc = np.asarray(r_wc, np.float64)
+  centres = np.asarray(centres, np.float64)
+  points = np.asarray(points, np.float64).reshape(-1, 3)
+  ups = -r_wc[:, :, 1]  # image-up = minus the camera's y axis
+  cam_up = ups.mean(0)
+  if np.linalg.norm(cam_up) < 0.5:
+    raise AlignError("the cameras' up vectors do not agree (not a hand-held "
+                     "upright capture?); cannot find gravity")
+  cam_up /= np.linalg.norm(cam_up)
+  spread = np.median(np.linalg.norm(points - np.median(points, 0), axis=1)) \
+      if len(points) else 1.0
+  rng = np.random.default_rng(seed)
+  below = points[(points - centres.mean(0)) @ cam_up < 0]
+  plane = _fit_ground(below, cam_up, spread, rng)
+  info = {"camera_up_sfm": cam_up.tolist()}
+  up = cam_up
+  height = None
+  if plane is not None:
+    n, d, count = plane
+    up = n
+    height = float(np.median(centres @ n - d))
+    info.update({
+        "ground_normal_sfm": n.tolist(), "ground_inliers": count,
+        "ground_vs_camera_up_deg": float(np.rad2deg(np.arccos(
+            np.clip(n @ cam_up, -1, 1)))),
+        "camera_height_sfm": height})
+  rot = _rotation_to_z(up, r_wc[0][:, 2])
+  if scale is not None:
+    s, metric, how = float(scale), True, "scale given (--scale)"
+  elif camera_height is not None:
+    if height is None or height <= 0:
+      raise AlignError("no ground plane found under the cameras, so "
+                       "--camera_height cannot set the scale; pass --scale")
+    s, metric = camera_height / height, True
+    how = f"camera height {camera_height} m above the fitted ground"
+  else:
+    s, metric, how = 1.0, False, "none: SfM units (no --camera_height/--scale)"
+  t = -s * rot @ centres.mean(0)
+  info["scale_from"] = how
+  if height is not None:
+    info["ground_z"] = float(s * (d - up @ centres.mean(0)))
+  method = "gravity_ground_plane" if plane is not None else "gravity_camera_up"
+  return Alignment(s, rot, t, method, metric, info)

@@ -1,0 +1,349 @@
+"""A dense textured model of a scene from its train frames, on any JAX device.
+
+The paper rendered a dense PMVS model; pycolmap's CPU wheel has no dense
+stereo, so this module builds one itself (docs/synthesis.md):
+
+1. plane-sweep stereo per train frame against its best-overlapping
+   neighbours: zero-mean NCC over a small window, the best half of the
+   neighbours per pixel (robust to occlusion), winner-take-all over
+   inverse-depth planes with a parabolic sub-plane refinement;
+2. geometric consistency: a depth survives where it reprojects through
+   enough neighbours' depth maps and back to the same pixel;
+3. a mesh per frame from its filtered depth grid, textured with the frame
+   itself, with pixels already explained by earlier frames dropped so the
+   union stays near the face budget; plus a fused coloured point cloud.
+
+Texturing with the frames keeps photographic detail while the geometry stays
+coarse enough to rasterize at >= 40 images/s on a 2-core llvmpipe. The heavy
+steps (sweep, consistency) are jitted JAX, so they run unchanged on a GPU.
+
+`python -m posejax.dense --scene_dir D [--preset demo]` writes
+`<scene_dir>/dense/` (model.npz, textures/, points.ply, dense.json last).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import pathlib
+import shutil
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from PIL import Image
+
+from posejax import geometry, labels
+from posejax.render import Pinhole
+
+FORMAT = "posejax-dense/1"
+
+
+@dataclasses.dataclass(frozen=True)
+class DenseConfig:
+  long_side: int = 160        # depth-map resolution (long side, pixels)
+  num_depths: int = 64        # inverse-depth planes swept
+  num_sources: int = 4        # neighbours per reference frame
+  window: int = 5             # NCC window (pixels, odd)
+  min_ncc: float = 0.5        # best-half mean NCC a depth must reach
+  min_std: float = 0.01       # ref-window std (0..1 grey): textureless below
+  check_views: int = 6        # neighbours used for the consistency check
+  min_consistent: int = 2     # of which this many must agree
+  reproj_px: float = 1.0      # consistency: reprojection error (pixels)
+  rel_depth: float = 0.01     # consistency: relative depth difference
+  fill_px: int = 3            # fill holes up to this radius before meshing
+  max_faces: int = 120_000    # mesh budget (the stride grows to fit)
+  texture_short: int = 512    # texture short side (pixels)
+  max_points: int = 400_000   # fused cloud cap
+
+
+PRESETS = {
+    "tiny": DenseConfig(long_side=64, num_depths=24, num_sources=3,
+                        check_views=4, max_faces=20_000, texture_short=128,
+                        fill_px=2, max_points=50_000),
+    "demo": DenseConfig(),
+    "paper": DenseConfig(long_side=320, num_depths=128, num_sources=6,
+                         check_views=8, min_consistent=3, max_faces=300_000,
+                         texture_short=768, fill_px=4),
+}
+
+
+class DenseError(ValueError):
+  """A scene directory the dense model cannot be built from or read."""
+
+
+# ---------------------------------------------------------------- views --
+
+
+@dataclasses.dataclass
+class Views:
+  """The train frames at the depth-map resolution, with their poses."""
+  names: list[str]
+  cam: Pinhole          # working camera (depth-map size)
+  grey: np.ndarray      # [N, H, W] float32 in [0, 1]
+  rgb: np.ndarray       # [N, H, W, 3] uint8 (point colours)
+  r_wc: np.ndarray      # [N, 3, 3]
+  p: np.ndarray         # [N, 3]
+  frame_paths: list[pathlib.Path]
+
+
+def scene_pinhole(scene_dir: pathlib.Path) -> Pinhole:
+  path = scene_dir / "scene.json"
+  if not path.exists():
+    raise DenseError(f"{path}: missing (run posejax.prepare first)")
+  try:
+    scene = json.loads(path.read_text())
+    return Pinhole.from_dict(scene["pinhole"])
+  except (json.JSONDecodeError, KeyError, TypeError) as e:
+    raise DenseError(f"{path}: no usable 'pinhole' entry ({e})") from None
+
+
+def load_views(scene_dir, long_side: int) -> Views:
+  scene_dir = pathlib.Path(scene_dir)
+  cam = scene_pinhole(scene_dir)
+  names, rows = labels.read(scene_dir / "labels" / "train.csv")
+  if len(names) < 2:
+    raise DenseError(f"{scene_dir}/labels/train.csv: {len(names)} frames; "
+                     "dense stereo needs at least 2")
+  r_wc, p = geometry.pose_from_label(rows)
+  work = cam.scaled(long_side / max(cam.width, cam.height))
+  grey, rgb, paths = [], [], []
+  for name in names:
+    path = scene_dir / "frames" / f"{name}.jpg"
+    if not path.exists():
+      raise DenseError(f"{path}: frame listed in labels/train.csv is missing")
+    im = Image.open(path).convert("RGB")
+    if im.size != (cam.width, cam.height):
+      raise DenseError(f"{path}: {im.size[0]}x{im.size[1]}, but scene.json's "
+                       f"pinhole is {cam.width}x{cam.height}")
+    small = np.asarray(im.resize((work.width, work.height),
+                                 Image.Resampling.BOX))
+    rgb.append(small)
+    grey.append(small.astype(np.float32) @ [0.299, 0.587, 0.114] / 255.0)
+    paths.append(path)
+  return Views(names, work, np.stack(grey).astype(np.float32), np.stack(rgb),
+               r_wc, p, paths)
+
+
+def relative(r_wc, p, i, j):
+  """(R, t) with X_j = R X_i + t for camera coordinates of views i and j."""
+  rot = r_wc[j].T @ r_wc[i]
+  return rot, r_wc[j].T @ (p[i] - p[j])
+
+
+def depth_ranges(views: Views, points: np.ndarray | None) -> np.ndarray:
+  """[N, 2] (near, far) per view.
+
+  From the sparse cloud's depths in the view when there is one; otherwise
+  around the point the optical axes converge on (fine for a capture that
+  circles or faces its subject; a walk-through has a sparse cloud).
+  """
+  n = len(views.names)
+  out = np.zeros((n, 2))
+  fwd = views.r_wc[:, :, 2]
+  if points is None or len(points) < 50:
+    # Least-squares point closest to every optical axis.
+    proj = np.eye(3)[None] - fwd[:, :, None] * fwd[:, None, :]
+    centre = np.linalg.lstsq(proj.sum(0), np.einsum("nij,nj->i", proj,
+                                                    views.p), rcond=None)[0]
+    d = np.maximum(np.einsum("ni,ni->n", centre - views.p, fwd), 1e-3)
+    out[:, 0], out[:, 1] = d * 0.25, d * 4.0
+    return out
+  cam = views.cam
+  for i in range(n):
+    x_c = (points - views.p[i]) @ views.r_wc[i]
+    z = x_c[:, 2]
+    front = z > 1e-6
+    u = x_c[front, 0] / z[front] * cam.fx + cam.cx
+    v = x_c[front, 1] / z[front] * cam.fy + cam.cy
+    inside = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    zs = z[front][inside]
+    if len(zs) < 20:
+      zs = np.abs(z)
+    lo, hi = np.percentile(zs, [1, 99])
+    out[i] = lo * 0.7, hi * 1.5
+  return out
+
+
+def select_sources(views: Views, ranges: np.ndarray, k: int) -> np.ndarray:
+  """[N, k] neighbour indices: facing the same way, with a useful baseline.
+
+  The score peaks at a ~8 degree triangulation angle at the view's median
+  depth: smaller baselines give noisy depth, larger ones little overlap.
+  """
+  fwd = views.r_wc[:, :, 2]
+  cos = np.clip(fwd @ fwd.T, -1, 1)
+  base = np.linalg.norm(views.p[:, None] - views.p[None], axis=-1)
+  depth = np.sqrt(ranges[:, 0] * ranges[:, 1])[:, None]
+  tri = np.degrees(np.arctan2(base, depth))
+  score = np.exp(-0.5 * ((tri - 8.0) / 6.0) ** 2) * (cos > np.cos(np.radians(50)))
+  score = score + 1e-6 * cos  # ties (e.g. no good pair): most parallel wins
+  np.fill_diagonal(score, -np.inf)
+  k = min(k, len(views.names) - 1)
+  return np.argsort(-score, axis=1)[:, :k]
+
+
+# ---------------------------------------------------------------- stereo --
+
+
+def _rays(cam: Pinhole) -> jnp.ndarray:
+  v, u = jnp.mgrid[0:cam.height, 0:cam.width].astype(jnp.float32) + 0.5
+  return jnp.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy,
+                    jnp.ones_like(u)], -1)
+
+
+def _box_mean(x, window):
+  pad = window // 2
+  ones = jnp.ones(x.shape[-2:], x.dtype)
+
+  def box(a):
+    return jax.lax.reduce_window(a, 0.0, jax.lax.add,
+                                 (1,) * (a.ndim - 2) + (window, window),
+                                 (1,) * a.ndim,
+                                 [(0, 0)] * (a.ndim - 2) + [(pad, pad)] * 2)
+  return box(x) / box(ones)
+
+
+def _project(cam, x):
+  z = x[..., 2]
+  zs = jnp.where(z > 1e-6, z, 1e-6)
+  return x[..., 0] / zs * cam.fx + cam.cx, x[..., 1] / zs * cam.fy + cam.cy, z
+
+
+def _sample(img, u, v, order):
+  # map_coordinates indexes array cells; pixel centres sit at index + 0.5.
+  return jax.scipy.ndimage.map_coordinates(img, [v - 0.5, u - 0.5],
+                                           order=order, mode="nearest")
+
+
+@functools.partial(jax.jit, static_argnames=("cam", "window", "keep"))
+def sweep(ref, srcs, rot, trans, inv_depths, *, cam, window, keep):
+  """Plane sweep: ([H, W] depth, [H, W] best-half NCC, [H, W] ref std).
+
+  ref [H, W], srcs [S, H, W] grey; rot [S, 3, 3], trans [S, 3] map ref
+  camera coordinates to each source's; inv_depths [D] ascending.
+  """
+  rays = _rays(cam)
+  mu_r = _box_mean(ref, window)
+  var_r = jnp.maximum(_box_mean(ref * ref, window) - mu_r ** 2, 0.0)
+
+  def cost(inv_d):
+    x = jnp.einsum("sij,hwj->shwi", rot, rays / inv_d) + trans[:, None, None]
+    u, v, z = _project(cam, x)
+    inside = (z > 1e-6) & (u >= 0) & (u < cam.width) & (v >= 0) & (
+        v < cam.height)
+    warped = jax.vmap(lambda s, uu, vv: _sample(s, uu, vv, 1))(srcs, u, v)
+    mu_w = _box_mean(warped, window)
+    var_w = jnp.maximum(_box_mean(warped * warped, window) - mu_w ** 2, 0.0)
+    cov = _box_mean(warped * ref, window) - mu_w * mu_r
+    ncc = cov / jnp.sqrt(var_r * var_w + 1e-8)
+    ncc = jnp.where(inside, ncc, -1.0)
+    best = jnp.sort(ncc, axis=0)[-keep:]
+    return 1.0 - best.mean(0)
+
+  costs = jax.lax.map(cost, inv_depths, batch_size=4)  # [D, H, W]
+  d = len(inv_depths)
+  idx = jnp.argmin(costs, axis=0)
+  lo, hi = jnp.clip(idx - 1, 0, d - 1), jnp.clip(idx + 1, 0, d - 1)
+  pick = lambda i: jnp.take_along_axis(costs, i[None], 0)[0]
+  c0, c1, c2 = pick(lo), pick(idx), pick(hi)
+  denom = c0 - 2 * c1 + c2
+  offset = jnp.where((denom > 1e-9) & (lo != idx) & (hi != idx),
+                     jnp.clip(0.5 * (c0 - c2) / jnp.where(denom > 1e-9,
+                                                           denom, 1.0),
+                              -0.5, 0.5), 0.0)
+  inv = jnp.interp(idx + offset, jnp.arange(d, dtype=jnp.float32), inv_depths)
+  return 1.0 / inv, 1.0 - c1, jnp.sqrt(var_r)
+
+
+@functools.partial(jax.jit, static_argnames=("cam",))
+def consistent_count(depth_i, depths_j, rot_ij, trans_ij, *, cam,
+                     reproj_px, rel_depth):
+  """How many views j confirm view i's depth, per pixel ([H, W] int32).
+
+  A pixel of i is back-projected, projected into j, j's depth there is
+  back-projected and projected back into i: it must land within reproj_px
+  of where it started, at a depth within rel_depth of i's projected one.
+  depth 0 means no depth.
+  """
+  rays = _rays(cam)
+  u0, v0 = rays[..., 0] * cam.fx + cam.cx, rays[..., 1] * cam.fy + cam.cy
+  x_i = rays * depth_i[..., None]
+
+  def one(depth_j, rot, trans):
+    x_j = x_i @ rot.T + trans
+    u, v, z = _project(cam, x_j)
+    inside = (z > 1e-6) & (u >= 0) & (u < cam.width) & (v >= 0) & (
+        v < cam.height)
+    ui, vi = jnp.floor(u) + 0.5, jnp.floor(v) + 0.5
+    d_j = _sample(depth_j, ui, vi, 0)
+    back = jnp.stack([(ui - cam.cx) / cam.fx, (vi - cam.cy) / cam.fy,
+                      jnp.ones_like(ui)], -1) * d_j[..., None]
+    x_back = (back - trans) @ rot  # R^T (X - t): back into i's frame
+    ub, vb, _ = _project(cam, x_back)
+    err = jnp.hypot(ub - u0, vb - v0)
+    ok = (inside & (d_j > 0) & (depth_i > 0) & (err < reproj_px)
+          & (jnp.abs(z - d_j) < rel_depth * d_j))
+    return ok.astype(jnp.int32)
+
+  return jax.vmap(one)(depths_j, rot_ij, trans_ij).sum(0)
+
+
+def fill_holes(depth: np.ndarray, radius: int) -> np.ndarray:
+  """Fills holes up to `radius` pixels from valid depth (inverse-depth mean).
+
+  Gaps the NCC rejected inside a surface (specular spots, repeated texture)
+  otherwise become holes in the mesh; larger gaps stay empty (sky).
+  """
+  inv = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-9), 0.0)
+  valid = (depth > 0).astype(np.float64)
+  out = depth.copy()
+  for _ in range(radius):
+    pad_i, pad_v = np.pad(inv, 1), np.pad(valid, 1)
+    s = sum(pad_i[1 + dy:pad_i.shape[0] - 1 + dy, 1 + dx:pad_i.shape[1] - 1 + dx]
+            for dy in (-1, 0, 1) for dx in (-1, 0, 1))
+    c = sum(pad_v[1 + dy:pad_v.shape[0] - 1 + dy, 1 + dx:pad_v.shape[1] - 1 + dx]
+            for dy in (-1, 0, 1) for dx in (-1, 0, 1))
+    grow = (valid == 0) & (c >= 3)  # only into concave gaps, not off edges
+    inv = np.where(grow, s / np.maximum(c, 1), inv)
+    valid = np.where(grow, 1.0, valid)
+  out = np.where(valid > 0, 1.0 / np.maximum(inv, 1e-12), 0.0)
+  return out.astype(np.float32)
+
+
+def stereo_depths(views: Views, cfg: DenseConfig, points=None, progress=True):
+  """Raw, then consistency-filtered depth maps: ([N, H, W], [N, H, W])."""
+  from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+  ranges = depth_ranges(views, points)
+  sources = select_sources(views, ranges, max(cfg.num_sources, cfg.check_views))
+  n = len(views.names)
+  raw = np.zeros_like(views.grey)
+  keep = max(1, (min(cfg.num_sources, n - 1) + 1) // 2)
+  for i in tqdm(range(n), desc="plane sweep", disable=not progress):
+    src = sources[i, :cfg.num_sources]
+    rt = [relative(views.r_wc, views.p, i, j) for j in src]
+    near, far = ranges[i]
+    inv_d = np.linspace(1.0 / far, 1.0 / near, cfg.num_depths, dtype=np.float32)
+    depth, ncc, std = sweep(
+        jnp.asarray(views.grey[i]), jnp.asarray(views.grey[src]),
+        jnp.asarray(np.stack([r for r, _ in rt]), jnp.float32),
+        jnp.asarray(np.stack([t for _, t in rt]), jnp.float32),
+        jnp.asarray(inv_d), cam=views.cam, window=cfg.window, keep=keep)
+    good = (np.asarray(ncc) >= cfg.min_ncc) & (np.asarray(std) >= cfg.min_std)
+    raw[i] = np.where(good, np.asarray(depth), 0.0)
+  filtered = np.zeros_like(raw)
+  need = min(cfg.min_consistent, sources.shape[1])
+  for i in tqdm(range(n), desc="consistency", disable=not progress):
+    nb = sources[i, :cfg.check_views]
+    rt = [relative(views.r_wc, views.p, i, j) for j in nb]
+    count = consistent_count(
+        jnp.asarray(raw[i]), jnp.asarray(raw[nb]),
+        jnp.asarray(np.stack([r for r, _ in rt]), jnp.float32),
+        jnp.asarray(np.stack([t for _, t in rt]), jnp.float32),
+        cam=views.cam, reproj_px=cfg.reproj_px, rel_depth=cfg.rel_depth)
+    filtered[i] = np.where(np.asarray(count) >= need, raw[i], 0.0)
+  return raw, filtered

@@ -1,0 +1,111 @@
+"""Building blocks the model families share: Caffe's LRN and ceil-mode
+pooling, torchvision's adaptive average pooling, and the paper's pose head.
+
+Layouts are NHWC; converters (posejax.convert_torch) handle torch's NCHW.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+# He init keeps activations from shrinking through 8-22 ReLU layers when a
+# model trains from scratch (flax's default lecun_normal halves variance per
+# layer, which stalls the deep non-BN GoogLeNet).
+conv_init = nn.initializers.kaiming_normal()
+# The final regressor starts near zero so the first steps do not fling the
+# prediction (and the loss) far from the targets' scale.
+out_init = nn.initializers.normal(0.01)
+
+
+def scaled(channels: int, width: float, multiple: int = 1) -> int:
+  """Channel count at a width multiplier, at least 4, a multiple of `multiple`."""
+  c = max(4, int(round(channels * width)))
+  return int(math.ceil(c / multiple) * multiple)
+
+
+def lrn(x, size: int = 5, alpha: float = 1e-4, beta: float = 0.75,
+        k: float = 1.0):
+  """Caffe's across-channel LRN: x / (k + alpha/size * sum_window x^2)^beta.
+
+  torch.nn.LocalResponseNorm uses the same formula (alpha divided by size).
+  """
+  sq = jnp.square(x)
+  half = size // 2
+  window = jax.lax.reduce_window(
+      sq, 0.0, jax.lax.add, (1, 1, 1, size), (1, 1, 1, 1),
+      ((0, 0), (0, 0), (0, 0), (half, size - 1 - half)))
+  return x / jnp.power(k + (alpha / size) * window, beta)
+
+
+def _ceil_pads(size: int, window: int, stride: int, pad: int):
+  """Caffe/torch ceil_mode: extra right padding so the last window fits."""
+  out = -(-(size + 2 * pad - window) // stride) + 1
+  # torch and Caffe drop a last window that would start inside the padding.
+  if (out - 1) * stride >= size + pad:
+    out -= 1
+  extra = max(0, (out - 1) * stride + window - size - 2 * pad)
+  return (pad, pad + extra)
+
+
+def max_pool(x, window: int, stride: int, pad: int = 0, ceil: bool = True):
+  """Max pooling as Caffe (ceil_mode) or floor mode, padding with -inf."""
+  if ceil:
+    pads = (_ceil_pads(x.shape[1], window, stride, pad),
+            _ceil_pads(x.shape[2], window, stride, pad))
+  else:
+    pads = ((pad, pad), (pad, pad))
+  return nn.max_pool(x, (window, window), (stride, stride), padding=pads)
+
+
+def avg_pool(x, window: int, stride: int):
+  """Average pooling without padding (the aux heads' 5x5/3 pool)."""
+  window = min(window, x.shape[1], x.shape[2])
+  return nn.avg_pool(x, (window, window), (stride, stride), padding="VALID")
+
+
+def adaptive_avg_pool(x, out_hw: Sequence[int]):
+  """torch.nn.AdaptiveAvgPool2d: bins [floor(i*H/o), ceil((i+1)*H/o))."""
+  h, w = x.shape[1], x.shape[2]
+  oh, ow = out_hw
+  if (h, w) == (oh, ow):
+    return x
+  rows = []
+  for i in range(oh):
+    r0, r1 = (i * h) // oh, -(-((i + 1) * h) // oh)
+    cols = []
+    for j in range(ow):
+      c0, c1 = (j * w) // ow, -(-((j + 1) * w) // ow)
+      cols.append(jnp.mean(x[:, r0:r1, c0:c1, :], axis=(1, 2)))
+    rows.append(jnp.stack(cols, axis=1))
+  return jnp.stack(rows, axis=1)
+
+
+def flatten_chw(x):
+  """Flattens NHWC in torch's (C, H, W) order, so a converted fc6 applies as is.
+
+  Costs one transpose; it is what lets torchvision's fc weights load without
+  permuting them (and keeps one flatten order for every variant).
+  """
+  return jnp.transpose(x, (0, 3, 1, 2)).reshape(x.shape[0], -1)
+
+
+class PoseHead(nn.Module):
+  """The paper's change: a new FC (ReLU, dropout) before the final FC(out).
+
+  Named fc_new / fc_out so the optimizer can give them the larger learning
+  rate multiplier (optim.lr_mults matches on those names).
+  """
+  num_outputs: int
+  dim: int
+  dropout: float = 0.0
+
+  @nn.compact
+  def __call__(self, x, train: bool):
+    x = nn.relu(nn.Dense(self.dim, name="fc_new")(x))
+    x = nn.Dropout(self.dropout, deterministic=not train)(x)
+    return nn.Dense(self.num_outputs, kernel_init=out_init, name="fc_out")(x)

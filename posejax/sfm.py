@@ -1,0 +1,287 @@
+"""Structure-from-Motion with pycolmap: train frames mapped, testA registered.
+
+Everything here runs in a spawned child process (`reconstruct`): a process
+that has imported pycolmap crashed in zlib when Pillow wrote a PNG
+(DESIGN.md), so the parent, which writes images, never imports it. The child
+returns plain numpy arrays.
+
+Matching for a video: each train frame against the next `overlap` frames,
+plus loop closure by matching every `loop_every`-th frame against all other
+such keyframes (no vocabulary tree can be downloaded, and a keyframe
+subsample makes the quadratic part small). Small captures (<= exhaustive_max
+train frames, or unordered image folders) are matched exhaustively.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+import pathlib
+import time
+from typing import Any
+
+import numpy as np
+
+MIN_2D3D = 12  # fewer correspondences than this cannot give a reliable pose
+
+
+class SfMError(RuntimeError):
+  """Reconstruction failed; the message says why and what to try."""
+
+
+@dataclasses.dataclass
+class Options:
+  max_image_size: int = 1600   # SIFT works on frames downscaled to this
+  max_num_features: int = 4096
+  overlap: int = 8             # sequential neighbours matched per frame
+  loop_every: int = 5          # keyframe stride for loop-closure matching
+  exhaustive_max: int = 60     # match all pairs up to this many train frames
+  ordered: bool = True         # frames are a video sequence (names in order)
+  fix_intrinsics: bool = False  # given intrinsics are exact (procedural)
+  min_registered: float = 0.5  # fail below this fraction of train frames
+  num_threads: int = -1
+  seed: int = 0
+
+
+def pairs_for(train: list[str], test: list[str], order: list[str],
+              opts: Options) -> list[tuple[str, str]]:
+  """Image pairs to match: train-train for mapping, test-train to register."""
+  n = len(train)
+  pairs = set()
+  exhaustive = (not opts.ordered) or n <= opts.exhaustive_max
+  if exhaustive:
+    pairs |= {(train[i], train[j]) for i in range(n) for j in range(i + 1, n)}
+  else:
+    for i in range(n):
+      for j in range(i + 1, min(n, i + opts.overlap + 1)):
+        pairs.add((train[i], train[j]))
+    keys = train[::max(1, opts.loop_every)]
+    pairs |= {(a, b) for k, a in enumerate(keys) for b in keys[k + 1:]}
+  pos = {name: k for k, name in enumerate(order)}
+  train_pos = np.array([pos[t] for t in train])
+  for name in test:
+    if exhaustive:
+      near = train
+    else:
+      # The train frames nearest in time see the same part of the scene.
+      idx = np.argsort(np.abs(train_pos - pos[name]), kind="stable")
+      near = [train[k] for k in idx[:2 * opts.overlap]]
+    pairs |= {(name, t) for t in near}
+  return sorted(pairs)
+
+
+def reconstruct(frames_dir, sfm_dir, train: list[str], test: list[str],
+                camera: dict | None, opts: Options,
+                order: list[str] | None = None) -> dict[str, Any]:
+  """Runs `_reconstruct` in a spawned child; raises SfMError on failure."""
+  ctx = multiprocessing.get_context("spawn")
+  with ctx.Pool(1) as pool:
+    return pool.apply(_reconstruct, (str(frames_dir), str(sfm_dir), train,
+                                     test, camera, opts, order or
+                                     train + test))
+
+
+def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
+  import pycolmap  # pylint: disable=g-import-not-at-top
+  from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+  pycolmap.logging.minloglevel = 2  # warnings and errors only
+  pycolmap.set_random_seed(opts.seed)
+  sfm_dir = pathlib.Path(sfm_dir)
+  sfm_dir.mkdir(parents=True, exist_ok=True)
+  db_path = sfm_dir / "database.db"
+  timings = {}
+  names = train + test
+  files = [f"{n}.jpg" for n in names]
+
+  t0 = time.perf_counter()
+  reader = pycolmap.ImageReaderOptions()
+  if camera is not None:
+    reader.camera_model = camera["model"]
+    reader.camera_params = ",".join(f"{v:.12g}" for v in camera["params"])
+  else:
+    reader.camera_model = "SIMPLE_RADIAL"
+  extraction = pycolmap.FeatureExtractionOptions()
+  extraction.max_image_size = opts.max_image_size
+  extraction.sift.max_num_features = opts.max_num_features
+  extraction.num_threads = opts.num_threads
+  with tqdm(total=1, desc=f"sfm: SIFT on {len(files)} frames",
+            leave=False) as bar:
+    pycolmap.extract_features(db_path, frames_dir, image_names=files,
+                              camera_mode=pycolmap.CameraMode.SINGLE,
+                              reader_options=reader,
+                              extraction_options=extraction,
+                              device=pycolmap.Device.cpu)
+    bar.update()
+  timings["features"] = time.perf_counter() - t0
+
+  t0 = time.perf_counter()
+  pairs = pairs_for(train, test, order, opts)
+  pair_path = sfm_dir / "pairs.txt"
+  pair_path.write_text("".join(f"{a}.jpg {b}.jpg\n" for a, b in pairs))
+  matching = pycolmap.FeatureMatchingOptions()
+  matching.num_threads = opts.num_threads
+  with tqdm(total=1, desc=f"sfm: matching {len(pairs)} pairs",
+            leave=False) as bar:
+    pycolmap.match_image_pairs(
+        db_path, matching_options=matching,
+        pairing_options=pycolmap.ImportedPairingOptions(
+            match_list_path=str(pair_path)),
+        device=pycolmap.Device.cpu)
+    bar.update()
+  timings["matching"] = time.perf_counter() - t0
+
+  t0 = time.perf_counter()
+  pipeline = pycolmap.IncrementalPipelineOptions()
+  pipeline.image_names = [f"{n}.jpg" for n in train]
+  pipeline.num_threads = opts.num_threads
+  pipeline.random_seed = opts.seed
+  pipeline.extract_colors = True
+  if opts.fix_intrinsics:
+    pipeline.ba_refine_focal_length = False
+    pipeline.ba_refine_principal_point = False
+    pipeline.ba_refine_extra_params = False
+  models_dir = sfm_dir / "models"
+  with tqdm(total=len(train), desc="sfm: mapping", unit="frame",
+            leave=False) as bar:
+    models = pycolmap.incremental_mapping(
+        db_path, frames_dir, models_dir, options=pipeline,
+        next_image_callback=lambda: bar.update())
+  timings["mapping"] = time.perf_counter() - t0
+  if not models:
+    raise SfMError(
+        f"{frames_dir}: SfM found no initial pair among {len(train)} train "
+        "frames (too few matches: identical, textureless or unrelated "
+        "frames?)")
+  rec = max(models.values(), key=lambda r: r.num_reg_images())
+  reg = {rec.image(i).name[:-4]: rec.image(i) for i in rec.reg_image_ids()}
+  reg = {n: im for n, im in reg.items() if n in set(train)}
+  if len(reg) < opts.min_registered * len(train):
+    raise SfMError(
+        f"{frames_dir}: SfM registered only {len(reg)} of {len(train)} train "
+        f"frames (< {opts.min_registered:.0%}); the capture needs more "
+        "overlap or texture")
+  model_dir = sfm_dir / "0"
+  model_dir.mkdir(exist_ok=True)
+  rec.write(model_dir)
+
+  t0 = time.perf_counter()
+  test_poses, dropped = _register(pycolmap, db_path, rec, reg, test, tqdm)
+  timings["register_testA"] = time.perf_counter() - t0
+
+  cam = rec.camera(next(iter(reg.values())).camera_id)
+  point_ids = list(rec.point3D_ids())
+  xyz = np.array([rec.point3D(i).xyz for i in point_ids]).reshape(-1, 3)
+  rgb = np.array([rec.point3D(i).color for i in point_ids],
+                 np.uint8).reshape(-1, 3)
+  err = np.array([rec.point3D(i).error for i in point_ids])
+  out = {
+      "train": {n: _pose(im.cam_from_world()) for n, im in reg.items()},
+      "testA": test_poses,
+      "testA_dropped": dropped,
+      "unregistered": [n for n in train if n not in reg],
+      "points_xyz": xyz, "points_rgb": rgb, "points_error": err,
+      "camera": {"model": cam.model_name, "params": list(cam.params),
+                 "width": cam.width, "height": cam.height},
+      "num_models": len(models),
+      "num_pairs": len(pairs),
+      "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+      "mean_track_length": float(rec.compute_mean_track_length()),
+      "timings_s": timings,
+      "pycolmap": pycolmap.__version__,
+      "colmap": pycolmap.COLMAP_version,
+  }
+  out["pinhole"], out["undistort_map"] = _undistortion(pycolmap, cam)
+  return out
+
+
+def _pose(cam_from_world) -> tuple[np.ndarray, np.ndarray]:
+  """pycolmap Rigid3d -> (R_CW, t) as numpy: no quaternion order to mix up."""
+  m = np.asarray(cam_from_world.matrix())
+  return m[:3, :3].copy(), m[:3, 3].copy()
+
+
+def _register(pycolmap, db_path, rec, reg, test, tqdm):
+  """Absolute pose of each held-out frame from 2D-3D matches via tracks."""
+  db = pycolmap.Database.open(db_path)
+  poses, dropped = {}, {}
+  try:
+    ids = {n: db.read_image_with_name(f"{n}.jpg").image_id
+           for n in list(reg) + test}
+    cam = rec.camera(next(iter(reg.values())).camera_id)
+    for name in tqdm(test, desc="sfm: register testA", unit="frame",
+                     leave=False):
+      kps = db.read_keypoints(ids[name])[:, :2]
+      corr = set()
+      for train_name, image in reg.items():
+        a, b = ids[name], ids[train_name]
+        if not db.exists_two_view_geometry(a, b):
+          continue
+        matches = db.read_two_view_geometry(a, b).inlier_matches
+        for i, j in np.asarray(matches).reshape(-1, 2):
+          p2d = image.point2D(int(j))
+          if p2d.has_point3D():
+            corr.add((int(i), int(p2d.point3D_id)))
+      if len(corr) < MIN_2D3D:
+        dropped[name] = f"only {len(corr)} 2D-3D matches (< {MIN_2D3D})"
+        continue
+      corr = sorted(corr)
+      p2 = np.array([kps[i] for i, _ in corr], np.float64)
+      p3 = np.array([rec.point3D(k).xyz for _, k in corr], np.float64)
+      est = pycolmap.AbsolutePoseEstimationOptions()
+      est.ransac.max_error = 8.0
+      result = pycolmap.estimate_and_refine_absolute_pose(p2, p3, cam, est)
+      if result is None:
+        dropped[name] = (f"absolute pose RANSAC failed on {len(corr)} 2D-3D "
+                         "matches")
+        continue
+      if result["num_inliers"] < MIN_2D3D:
+        dropped[name] = (f"only {result['num_inliers']} of {len(corr)} 2D-3D "
+                         f"matches are inliers (< {MIN_2D3D})")
+        continue
+      r_cw, t = _pose(result["cam_from_world"])
+      poses[name] = (r_cw, t, int(result["num_inliers"]), len(corr))
+  finally:
+    db.close()
+  return poses, dropped
+
+
+def _undistortion(pycolmap, cam):
+  """The pinhole camera of the undistorted frames, and where to sample.
+
+  Returns (pinhole dict, None) when the model has no distortion, else
+  (pinhole dict, float32 [H', W', 2] source pixel (x, y) per target pixel,
+  pixel centres at +0.5 as in COLMAP).
+  """
+  model = cam.model_name
+  p = list(cam.params)
+  if model == "SIMPLE_PINHOLE":
+    return _pin(cam.width, cam.height, p[0], p[0], p[1], p[2]), None
+  if model == "PINHOLE":
+    return _pin(cam.width, cam.height, *p), None
+  und = pycolmap.undistort_camera(pycolmap.UndistortCameraOptions(), cam)
+  u, v = np.meshgrid(np.arange(und.width) + 0.5, np.arange(und.height) + 0.5)
+  uv = np.stack([u.ravel(), v.ravel()], -1)
+  rays = und.cam_from_img(uv)
+  src = cam.img_from_cam(np.concatenate([rays, np.ones((len(rays), 1))], 1),
+                         check_cheirality=False)
+  pin = _pin(und.width, und.height, und.focal_length_x, und.focal_length_y,
+             und.principal_point_x, und.principal_point_y)
+  return pin, src.reshape(und.height, und.width, 2).astype(np.float32)
+
+
+def _pin(w, h, fx, fy, cx, cy) -> dict:
+  return {"width": int(w), "height": int(h), "fx": float(fx), "fy": float(fy),
+          "cx": float(cx), "cy": float(cy)}
+
+
+def undistort(image: np.ndarray, undistort_map: np.ndarray | None) -> np.ndarray:
+  """Resamples a frame onto the pinhole camera (bilinear); no pycolmap."""
+  if undistort_map is None:
+    return image
+  from scipy import ndimage  # pylint: disable=g-import-not-at-top
+  # map_coordinates indexes pixel centres at integers: shift by 0.5.
+  coords = [undistort_map[..., 1] - 0.5, undistort_map[..., 0] - 0.5]
+  out = np.stack([ndimage.map_coordinates(image[..., c].astype(np.float32),
+                                          coords, order=1, mode="nearest")
+                  for c in range(3)], -1)
+  return np.clip(np.rint(out), 0, 255).astype(np.uint8)
