@@ -39,6 +39,14 @@ def default_synth_name(config) -> str:
   return name or str(config.get("preset", "demo"))
 
 
+def eval_name(spec: str) -> str:
+  """The file stem under eval/ that split spec `spec` is written to."""
+  if ":" not in spec:
+    return spec
+  root, split = spec.rsplit(":", 1)
+  return re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{pathlib.Path(root).name}-{split}")
+
+
 def resolve_split(config, spec: str) -> tuple[pathlib.Path, str, str]:
   """Split spec -> (shard dir, split inside it, eval name)."""
   scene_dir = pathlib.Path(str(config.scene_dir))
@@ -52,8 +60,7 @@ def resolve_split(config, spec: str) -> tuple[pathlib.Path, str, str]:
   path = pathlib.Path(root)
   if not path.exists() and not path.is_absolute() and (scene_dir / path).exists():
     path = scene_dir / path
-  name = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{path.name}-{split}")
-  return path, split, name
+  return path, split, eval_name(spec)
 
 
 def load_split(config, spec: str) -> tuple[shards.ShardedSplit, str]:

@@ -1,0 +1,139 @@
+"""Sweeps: expansion, skipping finished runs, failures, the results table.
+
+The orchestration is tested with stand-in train/evaluate programs (real
+subprocesses that write what the real ones write) so it runs in seconds;
+tests/test_evaluate.py covers the real trainer end to end.
+"""
+
+import json
+import os
+import sys
+import textwrap
+
+import pytest
+
+from posejax import sweep
+
+TRAIN = textwrap.dedent("""
+    import json, pathlib, sys
+    args = sys.argv[1:]
+    workdir = pathlib.Path(args[args.index("--workdir") + 1])
+    over = dict(a[len("--config."):].split("=", 1) for a in args
+                if a.startswith("--config."))
+    workdir.mkdir(parents=True, exist_ok=True)
+    with open(workdir.parent / "train_calls.txt", "a") as f:
+      f.write(workdir.name + "\\n")
+    if over.get("fail") == "true":
+      sys.exit(3)
+    (workdir / "config.json").write_text(json.dumps(over))
+""")
+EVALUATE = textwrap.dedent("""
+    import json, pathlib, sys
+    args = sys.argv[1:]
+    workdir = pathlib.Path(args[args.index("--workdir") + 1])
+    split = args[args.index("--split") + 1]
+    over = json.loads((workdir / "config.json").read_text())
+    w = float(over.get("loss.w", 1))
+    (workdir / "eval").mkdir(exist_ok=True)
+    (workdir / "eval" / f"{split}.json").write_text(json.dumps(
+        {"median_position_m": w, "median_rotation_deg": 2 * w}))
+""")
+
+
+def test_product_zip_and_names():
+  pts = sweep.product(sweep.sweep("a", [1, 2]), sweep.sweep("b", ["x", "y"]))
+  assert pts == [{"a": 1, "b": "x"}, {"a": 1, "b": "y"}, {"a": 2, "b": "x"},
+                 {"a": 2, "b": "y"}]
+  assert sweep.zipit(sweep.sweep("a", [1, 2]), sweep.sweep("b", [3, 4])) == [
+      {"a": 1, "b": 3}, {"a": 2, "b": 4}]
+  with pytest.raises(sweep.SweepError, match="one length"):
+    sweep.zipit(sweep.sweep("a", [1, 2]), sweep.sweep("b", [3]))
+  assert sweep.point_name({"loss.w_rot": 0.3, "model.name": "x/y"}) == \
+      "w_rot=0.3,name=x_y"
+  with pytest.raises(sweep.SweepError, match="named"):
+    sweep.normalize([{"config": "c", "name": "a"},
+                     {"config": "c", "name": "a"}], "e.py")
+
+
+@pytest.fixture
+def stand_ins(tmp_path, monkeypatch):
+  mods = tmp_path / "mods"
+  mods.mkdir()
+  (mods / "fake_train.py").write_text(TRAIN)
+  (mods / "fake_eval.py").write_text(EVALUATE)
+  monkeypatch.setenv("PYTHONPATH", f"{mods}{os.pathsep}"
+                     f"{os.environ.get('PYTHONPATH', '')}")
+  exp = tmp_path / "exp.py"
+  exp.write_text(textwrap.dedent("""
+      from posejax import sweep
+      def get_sweep(ctx):
+        return [{"config": "configs/x.py:preset=" + ctx.preset,
+                 "overrides": o, "eval": ["testA", "testB"]}
+                for o in sweep.sweep("loss.w", [0.5, 2.0])]
+  """))
+  return tmp_path, exp
+
+
+def _main(tmp_path, exp, *extra):
+  return sweep.main([str(exp), "--workdir_root", str(tmp_path / "runs"),
+                     "--results_dir", str(tmp_path / "results"),
+                     "--preset", "tiny", "--train_module", "fake_train",
+                     "--eval_module", "fake_eval", *extra])
+
+
+def test_sweep_runs_collects_and_skips_finished(stand_ins, capsys):
+  tmp_path, exp = stand_ins
+  assert _main(tmp_path, exp) == 0
+  data = json.loads((tmp_path / "results" / "exp.json").read_text())
+  runs = {r["name"]: r for r in data["runs"]}
+  assert set(runs) == {"w=0.5", "w=2.0"}
+  assert runs["w=2.0"]["eval"]["testB"]["median_rotation_deg"] == 4.0
+  assert "--config.loss.w=0.5" in runs["w=0.5"]["train_command"]
+  md = (tmp_path / "results" / "exp.md").read_text()
+  assert "| w=0.5 | testA | 0.500 | 1.00 |" in md
+  assert "fake_train" in md  # the commands that made it
+  calls = tmp_path / "runs" / "exp" / "train_calls.txt"
+  assert sorted(calls.read_text().split()) == ["w=0.5", "w=2.0"]
+  # A second invocation trains nothing and re-evaluates nothing.
+  evals = tmp_path / "runs" / "exp" / "w=0.5" / "eval" / "testA.json"
+  mtime = evals.stat().st_mtime_ns
+  assert _main(tmp_path, exp) == 0
+  assert len(calls.read_text().split()) == 2
+  assert evals.stat().st_mtime_ns == mtime
+
+
+def test_failed_run_is_reported_and_others_finish(stand_ins, capsys):
+  tmp_path, _ = stand_ins
+  exp = tmp_path / "exp2.py"
+  exp.write_text(textwrap.dedent("""
+      def get_sweep(ctx):
+        return [{"config": "c.py", "name": "good", "overrides": {}},
+                {"config": "c.py", "name": "bad",
+                 "overrides": {"fail": True}}]
+  """))
+  assert _main(tmp_path, exp, "--parallel", "2") == 1
+  err = capsys.readouterr().err
+  assert "1 run(s) failed: bad" in err
+  data = json.loads((tmp_path / "results" / "exp2.json").read_text())
+  status = {r["name"]: r["status"] for r in data["runs"]}
+  assert status == {"good": "ok", "bad": "train_failed"}
+  # The failed run is retried next time; the good one is not retrained.
+  assert _main(tmp_path, exp) == 1
+  calls = (tmp_path / "runs" / "exp2" / "train_calls.txt").read_text().split()
+  assert sorted(calls) == ["bad", "bad", "good"]
+
+
+def test_bad_experiment_file(tmp_path, capsys):
+  exp = tmp_path / "nothing.py"
+  exp.write_text("X = 1\n")
+  assert sweep.main([str(exp), "--results_dir", str(tmp_path)]) == 2
+  assert "defines neither" in capsys.readouterr().err
+  assert sweep.main([str(tmp_path / "missing.py")]) == 2
+
+
+def test_dry_run_prints_commands(stand_ins, capsys):
+  tmp_path, exp = stand_ins
+  assert _main(tmp_path, exp, "--dry_run") == 0
+  out = capsys.readouterr().out
+  assert f"{sys.executable} -m fake_train --config" in out
+  assert not (tmp_path / "runs" / "exp").exists()
