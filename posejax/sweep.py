@@ -148,7 +148,11 @@ def _shell(cmd) -> str:
   return " ".join(shlex.quote(c) for c in cmd)
 
 
-def _run_logged(cmd, log: pathlib.Path, env=None) -> int:
+def _run_logged(cmd, log: pathlib.Path | None, env=None) -> int:
+  """Runs cmd with its output appended to `log`, or shown when log is None."""
+  if log is None:
+    print(f"$ {_shell(cmd)}", flush=True)
+    return subprocess.run(cmd, env=env, check=False).returncode
   with open(log, "a") as f:
     f.write(f"\n$ {_shell(cmd)}\n")
     f.flush()
@@ -157,7 +161,8 @@ def _run_logged(cmd, log: pathlib.Path, env=None) -> int:
 
 
 def run_point(point: dict, root: pathlib.Path, train_module: str,
-              eval_module: str, dry_run: bool = False) -> dict:
+              eval_module: str, dry_run: bool = False,
+              show_output: bool = False) -> dict:
   """Trains (unless done) and evaluates one point; returns its record."""
   workdir = root / point["name"]
   record = {"name": point["name"], "config": point["config"],
@@ -172,24 +177,28 @@ def run_point(point: dict, root: pathlib.Path, train_module: str,
     return record
   workdir.mkdir(parents=True, exist_ok=True)
   marker = workdir / "sweep.json"
-  log = workdir / "train.log"
+  log = None if show_output else workdir / "train.log"
   done = json.loads(marker.read_text()) if marker.exists() else None
+  record["trained_now"] = False
   if done is None or done.get("train_command") != record["train_command"]:
     t0 = time.time()
     rc = _run_logged(train_command(point, workdir, train_module), log)
     if rc:
-      record.update(status="train_failed", returncode=rc, log=str(log))
+      record.update(status="train_failed", returncode=rc,
+                    log=str(log or "(shown)"))
       return record
     done = {"train_command": record["train_command"],
             "train_s": time.time() - t0, "finished": time.time()}
     shards.write_json_atomic(marker, done)
+    record["trained_now"] = True
   record["train_s"] = done.get("train_s")
   for split in point["eval"]:
     out = workdir / "eval" / f"{evaluate.eval_name(split)}.json"
     if not out.exists() or out.stat().st_mtime < done["finished"]:
       rc = _run_logged(eval_command(workdir, split, eval_module), log)
       if rc or not out.exists():
-        record.update(status="eval_failed", returncode=rc, log=str(log))
+        record.update(status="eval_failed", returncode=rc,
+                      log=str(log or "(shown)"))
         continue
     record["eval"][split] = json.loads(out.read_text())
   return record

@@ -1,0 +1,227 @@
+"""The main job (`make demo`): video to a Table-2-style result in one command.
+
+    python -m posejax.demo --out runs/demo [--preset demo]
+
+prepare the procedural stadium -> synthesize its photos -> train PoseNet*
+(real train frames only) and GoogLePose† (synthesized photos + real train
+frames) -> evaluate both on testsetA (real held-out frames) and testsetB
+(synthesized) -> print the table and write `<out>/report.md` with figures,
+`<out>/results.json` and `<out>/timings.json` (wall time per stage). Every
+stage is a subprocess of the stage's own CLI and is skipped when its output
+is already complete, so an interrupted demo resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import platform
+import subprocess
+import sys
+import time
+
+from posejax import report
+from posejax import shards
+from posejax import sweep
+
+DEFAULT_MODELS = ("posenet_star", "googlepose_dagger")
+
+
+def _cpu() -> str:
+  try:
+    for line in open("/proc/cpuinfo"):
+      if line.startswith("model name"):
+        return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
+  except OSError:
+    pass
+  return f"{platform.processor() or platform.machine()} ({os.cpu_count()} cores)"
+
+
+class Demo:
+  """Runs the stages in order, timing each and recording what was skipped."""
+
+  def __init__(self, out: pathlib.Path):
+    self.out = out
+    self.t_start = time.time()
+    self.timings_path = out / "timings.json"
+    old = (json.loads(self.timings_path.read_text())
+           if self.timings_path.exists() else {})
+    self.timings = old.get("stages", {})
+
+  def banner(self, text: str):
+    elapsed = time.time() - self.t_start
+    print(f"\n=== [{elapsed / 60:5.1f} min] {text}", flush=True)
+
+  def record(self, stage: str, seconds: float | None, status: str):
+    if status == "skipped" and stage in self.timings:
+      self.timings[stage]["status"] = "skipped (done in an earlier run)"
+    else:
+      self.timings[stage] = {"seconds": seconds, "status": status}
+    shards.write_json_atomic(self.timings_path, {
+        "stages": self.timings, "machine": _cpu(),
+        "total_s_this_invocation": time.time() - self.t_start})
+
+  def command(self, stage: str, cmd: list[str], done: bool) -> None:
+    self.banner(stage)
+    if done:
+      print(f"{stage}: already complete, skipped", flush=True)
+      self.record(stage, None, "skipped")
+      return
+    print("$ " + " ".join(cmd), flush=True)
+    t0 = time.time()
+    rc = subprocess.run(cmd, check=False).returncode
+    if rc:
+      self.record(stage, time.time() - t0, f"failed (exit {rc})")
+      raise SystemExit(f"error: {stage}: `{' '.join(cmd)}` exited {rc}")
+    self.record(stage, time.time() - t0, "ok")
+
+
+def run(args) -> int:
+  out = pathlib.Path(args.out)
+  out.mkdir(parents=True, exist_ok=True)
+  scene_dir = pathlib.Path(args.scene_dir or out / "scene")
+  synth_name = args.synth_name or args.preset
+  demo = Demo(out)
+  py = sys.executable
+  demo.command(
+      "prepare", [py, "-m", "posejax.prepare", "--scene", args.scene,
+                  "--preset", args.preset, "--out", str(scene_dir)],
+      done=((scene_dir / "scene.json").exists() and
+            (scene_dir / "shards" / "manifest.json").exists()))
+  demo.command(
+      "synthesize", [py, "-m", "posejax.synthesize", "--scene_dir",
+                     str(scene_dir), "--preset", args.preset],
+      done=(scene_dir / "synth" / synth_name / "manifest.json").exists())
+
+  results, records = {}, {}
+  for key in args.models:
+    label = report.MODELS[key][0]
+    demo.banner(f"train + evaluate {label}")
+    point = {"name": key, "overrides": {}, "eval": ["testA", "testB"],
+             "config": report.config_spec(key, args.preset, scene_dir)}
+    t0 = time.time()
+    rec = sweep.run_point(point, out, "posejax.train", "posejax.evaluate",
+                          show_output=True)
+    total = time.time() - t0
+    records[key] = rec
+    if rec["status"] != "ok":
+      demo.record(f"train {key}", total, rec["status"])
+      print(f"error: {label}: {rec['status']} (command: "
+            f"{rec['train_command']})", file=sys.stderr)
+      return 1
+    trained = rec["trained_now"]
+    demo.record(f"train {key}", rec["train_s"] if trained else None,
+                "ok" if trained else "skipped")
+    demo.record(f"evaluate {key}", total - (rec["train_s"] if trained else 0),
+                "ok")
+    results[key] = rec["eval"]
+
+  demo.banner("figures + report")
+  t0 = time.time()
+  figs = write_figures(out, scene_dir, args.models)
+  markdown = write_report(out, scene_dir, results, records, demo, figs, args)
+  demo.record("figures + report", time.time() - t0, "ok")
+  print("\n" + markdown.split("\n## Figures")[0])
+  print(f"\nreport: {out / 'report.md'}  "
+        f"(total {(time.time() - demo.t_start) / 60:.1f} min this run)")
+  return 0
+
+
+def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models):
+  from posejax import evaluate  # pylint: disable=g-import-not-at-top
+  from posejax import figures  # pylint: disable=g-import-not-at-top
+  figs = {}
+  ply = scene_dir / "points.ply"
+  pts, cols = figures.read_points(ply) if ply.exists() else (None, None)
+  for split in ("testA", "testB"):
+    curves = {}
+    for key in models:
+      f = evaluate.read_frames_csv(out / key / "eval" / f"{split}.csv")
+      curves[report.MODELS[key][0]] = (f["position_error_m"],
+                                      f["rotation_error_deg"])
+      if split == "testA":
+        figs[f"map {report.MODELS[key][0]} on testsetA"] = figures.map_figure(
+            out / "figures" / f"map_{key}_testA.png", f["true"], f["pred"],
+            pts, cols, title=f"{report.MODELS[key][0]} on testsetA")
+    figs[f"error CDF on {split}"] = figures.cdf_figure(
+        out / "figures" / f"cdf_{split}.png", curves,
+        title=f"error CDF on {split}")
+  runs = {}
+  for key in models:
+    path = out / key / "metrics.jsonl"
+    if path.exists():
+      runs[report.MODELS[key][0]] = figures.read_metrics(path)
+  if runs:
+    try:
+      figs["training curves"] = figures.curves_figure(
+          out / "figures" / "curves.png", runs)
+    except figures.FigureError as e:
+      print(f"warning: no training curves: {e}", file=sys.stderr)
+  return figs
+
+
+def write_report(out, scene_dir, results, records, demo, figs, args) -> str:
+  ok, claim = report.must_show(results)
+  scene = {}
+  if (scene_dir / "scene.json").exists():
+    scene = json.loads((scene_dir / "scene.json").read_text())
+  lines = [
+      "# posejax demo: stadium, preset " + args.preset, "",
+      f"Command: `python -m posejax.demo --out {args.out} --preset "
+      f"{args.preset}` on {_cpu()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+      "", "## Table 2 (median errors)", "",
+      report.table2_markdown(results), "", claim, "",
+      "## Data", "",
+      f"Scene {report.relative(scene_dir, out)}: counts "
+      f"{json.dumps(scene.get('counts', {}))}, shard size "
+      f"{scene.get('shard_size', '?')}, alignment metric: "
+      f"{scene.get('alignment', {}).get('metric', '?')}.", "",
+      "## Wall time per stage", "", "| stage | seconds | status |",
+      "|---|---|---|"]
+  for stage, t in demo.timings.items():
+    sec = "" if t["seconds"] is None else f"{t['seconds']:.0f}"
+    lines.append(f"| {stage} | {sec} | {t['status']} |")
+  lines += ["", "## Commands", "", "```"]
+  for key, rec in records.items():
+    lines += [rec["train_command"]] + rec["eval_commands"]
+  lines += ["```", "", "## Figures", ""]
+  for title, path in figs.items():
+    lines += [f"### {title}", "", f"![{title}]({report.relative(path, out)})",
+              ""]
+  markdown = "\n".join(lines)
+  tmp = out / "report.md.tmp"
+  tmp.write_text(markdown)
+  os.replace(tmp, out / "report.md")
+  shards.write_json_atomic(out / "results.json", {
+      "results": results, "must_show": {"met": ok, "text": claim},
+      "timings": demo.timings})
+  return markdown
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(prog="python -m posejax.demo",
+                                   description=__doc__.split("\n")[0])
+  parser.add_argument("--out", default="runs/demo")
+  parser.add_argument("--preset", default="demo",
+                      choices=("tiny", "demo", "paper"))
+  parser.add_argument("--scene", default="stadium")
+  parser.add_argument("--scene_dir", default=None,
+                      help="use (or make) the scene here (default OUT/scene)")
+  parser.add_argument("--synth_name", default="",
+                      help="synth/<name> (default: the preset's name)")
+  parser.add_argument("--models", default=",".join(DEFAULT_MODELS),
+                      help=f"comma list of {', '.join(report.MODELS)}")
+  args = parser.parse_args(argv)
+  args.models = [m for m in args.models.split(",") if m]
+  unknown = [m for m in args.models if m not in report.MODELS]
+  if unknown:
+    print(f"error: --models: unknown {unknown}; use {list(report.MODELS)}",
+          file=sys.stderr)
+    return 2
+  return run(args)
+
+
+if __name__ == "__main__":
+  sys.exit(main())
