@@ -14,6 +14,7 @@ train frames, or unordered image folders) are matched exhaustively.
 
 from __future__ import annotations
 
+from concurrent import futures
 import dataclasses
 import multiprocessing
 import pathlib
@@ -75,10 +76,11 @@ def reconstruct(frames_dir, sfm_dir, train: list[str], test: list[str],
                 order: list[str] | None = None) -> dict[str, Any]:
   """Runs `_reconstruct` in a spawned child; raises SfMError on failure."""
   ctx = multiprocessing.get_context("spawn")
-  with ctx.Pool(1) as pool:
-    return pool.apply(_reconstruct, (str(frames_dir), str(sfm_dir), train,
-                                     test, camera, opts, order or
-                                     train + test))
+  # An executor lets the child exit normally (a Pool terminates it, and
+  # pycolmap's signal handler then prints a stack trace).
+  with futures.ProcessPoolExecutor(1, mp_context=ctx) as pool:
+    return pool.submit(_reconstruct, str(frames_dir), str(sfm_dir), train,
+                       test, camera, opts, order or train + test).result()
 
 
 def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
@@ -180,7 +182,7 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
       "testA_dropped": dropped,
       "unregistered": [n for n in train if n not in reg],
       "points_xyz": xyz, "points_rgb": rgb, "points_error": err,
-      "camera": {"model": cam.model_name, "params": list(cam.params),
+      "camera": {"model": cam.model_name, "params": [float(v) for v in cam.params],
                  "width": cam.width, "height": cam.height},
       "num_models": len(models),
       "num_pairs": len(pairs),

@@ -1,0 +1,445 @@
+"""Pose files users already have, read and written.
+
+- instant-ngp / nerfstudio `transforms.json`: camera-to-world 4x4 in OpenGL
+  camera axes, shared (or per-frame) intrinsics.
+- COLMAP models (text and binary): R_CW quaternion (wxyz) and t per image.
+- Cambridge Landmarks `dataset_*.txt`: image, camera centre, R_CW wxyz.
+- 7-Scenes `frame-XXXXXX.pose.txt`: camera-to-world 4x4, OpenCV axes.
+
+Every reader returns `Poses` in the DESIGN.md conventions (R_WC, camera
+centre); names are file paths without their suffix, relative to the images
+root, so they match frame names. Rotations are converted only through
+posejax.geometry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import struct
+
+import numpy as np
+
+from posejax import geometry
+
+
+class FormatError(ValueError):
+  """A pose file that is missing or malformed; names the file and line."""
+
+
+@dataclasses.dataclass
+class Poses:
+  names: list[str]
+  r_wc: np.ndarray   # [N, 3, 3]
+  p: np.ndarray      # [N, 3]
+  camera: dict | None = None  # {"model", "params", "width", "height"}
+  points: np.ndarray | None = None  # [M, 3] (COLMAP models)
+  colors: np.ndarray | None = None  # [M, 3] uint8
+
+  def as_dict(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    return {n: (r, p) for n, r, p in zip(self.names, self.r_wc, self.p)}
+
+  def subset(self, names) -> "Poses":
+    idx = {n: i for i, n in enumerate(self.names)}
+    keep = [idx[n] for n in names]
+    return Poses([self.names[i] for i in keep], self.r_wc[keep], self.p[keep],
+                 self.camera, self.points, self.colors)
+
+
+def _stem(path: str) -> str:
+  return os.path.splitext(path.replace("\\", "/"))[0]
+
+
+def _atomic_text(path: pathlib.Path, text: str) -> None:
+  path.parent.mkdir(parents=True, exist_ok=True)
+  tmp = path.with_name(path.name + ".tmp")
+  tmp.write_text(text)
+  os.replace(tmp, path)
+
+
+def _check_rotations(path, r, names):
+  err = np.abs(np.swapaxes(r, -1, -2) @ r - np.eye(3)).max(axis=(-1, -2))
+  bad = np.flatnonzero(err > 1e-3)
+  if len(bad):
+    raise FormatError(f"{path}: pose of {names[bad[0]]!r} is not a rotation "
+                      f"(R^T R differs from I by {err[bad[0]]:.3g})")
+
+
+# --- transforms.json (instant-ngp / nerfstudio) -----------------------------
+
+_DIST_KEYS = ("k1", "k2", "p1", "p2")
+
+
+def _transforms_camera(d: dict, path) -> dict | None:
+  w, h = d.get("w"), d.get("h")
+  fx = d.get("fl_x")
+  if fx is None and "camera_angle_x" in d and w:
+    fx = 0.5 * float(w) / np.tan(0.5 * float(d["camera_angle_x"]))
+  if fx is None or not w or not h:
+    return None
+  fy = d.get("fl_y", fx)
+  if fy is None and "camera_angle_y" in d:
+    fy = 0.5 * float(h) / np.tan(0.5 * float(d["camera_angle_y"]))
+  cx, cy = d.get("cx", float(w) / 2), d.get("cy", float(h) / 2)
+  model = d.get("camera_model", "OPENCV")
+  base = [float(fx), float(fy), float(cx), float(cy)]
+  if model == "OPENCV_FISHEYE":
+    params = base + [float(d.get(k, 0.0)) for k in ("k1", "k2", "k3", "k4")]
+  elif model in ("OPENCV", "PINHOLE"):
+    dist = [float(d.get(k, 0.0)) for k in _DIST_KEYS]
+    model, params = ("OPENCV", base + dist) if any(dist) else ("PINHOLE", base)
+  else:
+    raise FormatError(f"{path}: camera_model {model!r} is not supported "
+                      "(OPENCV, OPENCV_FISHEYE, PINHOLE)")
+  return {"model": model, "params": params, "width": int(w), "height": int(h)}
+
+
+def read_transforms(path) -> Poses:
+  path = pathlib.Path(path)
+  if not path.exists():
+    raise FormatError(f"{path}: no such file")
+  try:
+    d = json.loads(path.read_text())
+  except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    raise FormatError(f"{path}: not valid JSON ({e})") from None
+  frames = d.get("frames") if isinstance(d, dict) else None
+  if not frames:
+    raise FormatError(f"{path}: no \"frames\" list (not a transforms.json)")
+  names, mats = [], []
+  for k, f in enumerate(frames):
+    try:
+      m = np.asarray(f["transform_matrix"], np.float64)
+      # file_path is relative to the JSON ("images/0001.jpg"); frames are
+      # named by file stem, so the folder part is dropped.
+      names.append(_stem(f["file_path"]).rsplit("/", 1)[-1])
+    except (KeyError, TypeError, ValueError) as e:
+      raise FormatError(f"{path}: frames[{k}] lacks file_path or "
+                        f"transform_matrix ({e})") from None
+    if m.shape not in ((4, 4), (3, 4)):
+      raise FormatError(f"{path}: frames[{k}].transform_matrix has shape "
+                        f"{m.shape}, expected 4x4")
+    mats.append(m[:3])
+  mats = np.stack(mats)
+  r_wc = geometry.opencv_from_opengl(mats[:, :, :3])
+  _check_rotations(path, r_wc, names)
+  return Poses(names, r_wc, mats[:, :, 3], _transforms_camera(d, path))
+
+
+def write_transforms(path, poses: Poses, image_dir: str = "images",
+                     suffix: str = ".jpg") -> None:
+  """nerfstudio-style transforms.json (also read by instant-ngp)."""
+  d = {}
+  cam = poses.camera
+  if cam is not None:
+    fx, fy, cx, cy = cam["params"][:4]
+    d.update({"w": cam["width"], "h": cam["height"], "fl_x": fx, "fl_y": fy,
+              "cx": cx, "cy": cy,
+              "camera_angle_x": 2 * float(np.arctan(cam["width"] / (2 * fx))),
+              "camera_angle_y": 2 * float(np.arctan(cam["height"] / (2 * fy)))})
+    if cam["model"] == "OPENCV":
+      d.update(dict(zip(_DIST_KEYS, cam["params"][4:8])))
+      d["camera_model"] = "OPENCV"
+    elif cam["model"] == "OPENCV_FISHEYE":
+      d.update(dict(zip(("k1", "k2", "k3", "k4"), cam["params"][4:8])))
+      d["camera_model"] = "OPENCV_FISHEYE"
+    elif cam["model"] in ("PINHOLE", "SIMPLE_PINHOLE"):
+      if cam["model"] == "SIMPLE_PINHOLE":
+        f, cx, cy = cam["params"]
+        d.update({"fl_x": f, "fl_y": f, "cx": cx, "cy": cy})
+      d["camera_model"] = "OPENCV"
+    else:
+      raise FormatError(f"{path}: camera model {cam['model']} has no "
+                        "transforms.json form")
+  frames = []
+  for name, r, p in zip(poses.names, poses.r_wc, poses.p):
+    m = np.eye(4)
+    m[:3, :3] = geometry.opengl_from_opencv(r)
+    m[:3, 3] = p
+    frames.append({"file_path": f"{image_dir}/{name}{suffix}",
+                   "transform_matrix": m.tolist()})
+  d["frames"] = frames
+  _atomic_text(pathlib.Path(path), json.dumps(d, indent=2))
+
+
+# --- COLMAP models -----------------------------------------------------------
+
+# model name -> (id, number of params), as in colmap/sensor/models.h
+CAMERA_MODELS = {
+    "SIMPLE_PINHOLE": (0, 3), "PINHOLE": (1, 4), "SIMPLE_RADIAL": (2, 4),
+    "RADIAL": (3, 5), "OPENCV": (4, 8), "OPENCV_FISHEYE": (5, 8),
+    "FULL_OPENCV": (6, 12), "FOV": (7, 5), "SIMPLE_RADIAL_FISHEYE": (8, 4),
+    "RADIAL_FISHEYE": (9, 5), "THIN_PRISM_FISHEYE": (10, 12),
+    "RAD_TAN_THIN_PRISM_FISHEYE": (11, 16),
+}
+_MODEL_BY_ID = {i: (name, n) for name, (i, n) in CAMERA_MODELS.items()}
+
+
+def _colmap_poses(path, qt, cams, cam_ids, names, points=None, colors=None):
+  qt = np.asarray(qt, np.float64).reshape(-1, 7)
+  r_cw = geometry.matrix_from_quat(qt[:, :4])
+  p = geometry.center_from_colmap(r_cw, qt[:, 4:])
+  camera = cams.get(cam_ids[0]) if cam_ids else None
+  if len(set(cam_ids)) > 1:
+    camera = None  # several cameras: no single intrinsics to report
+  r_wc = np.swapaxes(r_cw, -1, -2)
+  return Poses([_stem(n) for n in names], r_wc, p, camera, points, colors)
+
+
+def read_colmap(model_dir) -> Poses:
+  """A COLMAP model folder: cameras/images(/points3D) as .txt or .bin."""
+  d = pathlib.Path(model_dir)
+  if not d.is_dir():
+    raise FormatError(f"{d}: no such COLMAP model directory")
+  if (d / "images.bin").exists():
+    return _read_colmap_bin(d)
+  if (d / "images.txt").exists():
+    return _read_colmap_txt(d)
+  raise FormatError(f"{d}: has neither images.txt nor images.bin (not a "
+                    "COLMAP model)")
+
+
+def _lines(path):
+  if not path.exists():
+    raise FormatError(f"{path}: no such file")
+  for k, line in enumerate(path.read_text().splitlines(), 1):
+    if line.strip() and not line.startswith("#"):
+      yield k, line.split()
+
+
+def _read_colmap_txt(d: pathlib.Path) -> Poses:
+  cams = {}
+  for k, f in _lines(d / "cameras.txt"):
+    try:
+      cams[int(f[0])] = {"model": f[1], "width": int(f[2]),
+                         "height": int(f[3]),
+                         "params": [float(v) for v in f[4:]]}
+    except (ValueError, IndexError) as e:
+      raise FormatError(f"{d / 'cameras.txt'}:{k}: {e}") from None
+  qt, cam_ids, names = [], [], []
+  # images.txt alternates a pose line and a (possibly empty) points line;
+  # empty lines are dropped by _lines, so read the raw lines here.
+  path = d / "images.txt"
+  raw = [ln for ln in path.read_text().splitlines() if not ln.startswith("#")]
+  k = 0
+  while k < len(raw):
+    f = raw[k].split()
+    if not f:
+      k += 1
+      continue
+    try:
+      qt.append([float(v) for v in f[1:8]])
+      cam_ids.append(int(f[8]))
+      names.append(" ".join(f[9:]))
+    except (ValueError, IndexError) as e:
+      raise FormatError(f"{path}: image line {raw[k]!r}: {e}") from None
+    k += 2
+  pts, cols = None, None
+  if (d / "points3D.txt").exists():
+    rows = [f[1:7] for _, f in _lines(d / "points3D.txt")]
+    arr = np.asarray(rows, np.float64).reshape(-1, 6)
+    pts, cols = arr[:, :3], arr[:, 3:].astype(np.uint8)
+  return _colmap_poses(path, qt, cams, cam_ids, names, pts, cols)
+
+
+def _read_colmap_bin(d: pathlib.Path) -> Poses:
+  cams = {}
+  try:
+    with open(d / "cameras.bin", "rb") as f:
+      (n,) = struct.unpack("<Q", f.read(8))
+      for _ in range(n):
+        cid, mid, w, h = struct.unpack("<iiQQ", f.read(24))
+        name, npar = _MODEL_BY_ID[mid]
+        params = struct.unpack(f"<{npar}d", f.read(8 * npar))
+        cams[cid] = {"model": name, "width": w, "height": h,
+                     "params": list(params)}
+    qt, cam_ids, names = [], [], []
+    with open(d / "images.bin", "rb") as f:
+      (n,) = struct.unpack("<Q", f.read(8))
+      for _ in range(n):
+        vals = struct.unpack("<i7di", f.read(64))
+        qt.append(vals[1:8])
+        cam_ids.append(vals[8])
+        name = b""
+        while (c := f.read(1)) not in (b"\0", b""):
+          name += c
+        names.append(name.decode())
+        (npts,) = struct.unpack("<Q", f.read(8))
+        f.seek(24 * npts, 1)
+    pts = cols = None
+    if (d / "points3D.bin").exists():
+      xyz, rgb = [], []
+      with open(d / "points3D.bin", "rb") as f:
+        (n,) = struct.unpack("<Q", f.read(8))
+        for _ in range(n):
+          vals = struct.unpack("<Q3d3BdQ", f.read(51))
+          xyz.append(vals[1:4])
+          rgb.append(vals[4:7])
+          f.seek(8 * vals[8], 1)
+      pts = np.asarray(xyz, np.float64).reshape(-1, 3)
+      cols = np.asarray(rgb, np.uint8).reshape(-1, 3)
+  except (struct.error, KeyError, OSError) as e:
+    raise FormatError(f"{d}: corrupt or unsupported COLMAP binary model "
+                      f"({type(e).__name__}: {e})") from None
+  return _colmap_poses(d, qt, cams, cam_ids, names, pts, cols)
+
+
+def _colmap_rows(poses: Poses):
+  r_cw = np.swapaxes(poses.r_wc, -1, -2)
+  q = geometry.quat_from_matrix(r_cw)
+  t = geometry.colmap_t_from_center(r_cw, poses.p)
+  return q, t
+
+
+def write_colmap(model_dir, poses: Poses, binary: bool = False,
+                 suffix: str = ".jpg") -> None:
+  """A COLMAP model with one camera and no 2D points (poses + 3D points)."""
+  if poses.camera is None:
+    raise FormatError(f"{model_dir}: a COLMAP model needs the camera "
+                      "intrinsics")
+  d = pathlib.Path(model_dir)
+  d.mkdir(parents=True, exist_ok=True)
+  cam = poses.camera
+  q, t = _colmap_rows(poses)
+  pts = poses.points if poses.points is not None else np.zeros((0, 3))
+  cols = poses.colors if poses.colors is not None else np.full(
+      (len(pts), 3), 128, np.uint8)
+  if binary:
+    mid, npar = CAMERA_MODELS[cam["model"]]
+    blobs = {
+        "cameras.bin": struct.pack("<QiiQQ", 1, 1, mid, cam["width"],
+                                   cam["height"]) +
+                       struct.pack(f"<{npar}d", *cam["params"]),
+        "images.bin": struct.pack("<Q", len(poses.names)) + b"".join(
+            struct.pack("<i7di", k + 1, *q[k], *t[k], 1) +
+            f"{name}{suffix}".encode() + b"\0" + struct.pack("<Q", 0)
+            for k, name in enumerate(poses.names)),
+        "points3D.bin": struct.pack("<Q", len(pts)) + b"".join(
+            struct.pack("<Q3d3BdQ", k + 1, *pts[k], *cols[k], 0.0, 0)
+            for k in range(len(pts))),
+    }
+    for name, blob in blobs.items():
+      tmp = d / (name + ".tmp")
+      tmp.write_bytes(blob)
+      os.replace(tmp, d / name)
+    return
+  params = " ".join(f"{v:.17g}" for v in cam["params"])
+  _atomic_text(d / "cameras.txt", "# Camera list: CAMERA_ID, MODEL, WIDTH, "
+               f"HEIGHT, PARAMS[]\n1 {cam['model']} {cam['width']} "
+               f"{cam['height']} {params}\n")
+  lines = ["# IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+           "# POINTS2D[] as (X, Y, POINT3D_ID)"]
+  for k, name in enumerate(poses.names):
+    vals = " ".join(f"{v:.17g}" for v in (*q[k], *t[k]))
+    lines += [f"{k + 1} {vals} 1 {name}{suffix}", ""]
+  _atomic_text(d / "images.txt", "\n".join(lines) + "\n")
+  _atomic_text(d / "points3D.txt", "# POINT3D_ID, X, Y, Z, R, G, B, ERROR, "
+               "TRACK[]\n" + "".join(
+                   f"{k + 1} {x:.17g} {y:.17g} {z:.17g} {r} {g} {b} 0\n"
+                   for k, ((x, y, z), (r, g, b)) in enumerate(zip(pts, cols))))
+
+
+# --- Cambridge Landmarks dataset_*.txt ---------------------------------------
+
+_CAMBRIDGE_HEADER = ("Visual Landmark Dataset V1\n"
+                     "ImageFile, Camera Position [X Y Z W P Q R]\n\n")
+
+
+def read_cambridge(path) -> Poses:
+  path = pathlib.Path(path)
+  if not path.exists():
+    raise FormatError(f"{path}: no such file")
+  names, vals = [], []
+  for k, line in enumerate(path.read_text().splitlines(), 1):
+    f = line.split()
+    if k <= 3 and (len(f) != 8 or not _is_float(f[1])):
+      continue  # the three header lines
+    if not f:
+      continue
+    if len(f) != 8:
+      raise FormatError(f"{path}:{k}: {len(f)} fields, expected 8 "
+                        "(image x y z qw qx qy qz)")
+    try:
+      vals.append([float(v) for v in f[1:]])
+    except ValueError as e:
+      raise FormatError(f"{path}:{k}: {e}") from None
+    names.append(_stem(f[0]))
+  if not names:
+    raise FormatError(f"{path}: no poses (not a Cambridge dataset_*.txt?)")
+  vals = np.asarray(vals)
+  r_wc = np.swapaxes(geometry.matrix_from_quat(vals[:, 3:]), -1, -2)
+  return Poses(names, r_wc, vals[:, :3])
+
+
+def _is_float(s: str) -> bool:
+  try:
+    float(s)
+    return True
+  except ValueError:
+    return False
+
+
+def write_cambridge(path, poses: Poses, suffix: str = ".png") -> None:
+  q = geometry.quat_from_matrix(np.swapaxes(poses.r_wc, -1, -2))
+  body = "".join(
+      f"{n}{suffix} " + " ".join(f"{v:.9g}" for v in (*p, *qq)) + "\n"
+      for n, p, qq in zip(poses.names, poses.p, q))
+  _atomic_text(pathlib.Path(path), _CAMBRIDGE_HEADER + body)
+
+
+# --- 7-Scenes pose files -----------------------------------------------------
+
+_SEVEN_SUFFIX = ".pose.txt"
+
+
+def read_7scenes(folder) -> Poses:
+  """Every `*.pose.txt` under folder; names are paths without `.pose.txt`."""
+  folder = pathlib.Path(folder)
+  if not folder.is_dir():
+    raise FormatError(f"{folder}: no such directory")
+  files = sorted(folder.rglob(f"*{_SEVEN_SUFFIX}"))
+  if not files:
+    raise FormatError(f"{folder}: no *{_SEVEN_SUFFIX} files (not 7-Scenes)")
+  names, mats = [], []
+  for f in files:
+    try:
+      m = np.loadtxt(f, dtype=np.float64)
+    except ValueError as e:
+      raise FormatError(f"{f}: {e}") from None
+    if m.shape != (4, 4):
+      raise FormatError(f"{f}: {m.shape} values, expected a 4x4 matrix")
+    mats.append(m)
+    rel = f.relative_to(folder).as_posix()
+    names.append(rel[:-len(_SEVEN_SUFFIX)])
+  mats = np.stack(mats)
+  _check_rotations(folder, mats[:, :3, :3], names)
+  return Poses(names, mats[:, :3, :3], mats[:, :3, 3])
+
+
+def write_7scenes(folder, poses: Poses) -> None:
+  folder = pathlib.Path(folder)
+  for n, r, p in zip(poses.names, poses.r_wc, poses.p):
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = r, p
+    text = "\n".join("\t".join(f"{v:.9e}" for v in row) for row in m) + "\n"
+    _atomic_text(folder / f"{n}{_SEVEN_SUFFIX}", text)
+
+
+# --- any of them -------------------------------------------------------------
+
+def read_poses(path) -> Poses:
+  """Reads whichever format `path` holds (by suffix / folder contents)."""
+  path = pathlib.Path(path)
+  if not path.exists():
+    raise FormatError(f"{path}: no such file or directory")
+  if path.is_dir():
+    if (path / "images.txt").exists() or (path / "images.bin").exists():
+      return read_colmap(path)
+    return read_7scenes(path)
+  if path.suffix == ".json":
+    return read_transforms(path)
+  if path.suffix == ".txt":
+    return read_cambridge(path)
+  raise FormatError(f"{path}: unknown pose format (transforms .json, COLMAP "
+                    "model folder, Cambridge .txt, 7-Scenes folder)")

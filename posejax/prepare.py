@@ -1,0 +1,329 @@
+"""python -m posejax.prepare: a video, image folder or built-in place -> scene dir.
+
+  python -m posejax.prepare --scene stadium --preset demo --out data/stadium
+  python -m posejax.prepare --video my.mp4 --out data/mine [--fps 3] [--camera_height 1.6]
+  python -m posejax.prepare --images DIR [--transforms transforms.json] --out data/x
+
+Frames -> split (every --test_every-th frame is testA) -> SfM on the train
+frames -> register testA -> align (true poses by Umeyama, else gravity and
+ground plane) -> labels, points.ply, real-frame shards, scene.json. The
+directory appears only when everything succeeded (scene_dir.staging).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import platform
+import sys
+import time
+import warnings
+
+import numpy as np
+
+from posejax import align, formats, geometry, imaging, labels, sfm, video
+from posejax import scene_dir as sd
+from posejax.render import Pinhole
+
+# SIFT image size and feature budget per preset: demo frames are small
+# enough to keep at full resolution, which the label accuracy needs.
+SIFT = {"tiny": (640, 2048), "demo": (1024, 4096), "paper": (1600, 8192)}
+
+
+def parse_args(argv=None):
+  p = argparse.ArgumentParser(prog="python -m posejax.prepare",
+                              description=__doc__.split("\n")[0])
+  src = p.add_mutually_exclusive_group(required=True)
+  src.add_argument("--scene", help="built-in procedural place (stadium, "
+                   "courtyard)")
+  src.add_argument("--video", help="a video file (mp4, mov, ...)")
+  src.add_argument("--images", help="a folder of images (one camera)")
+  p.add_argument("--out", required=True, help="scene directory to write")
+  p.add_argument("--preset", default="demo", choices=sorted(sd.SHARD_SIZES))
+  p.add_argument("--fps", type=float, default=3.0,
+                 help="sampling rate for --video/--scene (default 3)")
+  p.add_argument("--max_size", type=int, default=None,
+                 help="downscale frames so the long side is at most this")
+  p.add_argument("--test_every", type=int, default=9,
+                 help="every k-th frame becomes testA (default 9; 0: none)")
+  p.add_argument("--poses", "--transforms", dest="poses", default=None,
+                 help="known poses: transforms.json, COLMAP model folder, "
+                 "Cambridge dataset_*.txt or 7-Scenes folder")
+  p.add_argument("--camera_height", type=float, default=None,
+                 help="metres of the camera above the ground (sets scale)")
+  p.add_argument("--scale", type=float, default=None,
+                 help="metres per SfM unit (sets scale)")
+  p.add_argument("--shard_size", type=int, default=None,
+                 help="square shard image size (default by preset)")
+  p.add_argument("--matching", default="auto",
+                 choices=["auto", "sequential", "exhaustive"])
+  p.add_argument("--lighting", default="noon", help="--scene lighting")
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--overwrite", action="store_true")
+  return p.parse_args(argv)
+
+
+def _camera_for_frames(cam: dict, width: int, height: int) -> dict:
+  """Intrinsics given for another resolution, rescaled to the frames'.
+
+  Only focal lengths and principal point are in pixels; the distortion
+  coefficients of COLMAP's models act on normalized coordinates.
+  """
+  sx, sy = width / cam["width"], height / cam["height"]
+  if abs(sx - sy) > 1e-2:
+    raise formats.FormatError(
+        f"intrinsics are for {cam['width']}x{cam['height']} but the frames "
+        f"are {width}x{height} (a different aspect ratio)")
+  params = list(cam["params"])
+  npix = {"SIMPLE_PINHOLE": 3, "SIMPLE_RADIAL": 3, "RADIAL": 3,
+          "SIMPLE_RADIAL_FISHEYE": 3, "RADIAL_FISHEYE": 3}.get(cam["model"], 4)
+  if npix == 3:
+    params[0] *= sx
+    params[1] *= sx
+    params[2] *= sy
+  else:
+    params[0] *= sx
+    params[1] *= sy
+    params[2] *= sx
+    params[3] *= sy
+  return {"model": cam["model"], "params": params, "width": width,
+          "height": height}
+
+
+def _procedural(args, tmp: pathlib.Path, timings: dict):
+  try:
+    from posejax import procedural  # pylint: disable=g-import-not-at-top
+  except ImportError as e:
+    raise video.InputError(f"--scene {args.scene}: the procedural places "
+                           f"are not available ({e})") from None
+  t0 = time.perf_counter()
+  info = procedural.make_capture(args.scene, args.preset, tmp / "capture",
+                                 seed=args.seed, lighting=args.lighting)
+  timings["capture"] = time.perf_counter() - t0
+  cap = tmp / "capture"
+  names, rows = labels.read(cap / "poses_gt.csv")
+  r_wc, p = geometry.pose_from_label(rows)
+  cam = json.loads((cap / "camera.json").read_text())
+  pin = Pinhole.from_dict(cam)
+  true = formats.Poses(names, r_wc, p, {
+      "model": "PINHOLE", "params": [pin.fx, pin.fy, pin.cx, pin.cy],
+      "width": pin.width, "height": pin.height})
+  return cap / "video.mp4", true, info
+
+
+def _true_poses_for(true: formats.Poses, names: list[str], source: str):
+  have = set(true.names)
+  missing_frames = [n for n in true.names if n not in set(names)]
+  if missing_frames:
+    warnings.warn(f"{source}: {len(missing_frames)} of {len(true.names)} "
+                  "listed frames have no image and are skipped (e.g. "
+                  f"{missing_frames[0]!r})")
+  unposed = [n for n in names if n not in have]
+  if unposed:
+    warnings.warn(f"{source}: {len(unposed)} frames have no known pose "
+                  f"(e.g. {unposed[0]!r})")
+  return true.subset([n for n in names if n in have])
+
+
+def _label_rows(sfm_poses: dict, alignment: align.Alignment) -> dict:
+  """{name: (R_CW, t, ...)} in SfM coordinates -> {name: [10] world label}."""
+  out = {}
+  for name, pose in sfm_poses.items():
+    r_cw, t = pose[0], pose[1]
+    r_wc = r_cw.T
+    c = geometry.center_from_colmap(r_cw, t)
+    r_w, p_w = alignment.apply(r_wc, c)
+    out[name] = geometry.label_from_pose(r_w, p_w)
+  return out
+
+
+def _accuracy(rows: dict, true: dict, extent: float) -> dict:
+  names = [n for n in rows if n in true]
+  if not names:
+    return {}
+  r1, p1 = geometry.pose_from_label(np.array([rows[n] for n in names]))
+  r2 = np.array([true[n][0] for n in names])
+  p2 = np.array([true[n][1] for n in names])
+  dp = geometry.position_error_m(p1, p2)
+  dr = geometry.rotation_error_deg(r1, r2)
+  return {"count": len(names), "median_position": float(np.median(dp)),
+          "max_position": float(np.max(dp)),
+          "median_rotation_deg": float(np.median(dr)),
+          "max_rotation_deg": float(np.max(dr)),
+          "median_position_over_extent": float(np.median(dp) / extent)}
+
+
+def _versions(sfm_out: dict) -> dict:
+  import av  # pylint: disable=g-import-not-at-top
+  import PIL  # pylint: disable=g-import-not-at-top
+  return {"python": platform.python_version(), "numpy": np.__version__,
+          "pycolmap": sfm_out["pycolmap"], "colmap": sfm_out["colmap"],
+          "av": av.__version__, "pillow": PIL.__version__}
+
+
+def prepare(args) -> dict:
+  t_start = time.perf_counter()
+  timings = {}
+  out = pathlib.Path(args.out)
+  with sd.staging(out, args.overwrite) as tmp:
+    frames_dir = tmp / "frames"
+    true, capture_info, source = None, None, None
+    t0 = time.perf_counter()
+    if args.scene:
+      video_path, true, capture_info = _procedural(args, tmp, timings)
+      source = {"kind": "procedural", "scene": args.scene,
+                "lighting": args.lighting, "seed": args.seed,
+                "video": "capture/video.mp4"}
+      t0 = time.perf_counter()
+      frames = video.extract_video(video_path, frames_dir, args.fps,
+                                   args.max_size)
+    elif args.video:
+      source = {"kind": "video", "path": str(pathlib.Path(args.video).resolve())}
+      frames = video.extract_video(args.video, frames_dir, args.fps,
+                                   args.max_size)
+    else:
+      source = {"kind": "images",
+                "path": str(pathlib.Path(args.images).resolve())}
+      frames = video.extract_folder(args.images, frames_dir, args.max_size)
+    timings["frames"] = time.perf_counter() - t0
+    if args.poses:
+      true = formats.read_poses(args.poses)
+      source["poses"] = str(pathlib.Path(args.poses).resolve())
+    camera, fixed = None, False
+    if true is not None:
+      true = _true_poses_for(true, frames.names, args.poses or "poses_gt.csv")
+      if true.camera is not None:
+        camera = _camera_for_frames(true.camera, frames.width, frames.height)
+        # Procedural intrinsics are exact; imported ones are estimates.
+        fixed = bool(args.scene)
+
+    split = video.split_names(frames.names, args.test_every)
+    sd.write_json(tmp / "split.json", split)
+    sift_size, sift_features = SIFT[args.preset]
+    opts = sfm.Options(
+        max_image_size=max(sift_size, 0), max_num_features=sift_features,
+        ordered=args.matching != "exhaustive" and not (
+            args.images and args.matching == "auto"),
+        exhaustive_max=10**9 if args.matching == "exhaustive" else (
+            0 if args.matching == "sequential" else 60),
+        fix_intrinsics=fixed, seed=args.seed)
+    t0 = time.perf_counter()
+    res = sfm.reconstruct(frames_dir, tmp / "sfm", split["train"],
+                          split["testA"], camera, opts, frames.names)
+    timings["sfm"] = time.perf_counter() - t0
+    timings.update({f"sfm_{k}": v for k, v in res["timings_s"].items()})
+
+    t0 = time.perf_counter()
+    train_c, train_r = {}, {}
+    for name, (r_cw, t) in res["train"].items():
+      train_c[name] = geometry.center_from_colmap(r_cw, t)
+      train_r[name] = r_cw.T
+    true_d = true.as_dict() if true is not None else {}
+    common = [n for n in res["train"] if n in true_d]
+    if len(common) >= 3:
+      alignment = align.from_true_centres(
+          [train_c[n] for n in common], [true_d[n][1] for n in common],
+          metric=bool(args.scene))
+      if not args.scene:
+        alignment.method = "umeyama_imported_poses"
+    else:
+      names = list(res["train"])
+      alignment = align.from_gravity(
+          [train_r[n] for n in names], [train_c[n] for n in names],
+          res["points_xyz"], args.camera_height, args.scale, args.seed)
+    timings["align"] = time.perf_counter() - t0
+
+    rows = {"train": _label_rows(res["train"], alignment),
+            "testA": _label_rows(res["testA"], alignment)}
+    for split_name in ("train", "testA"):
+      names, arr = sd.names_rows(rows[split_name], split[split_name])
+      sd.write_labels(tmp, split_name, names, arr)
+      if true is not None:
+        gt = {n: geometry.label_from_pose(*true_d[n]) for n in split[split_name]
+              if n in true_d}
+        sd.write_labels(tmp, f"{split_name}_gt", *sd.names_rows(
+            gt, split[split_name]))
+    xyz_w = alignment.points(res["points_xyz"])
+    sd.write_ply(tmp / "points.ply", xyz_w, res["points_rgb"])
+
+    pinhole = Pinhole.from_dict(res["pinhole"])
+    size = args.shard_size or sd.SHARD_SIZES[args.preset]
+    shard_cam = imaging.square_camera(pinhole, size)
+    t0 = time.perf_counter()
+    umap = res["undistort_map"]
+    sd.write_frame_shards(
+        tmp / "shards",
+        {s: sd.names_rows(rows[s], split[s]) for s in ("train", "testA")},
+        lambda n: sfm.undistort(video.load_frame(frames_dir, n), umap),
+        size, shard_cam, {"scene": args.scene or out.name,
+                          "preset": args.preset})
+    timings["shards"] = time.perf_counter() - t0
+
+    centres = np.array([rows["train"][n][:3] for n in rows["train"]])
+    accuracy = {}
+    if true is not None:
+      tc = np.array([p for _, p in true_d.values()])
+      extent = float(np.linalg.norm(tc.max(0) - tc.min(0)))
+      accuracy = {"path_extent": extent, **{
+          s: _accuracy(rows[s], true_d, extent) for s in ("train", "testA")}}
+    timings["total"] = time.perf_counter() - t_start
+    meta = {
+        "name": args.scene or out.name, "source": source,
+        "preset": args.preset,
+        "camera": res["camera"], "camera_fixed": fixed,
+        "pinhole": pinhole.to_dict(),
+        "undistorted": umap is not None,
+        "shard_size": size, "shard_camera": shard_cam.to_dict(),
+        "alignment": alignment.to_dict(),
+        "units": "m" if alignment.metric else "sfm units (scale unknown)",
+        "bounds": {"min": centres.min(0).tolist(),
+                   "max": centres.max(0).tolist()},
+        "counts": {
+            "frames": len(frames.names), "train": len(split["train"]),
+            "train_registered": len(res["train"]),
+            "testA": len(split["testA"]), "testA_registered": len(res["testA"]),
+            "points": int(len(xyz_w)), "sfm_models": res["num_models"],
+            "matched_pairs": res["num_pairs"]},
+        "train_unregistered": res["unregistered"],
+        "testA_dropped": res["testA_dropped"],
+        "testA_inliers": {n: {"inliers": v[2], "matches": v[3]}
+                          for n, v in res["testA"].items()},
+        "sfm": {"mean_reprojection_error_px":
+                res["mean_reprojection_error_px"],
+                "mean_track_length": res["mean_track_length"],
+                "options": vars(opts)},
+        "frames": {"fps": args.fps, "source_fps": frames.source_fps,
+                   "step": frames.step, "width": frames.width,
+                   "height": frames.height, "test_every": args.test_every},
+        "label_accuracy": accuracy,
+        "capture": capture_info,
+        "timings_s": {k: round(v, 3) for k, v in timings.items()},
+        "versions": _versions(res),
+    }
+    sd.write_json(tmp / "scene.json", meta)
+  return meta
+
+
+def main(argv=None) -> int:
+  args = parse_args(argv)
+  try:
+    meta = prepare(args)
+  except (video.InputError, sfm.SfMError, formats.FormatError,
+          align.AlignError, sd.SceneError, labels.LabelsError) as e:
+    sd.fail(str(e))
+  c = meta["counts"]
+  print(f"{args.out}: {c['train_registered']}/{c['train']} train and "
+        f"{c['testA_registered']}/{c['testA']} testA frames registered, "
+        f"{c['points']} points, units {meta['units']}, "
+        f"{meta['timings_s']['total']:.0f} s")
+  for s, acc in meta["label_accuracy"].items():
+    if isinstance(acc, dict) and acc:
+      print(f"  {s} labels vs true poses: median {acc['median_position']:.4g}"
+            f" ({acc['median_position_over_extent']:.2%} of the path extent),"
+            f" {acc['median_rotation_deg']:.3g} deg")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,207 @@
+"""The scene directory (DESIGN.md): writing it atomically, and reading it.
+
+prepare builds the whole directory under `<out>.partial-<pid>` and renames
+it into place last, so a failed run never leaves a scene.json behind and a
+directory with scene.json is complete. Later stages open it with
+`SceneDir(path)`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import pathlib
+import shutil
+import sys
+from typing import Callable, Iterable
+
+import numpy as np
+from tqdm import tqdm
+
+from posejax import imaging, labels, shards
+from posejax.render import Pinhole
+
+SHARD_SIZES = {"tiny": 64, "demo": 128, "paper": 256}
+MAX_PER_SHARD = 1000
+
+
+class SceneError(ValueError):
+  """A scene directory that is missing or incomplete."""
+
+
+@contextlib.contextmanager
+def staging(out, overwrite: bool = False):
+  """Yields a temporary sibling of `out`; renames it to `out` on success."""
+  out = pathlib.Path(out)
+  if out.exists() and any(out.iterdir()) and not overwrite:
+    raise SceneError(f"{out}: exists and is not empty (pass --overwrite to "
+                     "replace it)")
+  tmp = out.with_name(f"{out.name}.partial-{os.getpid()}")
+  if tmp.exists():
+    shutil.rmtree(tmp)
+  tmp.mkdir(parents=True)
+  try:
+    yield tmp
+  except BaseException:
+    shutil.rmtree(tmp, ignore_errors=True)
+    raise
+  if out.exists():
+    shutil.rmtree(out)
+  os.replace(tmp, out)
+
+
+# --- points.ply --------------------------------------------------------------
+
+def write_ply(path, xyz, rgb) -> None:
+  """Binary little-endian PLY of coloured points (x, y, z float32; rgb)."""
+  xyz = np.asarray(xyz, np.float32).reshape(-1, 3)
+  rgb = np.asarray(rgb, np.uint8).reshape(-1, 3)
+  rec = np.empty(len(xyz), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
+                                  ("red", "u1"), ("green", "u1"),
+                                  ("blue", "u1")])
+  rec["x"], rec["y"], rec["z"] = xyz.T
+  rec["red"], rec["green"], rec["blue"] = rgb.T
+  header = ("ply\nformat binary_little_endian 1.0\n"
+            f"element vertex {len(xyz)}\n"
+            "property float x\nproperty float y\nproperty float z\n"
+            "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+            "end_header\n").encode()
+  path = pathlib.Path(path)
+  tmp = path.with_name(path.name + ".tmp")
+  with open(tmp, "wb") as f:
+    f.write(header)
+    f.write(rec.tobytes())
+  os.replace(tmp, path)
+
+
+def read_ply(path) -> tuple[np.ndarray, np.ndarray]:
+  """Reads what write_ply writes: (xyz float32 [N, 3], rgb uint8 [N, 3])."""
+  path = pathlib.Path(path)
+  if not path.exists():
+    raise SceneError(f"{path}: no such file")
+  data = path.read_bytes()
+  end = data.find(b"end_header\n")
+  if not data.startswith(b"ply\n") or end < 0:
+    raise SceneError(f"{path}: not a PLY file")
+  header = data[:end].decode("ascii", "replace").splitlines()
+  if "format binary_little_endian 1.0" not in header:
+    raise SceneError(f"{path}: only binary little-endian PLY is supported")
+  n = next(int(h.split()[2]) for h in header
+           if h.startswith("element vertex"))
+  dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"),
+                 ("green", "u1"), ("blue", "u1")])
+  body = data[end + len(b"end_header\n"):]
+  if len(body) < n * dt.itemsize:
+    raise SceneError(f"{path}: truncated ({len(body)} bytes for {n} points)")
+  rec = np.frombuffer(body, dt, count=n)
+  xyz = np.stack([rec["x"], rec["y"], rec["z"]], -1)
+  rgb = np.stack([rec["red"], rec["green"], rec["blue"]], -1)
+  return xyz, rgb
+
+
+# --- real-frame shards -------------------------------------------------------
+
+def write_frame_shards(root, splits: dict[str, tuple[list[str], np.ndarray]],
+                       load: Callable[[str], np.ndarray], size: int,
+                       shard_camera: Pinhole, meta: dict) -> dict:
+  """Shards of real frames: load(name) -> undistorted frame, then
+  imaging.square_image, so they match synthesized photos pixel for pixel."""
+  counts = {}
+  for split, (names, rows) in splits.items():
+    chunks = [slice(i, i + MAX_PER_SHARD)
+              for i in range(0, max(len(names), 1), MAX_PER_SHARD)]
+    for index, sl in enumerate(chunks):
+      batch = names[sl]
+      images = np.zeros((len(batch), size, size, 3), np.uint8)
+      for k, name in enumerate(tqdm(batch, desc=f"shards: {split}",
+                                    unit="frame", leave=False)):
+        images[k] = imaging.square_image(load(name), size)
+      shards.write_shard(root, split, index, images, rows[sl], batch)
+    counts[split] = len(chunks)
+  return shards.write_manifest(root, counts, {
+      "image_size": size, "camera": shard_camera.to_dict(),
+      "source": "real frames (undistorted, imaging.square_image)", **meta})
+
+
+# --- small writers -----------------------------------------------------------
+
+def write_json(path, data) -> None:
+  shards.write_json_atomic(pathlib.Path(path), data)
+
+
+def write_labels(scene, split: str, names: list[str], rows) -> None:
+  labels.write(pathlib.Path(scene) / "labels" / f"{split}.csv", names, rows)
+
+
+# --- the reader other stages use --------------------------------------------
+
+class SceneDir:
+  """A complete scene directory, as prepare wrote it."""
+
+  def __init__(self, path):
+    self.path = pathlib.Path(path)
+    meta_path = self.path / "scene.json"
+    if not meta_path.exists():
+      raise SceneError(f"{meta_path}: missing (not a prepared scene "
+                       "directory; run python -m posejax.prepare)")
+    try:
+      self.meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as e:
+      raise SceneError(f"{meta_path}: not valid JSON ({e})") from None
+
+  @property
+  def name(self) -> str:
+    return self.meta["name"]
+
+  @property
+  def pinhole(self) -> Pinhole:
+    """The undistorted frame camera (what SfM poses project through)."""
+    return Pinhole.from_dict(self.meta["pinhole"])
+
+  @property
+  def shard_camera(self) -> Pinhole:
+    """The pinhole of every shard image (after imaging.square_camera)."""
+    return Pinhole.from_dict(self.meta["shard_camera"])
+
+  @property
+  def shard_size(self) -> int:
+    return int(self.meta["shard_size"])
+
+  @property
+  def split(self) -> dict[str, list[str]]:
+    return json.loads((self.path / "split.json").read_text())
+
+  def labels(self, split: str) -> tuple[list[str], np.ndarray]:
+    """labels/<split>.csv: split is train, testA, or e.g. testA_gt."""
+    return labels.read(self.path / "labels" / f"{split}.csv")
+
+  def has_labels(self, split: str) -> bool:
+    return (self.path / "labels" / f"{split}.csv").exists()
+
+  def shards(self, split: str, verify: bool = False) -> shards.ShardedSplit:
+    """The real-frame shards (train, testA)."""
+    return shards.ShardedSplit(self.path / "shards", split, verify=verify)
+
+  def points(self) -> tuple[np.ndarray, np.ndarray]:
+    """points.ply in the world frame: (xyz [N, 3], rgb uint8 [N, 3])."""
+    return read_ply(self.path / "points.ply")
+
+  def frame_path(self, name: str) -> pathlib.Path:
+    return self.path / "frames" / f"{name}.jpg"
+
+  def synth_dir(self, name: str) -> pathlib.Path:
+    return self.path / "synth" / name
+
+
+def fail(message: str, code: int = 2) -> None:
+  """The CLI's one way out on bad input: `error: <file>: <problem>`."""
+  print(f"error: {message}", file=sys.stderr)
+  raise SystemExit(code)
+
+
+def names_rows(poses: dict, names: Iterable[str]):
+  """(names, [N, 10]) for the names that have a row in `poses`."""
+  names = [n for n in names if n in poses]
+  rows = np.array([poses[n] for n in names]).reshape(-1, 10)
+  return names, rows
