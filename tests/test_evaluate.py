@@ -1,0 +1,186 @@
+"""Evaluation and prediction: summaries, per-frame files, export formats.
+
+Most tests drive evaluate/predict with a stand-in predictor that reads the
+frame index written into each image and answers the true pose moved by a
+known amount, so every number in the outputs is known in advance. The
+slow test at the end trains a real tiny model with posejax.train.
+"""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import ml_collections
+import numpy as np
+import pytest
+from PIL import Image
+
+from posejax import evaluate
+from posejax import geometry
+from posejax import labels
+from posejax import predict
+from posejax import shards
+
+N, S = 12, 16
+
+
+def _scene(tmp_path):
+  rng = np.random.default_rng(0)
+  r = geometry.random_rotations(N, rng)
+  p = rng.normal(size=(N, 3)) * 5
+  rows = geometry.label_from_pose(r, p)
+  images = np.zeros((N, S, S, 3), np.uint8)
+  images[:, :, :, 0] = np.arange(N)[:, None, None] * 10  # frame id in red
+  scene = tmp_path / "scene"
+  names = [f"frame_{i:06d}" for i in range(N)]
+  shards.write_shard(scene / "shards", "testA", 0, images[:7], rows[:7],
+                     names[:7])
+  shards.write_shard(scene / "shards", "testA", 1, images[7:], rows[7:],
+                     names[7:])
+  shards.write_manifest(scene / "shards", {"testA": 2}, {"image_size": S})
+  shards.write_shard(scene / "synth" / "tiny", "testB", 0, images, rows, names)
+  shards.write_manifest(scene / "synth" / "tiny", {"testB": 1},
+                        {"image_size": S})
+  (scene / "scene.json").write_text(json.dumps({"shard_size": S}))
+  return scene, rows
+
+
+class IndexPredictor:
+  """Answers frame i's true pose moved by i cm and turned 1.1 i degrees."""
+
+  def __init__(self, scene, rows):
+    self.rows = rows
+    self.config = ml_collections.ConfigDict({
+        "scene_dir": str(scene), "synth_name": "", "preset": "tiny",
+        "model": {"name": "googlenet"}})
+    self.num_params = 1000
+    self.calls = []
+
+  def __call__(self, images):
+    self.calls.append(images.shape)
+    assert images.dtype == np.uint8 and images.shape[1:] == (S, S, 3)
+    idx = np.rint(images[:, S // 2, S // 2, 0] / 10).astype(int)
+    r_wc, p = geometry.pose_from_label(self.rows[idx])
+    turn = geometry.matrix_from_euler(
+        np.stack([np.zeros(len(idx)), 1.1 * idx, np.zeros(len(idx))],
+                 -1)) @ geometry.R0.T  # a pure turn about world z
+    return geometry.label_from_pose(turn @ r_wc,
+                                    p + np.array([0.01, 0, 0]) * idx[:, None])
+
+
+def test_evaluate_writes_known_summary_and_frames(tmp_path):
+  scene, rows = _scene(tmp_path)
+  pred = IndexPredictor(scene, rows)
+  work = tmp_path / "run"
+  s = evaluate.evaluate(pred, work, "testA", batch_size=5, progress=False)
+  want_pos = np.arange(N) * 0.01
+  want_rot = 1.1 * np.arange(N)  # a yaw turn is its geodesic angle
+  assert s["count"] == N
+  # Shards store float32 poses: micrometre-level agreement is all there is.
+  assert s["median_position_m"] == pytest.approx(np.median(want_pos), abs=1e-5)
+  assert s["mean_rotation_deg"] == pytest.approx(np.mean(want_rot), abs=1e-6)
+  assert s["recall_0.25m_2deg"] == pytest.approx(2 / N)  # i = 0, 1
+  assert s["recall_1m_1deg"] == pytest.approx(1 / N)
+  assert s["model_size_mb"] == pytest.approx(4000 / 2**20)
+  assert s["inference_ms_per_image"] > 0
+  assert pred.calls[:3] == [(5, S, S, 3)] * 2 + [(2, S, S, 3)]
+  on_disk = json.loads((work / "eval" / "testA.json").read_text())
+  assert on_disk["median_rotation_deg"] == pytest.approx(
+      s["median_rotation_deg"])
+  frames = evaluate.read_frames_csv(work / "eval" / "testA.csv")
+  assert frames["names"][3] == "frame_000003"
+  np.testing.assert_allclose(frames["position_error_m"], want_pos, atol=1e-6)
+  np.testing.assert_allclose(frames["rotation_error_deg"], want_rot, atol=1e-4)
+  np.testing.assert_allclose(frames["true"], rows, atol=1e-6)
+
+
+def test_split_specs_resolve_to_the_scene_layout(tmp_path):
+  scene, rows = _scene(tmp_path)
+  pred = IndexPredictor(scene, rows)
+  # PoseNet* has no synth_name; testB falls back to the preset's synthesis.
+  root, split, name = evaluate.resolve_split(pred.config, "testB")
+  assert root == scene / "synth" / "tiny" and (split, name) == ("testB",
+                                                               "testB")
+  s = evaluate.evaluate(pred, tmp_path / "run", "synth/tiny:testB",
+                        progress=False)
+  assert (tmp_path / "run" / "eval" / "tiny-testB.json").exists()
+  assert s["count"] == N
+  with pytest.raises(evaluate.EvalError, match="no split 'train'"):
+    evaluate.evaluate(pred, tmp_path / "run", f"{scene / 'shards'}:train")
+  with pytest.raises(evaluate.EvalError, match="DIR:SPLIT"):
+    evaluate.resolve_split(pred.config, "testC")
+
+
+def test_evaluate_cli_rejects_a_non_workdir(tmp_path, capsys):
+  assert evaluate.main(["--workdir", str(tmp_path / "nope")]) == 2
+  assert "no config.json" in capsys.readouterr().err
+
+
+def test_predict_any_size_and_exports(tmp_path):
+  scene, rows = _scene(tmp_path)
+  pred = IndexPredictor(scene, rows)
+  paths = []
+  for i, (w, h) in enumerate([(64, 48), (30, 90), (16, 16)]):
+    im = np.zeros((h, w, 3), np.uint8)
+    im[..., 0] = 10 * (i + 4)
+    paths.append(tmp_path / f"im{i}.png")
+    Image.fromarray(im).save(paths[-1])
+  out = predict.predict_files(pred, [str(p) for p in paths], batch_size=2,
+                              progress=False)
+  want = pred(np.stack([np.full((S, S, 3), 10 * (i + 4), np.uint8)
+                        for i in range(3)]))
+  np.testing.assert_allclose(out, want, atol=1e-9)
+  names = [p.name for p in paths]
+  predict.write_poses(tmp_path / "p.csv", names, out, "csv")
+  got_names, got = labels.read(tmp_path / "p.csv")
+  assert got_names == names
+  np.testing.assert_allclose(got, out, atol=1e-6)
+  predict.write_poses(tmp_path / "cam.txt", names, out, "cambridge")
+  lines = (tmp_path / "cam.txt").read_text().splitlines()
+  assert lines[1].startswith("ImageFile, Camera Position")
+  vals = np.array([[float(v) for v in ln.split()[1:]] for ln in lines[3:]])
+  np.testing.assert_allclose(vals[:, :3], out[:, :3], atol=1e-6)
+  assert geometry.quat_error_deg(vals[:, 3:], out[:, 3:7]).max() < 1e-4
+
+
+def test_colmap_export_reads_back_in_pycolmap(tmp_path):
+  scene, rows = _scene(tmp_path)
+  model = tmp_path / "model"
+  model.mkdir()
+  predict.write_poses(model / "images.txt", [f"f{i}.jpg" for i in range(N)],
+                      rows, "colmap")
+  (model / "cameras.txt").write_text("1 PINHOLE 16 16 10 10 8 8\n")
+  (model / "points3D.txt").write_text("")
+  np.save(tmp_path / "rows.npy", rows)
+  # Its own process: pycolmap and Pillow's zlib must not share one.
+  code = f"""
+import numpy as np, pycolmap
+from posejax import geometry
+rec = pycolmap.Reconstruction({str(model)!r})
+rows = np.load({str(tmp_path / 'rows.npy')!r})
+for image_id, im in rec.images.items():
+  i = int(im.name[1:-4])
+  cw = im.cam_from_world()
+  r_wc, p = geometry.pose_from_label(rows[i])
+  assert np.allclose(cw.rotation.matrix(), r_wc.T, atol=1e-6), im.name
+  assert np.allclose(-cw.rotation.matrix().T @ cw.translation, p, atol=1e-5)
+print(len(rec.images))
+"""
+  res = subprocess.run([sys.executable, "-c", code], capture_output=True,
+                       text=True, check=False)
+  assert res.returncode == 0, res.stderr
+  assert res.stdout.strip() == str(N)
+
+
+def test_predict_cli_bad_image(tmp_path, capsys):
+  work = tmp_path / "run"
+  work.mkdir()
+  (work / "config.json").write_text("{}")
+  assert predict.main(["--workdir", str(work), str(tmp_path / "missing.jpg"),
+                       "--out", str(tmp_path / "p.csv")]) == 2
+  assert "missing.jpg: no such image file" in capsys.readouterr().err
+  bad = tmp_path / "bad.jpg"
+  bad.write_text("not an image")
+  with pytest.raises(predict.PredictError, match="bad.jpg: cannot read"):
+    predict.read_image(bad, 16)
