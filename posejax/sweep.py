@@ -17,7 +17,8 @@ is skipped when already done: training counts as done once it has exited 0
 (`<workdir>/sweep.json` records it), an evaluation once its
 `eval/<split>.json` is newer than that. A failed point is reported and the
 others still run. The file may define `report(results, ctx) -> markdown` for
-its own table layout, and `run(ctx) -> (markdown, data)` instead of
+its own table layout, `summarize(results, ctx) -> dict` for top-level keys
+of the JSON, and `run(ctx) -> (markdown, data)` instead of
 `get_sweep` when it is not a training sweep (e.g. structure-based
 localization). Results go to `experiments/results/<name>.md` and `.json`,
 with the commands that made them.
@@ -316,6 +317,8 @@ def main(argv=None) -> int:
       report = getattr(module, "report", default_report)
       markdown = report(records, ctx)
       data = {"runs": records}
+      if hasattr(module, "summarize"):  # experiment-specific top-level keys
+        data.update(module.summarize(records, ctx))
       failed = [r["name"] for r in records if r["status"] != "ok"]
     else:
       markdown, data = module.run(ctx)
