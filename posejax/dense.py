@@ -53,9 +53,9 @@ class DenseConfig:
   min_std: float = 0.01       # ref-window std (0..1 grey): textureless below
   check_views: int = 6        # neighbours used for the consistency check
   min_consistent: int = 2     # of which this many must agree
-  reproj_px: float = 1.0      # consistency: reprojection error (pixels)
-  rel_depth: float = 0.01     # consistency: relative depth difference
-  fill_px: int = 3            # fill holes up to this radius before meshing
+  reproj_px: float = 2.0      # consistency: reprojection error (pixels)
+  rel_depth: float = 0.02     # consistency: relative depth difference
+  fill_px: int = 4            # fill holes up to this radius before meshing
   max_faces: int = 120_000    # mesh budget (the stride grows to fit)
   texture_short: int = 512    # texture short side (pixels)
   max_points: int = 400_000   # fused cloud cap
@@ -64,11 +64,11 @@ class DenseConfig:
 PRESETS = {
     "tiny": DenseConfig(long_side=64, num_depths=24, num_sources=3,
                         check_views=4, max_faces=20_000, texture_short=128,
-                        fill_px=2, max_points=50_000),
+                        fill_px=3, max_points=50_000),
     "demo": DenseConfig(),
     "paper": DenseConfig(long_side=320, num_depths=128, num_sources=6,
                          check_views=8, min_consistent=3, max_faces=300_000,
-                         texture_short=768, fill_px=4),
+                         texture_short=768, fill_px=6),
 }
 
 
@@ -196,16 +196,21 @@ def _rays(cam: Pinhole) -> jnp.ndarray:
                     jnp.ones_like(u)], -1)
 
 
+def _window_count(shape, window) -> np.ndarray:
+  # Pixels inside the image per window; numpy, so XLA needn't fold it.
+  pad = window // 2
+  rows = [np.convolve(np.ones(n), np.ones(window))[pad:pad + n]
+          for n in shape]
+  return np.outer(*rows).astype(np.float32)
+
+
 def _box_mean(x, window):
   pad = window // 2
-  ones = jnp.ones(x.shape[-2:], x.dtype)
-
-  def box(a):
-    return jax.lax.reduce_window(a, 0.0, jax.lax.add,
-                                 (1,) * (a.ndim - 2) + (window, window),
-                                 (1,) * a.ndim,
-                                 [(0, 0)] * (a.ndim - 2) + [(pad, pad)] * 2)
-  return box(x) / box(ones)
+  total = jax.lax.reduce_window(x, 0.0, jax.lax.add,
+                                (1,) * (x.ndim - 2) + (window, window),
+                                (1,) * x.ndim,
+                                [(0, 0)] * (x.ndim - 2) + [(pad, pad)] * 2)
+  return total / _window_count(x.shape[-2:], window)
 
 
 def _project(cam, x):
@@ -293,6 +298,23 @@ def consistent_count(depth_i, depths_j, rot_ij, trans_ij, *, cam,
   return jax.vmap(one)(depths_j, rot_ij, trans_ij).sum(0)
 
 
+def median3(depth: np.ndarray) -> np.ndarray:
+  """3x3 median of the valid depths around each valid pixel.
+
+  WTA depth has isolated plane-sized steps; the median removes them without
+  blurring occlusion edges, so textures from neighbouring frames meet.
+  """
+  pad = np.pad(np.where(depth > 0, depth, np.nan), 1, constant_values=np.nan)
+  win = np.lib.stride_tricks.sliding_window_view(pad, (3, 3)).reshape(
+      depth.shape + (9,))
+  with np.errstate(all="ignore"):
+    import warnings  # pylint: disable=g-import-not-at-top
+    with warnings.catch_warnings():
+      warnings.simplefilter("ignore", RuntimeWarning)
+      med = np.nanmedian(win, axis=-1)
+  return np.where(depth > 0, med, 0.0).astype(np.float32)
+
+
 def fill_holes(depth: np.ndarray, radius: int) -> np.ndarray:
   """Fills holes up to `radius` pixels from valid depth (inverse-depth mean).
 
@@ -347,3 +369,337 @@ def stereo_depths(views: Views, cfg: DenseConfig, points=None, progress=True):
         cam=views.cam, reproj_px=cfg.reproj_px, rel_depth=cfg.rel_depth)
     filtered[i] = np.where(np.asarray(count) >= need, raw[i], 0.0)
   return raw, filtered
+
+
+# ------------------------------------------------------------------ mesh --
+
+
+def drop_redundant(views: Views, depths: np.ndarray, cfg: DenseConfig,
+                   progress=True) -> np.ndarray:
+  """[N, H, W] bool: the pixels each view's mesh keeps.
+
+  Views are visited richest first; a pixel whose surface an already kept
+  view explains (same consistency test, one confirming view) is dropped, then
+  the kept set is grown by one pixel so neighbouring patches overlap instead
+  of leaving cracks.
+  """
+  from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+  n = len(views.names)
+  order = np.argsort(-(depths > 0).reshape(n, -1).sum(1))
+  keep = np.zeros(depths.shape, bool)
+  kept_depth = np.zeros_like(depths)
+  m = min(cfg.check_views, n)
+  done = []
+  for i in tqdm(order, desc="dedupe", disable=not progress):
+    valid = depths[i] > 0
+    if done:
+      d = np.linalg.norm(views.p[done] - views.p[i], axis=1)
+      cos = views.r_wc[done][:, :, 2] @ views.r_wc[i][:, 2]
+      near = [done[k] for k in np.argsort(d - 1e3 * (cos > 0))[:m]]
+      rt = [relative(views.r_wc, views.p, i, j) for j in near]
+      pad = m - len(near)
+      rots = np.stack([r for r, _ in rt] + [np.eye(3)] * pad)
+      trans = np.stack([t for _, t in rt] + [np.zeros(3)] * pad)
+      dj = np.concatenate([kept_depth[near],
+                           np.zeros((pad,) + depths.shape[1:], np.float32)])
+      seen = np.asarray(consistent_count(
+          jnp.asarray(depths[i]), jnp.asarray(dj),
+          jnp.asarray(rots, jnp.float32), jnp.asarray(trans, jnp.float32),
+          cam=views.cam, reproj_px=2.0 * cfg.reproj_px,
+          rel_depth=3.0 * cfg.rel_depth)) > 0
+      # Opening first: a scatter of single "new" pixels is stereo noise on a
+      # surface already owned, and would texture it in confetti.
+      own = _grow(~_grow(~(valid & ~seen), 1), 1 + 1)
+      keep[i] = own & valid
+    else:
+      keep[i] = valid
+    kept_depth[i] = np.where(keep[i], depths[i], 0.0)
+    done.append(int(i))
+  return keep
+
+
+def _grow(mask: np.ndarray, steps: int) -> np.ndarray:
+  """Binary dilation by `steps` pixels (4-neighbourhood)."""
+  out = mask.copy()
+  for _ in range(steps):
+    m = out.copy()
+    out[1:] |= m[:-1]
+    out[:-1] |= m[1:]
+    out[:, 1:] |= m[:, :-1]
+    out[:, :-1] |= m[:, 1:]
+  return out
+
+
+def grid_mesh(depth, keep, cam: Pinhole, r_wc, p, stride: int,
+              max_jump: float):
+  """A view's depth grid as triangles: (vertices [V, 3], uv [V, 2], faces).
+
+  One vertex per stride-th pixel centre; a quad's two triangles are dropped
+  where the depth jumps by more than max_jump (relative): that is an
+  occlusion edge, not a surface. Winding is counter-clockwise on screen, so
+  back faces (the far side of a surface) are culled.
+  """
+  ys = np.arange(0, cam.height, stride)
+  xs = np.arange(0, cam.width, stride)
+  d = depth[np.ix_(ys, xs)]
+  ok = keep[np.ix_(ys, xs)] & (d > 0)
+  u, v = np.meshgrid(xs + 0.5, ys + 0.5)
+  idx = np.full(d.shape, -1, np.int64)
+  idx[ok] = np.arange(ok.sum())
+  x_c = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy,
+                  np.ones_like(u)], -1)[ok] * d[ok][:, None]
+  verts = x_c @ r_wc.T + p
+  uv = np.stack([u[ok] / cam.width, 1.0 - v[ok] / cam.height], -1)
+  a, b = idx[:-1, :-1], idx[:-1, 1:]
+  c, e = idx[1:, :-1], idx[1:, 1:]
+  da, db, dc, de = d[:-1, :-1], d[:-1, 1:], d[1:, :-1], d[1:, 1:]
+  faces = []
+  for (i0, i1, i2), (d0, d1, d2) in (((a, c, b), (da, dc, db)),
+                                     ((b, c, e), (db, dc, de))):
+    good = (i0 >= 0) & (i1 >= 0) & (i2 >= 0)
+    dmax = np.maximum(np.maximum(d0, d1), d2)
+    dmin = np.minimum(np.minimum(d0, d1), d2)
+    good &= dmax < dmin * (1.0 + max_jump)
+    faces.append(np.stack([i0[good], i1[good], i2[good]], -1))
+  return (verts.astype(np.float32), uv.astype(np.float32),
+          np.concatenate(faces).astype(np.int32))
+
+
+def _count_faces(keep, stride):
+  k = keep[:, ::stride, ::stride]
+  quads = k[:, :-1, :-1] & k[:, 1:, :-1] & k[:, :-1, 1:] & k[:, 1:, 1:]
+  return 2 * int(quads.sum())
+
+
+def mesh_views(views: Views, depths, keep, cfg: DenseConfig):
+  """Per-view meshes under the face budget: list of (verts, uv, faces)."""
+  stride = 1
+  while _count_faces(keep, stride) > cfg.max_faces and stride < 16:
+    stride += 1
+  max_jump = 0.05 * stride
+  meshes = [grid_mesh(depths[i], keep[i], views.cam, views.r_wc[i],
+                      views.p[i], stride, max_jump)
+            for i in range(len(views.names))]
+  return meshes, stride
+
+
+# ----------------------------------------------------------- model files --
+
+
+def read_points(path) -> tuple[np.ndarray, np.ndarray]:
+  """A PLY point cloud (or mesh vertices) -> (xyz [N, 3], rgb uint8 [N, 3])."""
+  import trimesh  # pylint: disable=g-import-not-at-top
+  path = pathlib.Path(path)
+  if not path.exists():
+    raise DenseError(f"{path} does not exist")
+  try:
+    geom = trimesh.load(path, process=False)
+  except Exception as e:  # trimesh raises many types on a bad file
+    raise DenseError(f"{path}: not a readable PLY ({e})") from None
+  xyz = np.asarray(geom.vertices, np.float64)
+  colors = getattr(geom, "colors", None)
+  if colors is None or len(colors) != len(xyz):
+    colors = getattr(getattr(geom, "visual", None), "vertex_colors", None)
+  if colors is None or len(colors) != len(xyz):
+    colors = np.full((len(xyz), 4), 200, np.uint8)
+  return xyz, np.asarray(colors)[:, :3].astype(np.uint8)
+
+
+def write_points(path, xyz, rgb) -> None:
+  import trimesh  # pylint: disable=g-import-not-at-top
+  path = pathlib.Path(path)
+  tmp = path.with_name(path.name + ".tmp.ply")
+  cloud = trimesh.PointCloud(np.asarray(xyz, np.float64),
+                             colors=np.concatenate(
+                                 [rgb, np.full((len(rgb), 1), 255, np.uint8)],
+                                 1))
+  cloud.export(tmp)
+  tmp.replace(path)
+
+
+@dataclasses.dataclass
+class DenseModel:
+  """The fused model: textured per-view meshes and a coloured cloud."""
+  root: pathlib.Path
+  names: list[str]
+  vertices: np.ndarray   # [V, 3] float32, world frame
+  uv: np.ndarray         # [V, 2]
+  faces: np.ndarray      # [F, 3] int32, indices into the view's own vertices
+  vert_start: np.ndarray  # [N + 1]
+  face_start: np.ndarray  # [N + 1]
+  points: np.ndarray     # [P, 3] fused cloud
+  colors: np.ndarray     # [P, 3] uint8
+  meta: dict
+
+  @property
+  def num_faces(self) -> int:
+    return int(self.face_start[-1])
+
+  def texture(self, i: int) -> np.ndarray:
+    return np.asarray(Image.open(self.root / "textures" /
+                                 f"{self.names[i]}.jpg").convert("RGB"))
+
+  def pyrender_scene(self):
+    """A pyrender.Scene with one textured, unlit-ready mesh per view."""
+    import pyrender  # pylint: disable=g-import-not-at-top
+    scene = pyrender.Scene(ambient_light=(1.0, 1.0, 1.0))
+    prims = []
+    for i in range(len(self.names)):
+      f0, f1 = self.face_start[i], self.face_start[i + 1]
+      v0, v1 = self.vert_start[i], self.vert_start[i + 1]
+      if f1 == f0:
+        continue
+      tex = pyrender.Texture(source=self.texture(i), source_channels="RGB")
+      mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=tex,
+                                               metallicFactor=0.0,
+                                               doubleSided=False)
+      prims.append(pyrender.Primitive(
+          positions=self.vertices[v0:v1], texcoord_0=self.uv[v0:v1],
+          indices=self.faces[f0:f1], material=mat))
+    if not prims:
+      raise DenseError(f"{self.root}: the dense model has no faces")
+    scene.add(pyrender.Mesh(prims))
+    return scene
+
+
+def dense_dir(scene_dir) -> pathlib.Path:
+  return pathlib.Path(scene_dir) / "dense"
+
+
+def is_built(scene_dir) -> bool:
+  return (dense_dir(scene_dir) / "dense.json").exists()
+
+
+def load(scene_dir) -> DenseModel:
+  root = dense_dir(scene_dir)
+  meta_path = root / "dense.json"
+  if not meta_path.exists():
+    raise DenseError(f"{meta_path}: no complete dense model (run "
+                     f"python -m posejax.dense --scene_dir {scene_dir})")
+  meta = json.loads(meta_path.read_text())
+  if meta.get("format") != FORMAT:
+    raise DenseError(f"{meta_path}: format {meta.get('format')!r}, expected "
+                     f"{FORMAT!r}")
+  with np.load(root / "model.npz") as z:
+    arrays = {k: z[k] for k in z.files}
+  xyz, rgb = read_points(root / "points.ply")
+  return DenseModel(root, [str(n) for n in arrays["names"]],
+                    arrays["vertices"], arrays["uv"], arrays["faces"],
+                    arrays["vert_start"], arrays["face_start"], xyz, rgb, meta)
+
+
+def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
+  """Builds <scene_dir>/dense/ from the train frames; returns the model.
+
+  Written into dense.tmp/ and renamed, so an interrupted build leaves
+  nothing that looks complete.
+  """
+  scene_dir = pathlib.Path(scene_dir)
+  t0 = time.perf_counter()
+  views = load_views(scene_dir, cfg.long_side)
+  points = None
+  if (scene_dir / "points.ply").exists():
+    points = read_points(scene_dir / "points.ply")[0]
+  t_load = time.perf_counter()
+  raw, filtered = stereo_depths(views, cfg, points, progress)
+  t_stereo = time.perf_counter()
+  depths = np.stack([fill_holes(median3(d), cfg.fill_px)
+                     for d in filtered])
+  keep = drop_redundant(views, depths, cfg, progress)
+  meshes, stride = mesh_views(views, depths, keep, cfg)
+  t_mesh = time.perf_counter()
+
+  tmp = scene_dir / "dense.tmp"
+  if tmp.exists():
+    shutil.rmtree(tmp)
+  (tmp / "textures").mkdir(parents=True)
+  for name, path in zip(views.names, views.frame_paths):
+    im = Image.open(path).convert("RGB")
+    s = cfg.texture_short / min(im.size)
+    if s < 1:
+      im = im.resize((round(im.width * s), round(im.height * s)),
+                     Image.Resampling.LANCZOS)
+    im.save(tmp / "textures" / f"{name}.jpg", quality=92)
+  vert_start = np.cumsum([0] + [len(m[0]) for m in meshes])
+  face_start = np.cumsum([0] + [len(m[2]) for m in meshes])
+  np.savez(tmp / "model.npz",
+           names=np.asarray(views.names, str),
+           vertices=np.concatenate([m[0] for m in meshes]),
+           uv=np.concatenate([m[1] for m in meshes]),
+           faces=np.concatenate([m[2] for m in meshes]),
+           vert_start=vert_start, face_start=face_start)
+  # The fused cloud: every consistent pixel, coloured by its frame.
+  cam = views.cam
+  xyz, rgb = [], []
+  for i in range(len(views.names)):
+    ok = filtered[i] > 0
+    v, u = np.nonzero(ok)
+    ray = np.stack([(u + 0.5 - cam.cx) / cam.fx, (v + 0.5 - cam.cy) / cam.fy,
+                    np.ones(len(u))], -1) * filtered[i][ok][:, None]
+    xyz.append(ray @ views.r_wc[i].T + views.p[i])
+    rgb.append(views.rgb[i][ok])
+  xyz, rgb = np.concatenate(xyz), np.concatenate(rgb)
+  if len(xyz) > cfg.max_points:
+    pick = np.random.default_rng(0).choice(len(xyz), cfg.max_points,
+                                           replace=False)
+    xyz, rgb = xyz[pick], rgb[pick]
+  if len(xyz) == 0:
+    shutil.rmtree(tmp)
+    raise DenseError(f"{scene_dir}: no depth survived the consistency check "
+                     "(too few overlapping frames, or wrong poses?)")
+  write_points(tmp / "points.ply", xyz, rgb)
+  t_end = time.perf_counter()
+  n_px = raw[0].size * len(raw)
+  meta = {
+      "format": FORMAT, "config": dataclasses.asdict(cfg),
+      "working_camera": cam.to_dict(), "mesh_stride": stride,
+      "counts": {"views": len(views.names), "faces": int(face_start[-1]),
+                 "vertices": int(vert_start[-1]), "points": int(len(xyz))},
+      "depth_fraction": {"raw": float((raw > 0).sum() / n_px),
+                         "consistent": float((filtered > 0).sum() / n_px),
+                         "filled": float((depths > 0).sum() / n_px),
+                         "meshed": float(keep.sum() / n_px)},
+      "sparse_points_used": points is not None,
+      "timings_s": {"load": t_load - t0, "stereo": t_stereo - t_load,
+                    "mesh": t_mesh - t_stereo, "write": t_end - t_mesh},
+      "device": str(jax.devices()[0]),
+  }
+  (tmp / "dense.json").write_text(json.dumps(meta, indent=2))
+  final = dense_dir(scene_dir)
+  if final.exists():
+    shutil.rmtree(final)
+  tmp.rename(final)
+  return load(scene_dir)
+
+
+def ensure(scene_dir, preset: str, progress=True) -> DenseModel:
+  """The scene's dense model, built with the preset's settings if absent."""
+  if is_built(scene_dir):
+    return load(scene_dir)
+  return build(scene_dir, PRESETS[preset], progress)
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(prog="python -m posejax.dense",
+                                   description=__doc__.splitlines()[0])
+  parser.add_argument("--scene_dir", required=True)
+  parser.add_argument("--preset", default="demo", choices=sorted(PRESETS))
+  parser.add_argument("--force", action="store_true",
+                      help="rebuild even if dense/ is complete")
+  args = parser.parse_args(argv)
+  try:
+    if args.force or not is_built(args.scene_dir):
+      model = build(args.scene_dir, PRESETS[args.preset])
+    else:
+      model = load(args.scene_dir)
+  except (DenseError, labels.LabelsError) as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 1
+  print(json.dumps({k: model.meta[k] for k in
+                    ("counts", "depth_fraction", "timings_s", "mesh_stride")},
+                   indent=2))
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
