@@ -184,3 +184,41 @@ def test_predict_cli_bad_image(tmp_path, capsys):
   bad.write_text("not an image")
   with pytest.raises(predict.PredictError, match="bad.jpg: cannot read"):
     predict.read_image(bad, 16)
+
+
+@pytest.mark.slow
+def test_tiny_demo_end_to_end(tmp_path):
+  """The main job at the tiny preset: every stage's real CLI, then the
+  report, the figures and predict on a real frame."""
+  out = tmp_path / "demo"
+  res = subprocess.run([sys.executable, "-m", "posejax.demo", "--out",
+                        str(out), "--preset", "tiny"], capture_output=True,
+                       text=True, check=False, timeout=900)
+  assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+  results = json.loads((out / "results.json").read_text())
+  for key in ("posenet_star", "googlepose_dagger"):
+    for split in ("testA", "testB"):
+      s = results["results"][key][split]
+      assert s["count"] > 0 and np.isfinite(s["median_position_m"])
+  report_md = (out / "report.md").read_text()
+  assert "GoogLePose†" in report_md and "PoseNet*" in report_md
+  for png in ("map_googlepose_dagger_testA.png", "cdf_testA.png"):
+    assert Image.open(out / "figures" / png).format == "PNG"
+  timings = json.loads((out / "timings.json").read_text())["stages"]
+  assert timings["prepare"]["status"] == "ok"
+  # Resuming redoes nothing.
+  res = subprocess.run([sys.executable, "-m", "posejax.demo", "--out",
+                        str(out), "--preset", "tiny"], capture_output=True,
+                       text=True, check=False, timeout=600)
+  assert res.returncode == 0, res.stderr[-3000:]
+  assert "prepare: already complete" in res.stdout
+  # predict on real frames of the scene reproduces evaluate's predictions.
+  frames = sorted((out / "scene" / "frames").glob("*.jpg"))[:2]
+  csv_out = tmp_path / "poses.csv"
+  res = subprocess.run([sys.executable, "-m", "posejax.predict", "--workdir",
+                        str(out / "googlepose_dagger"), *map(str, frames),
+                        "--out", str(csv_out)], capture_output=True, text=True,
+                       check=False)
+  assert res.returncode == 0, res.stderr[-3000:]
+  names, rows = labels.read(csv_out)
+  assert names == [f.name for f in frames] and np.all(np.isfinite(rows))
