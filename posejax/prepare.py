@@ -209,8 +209,12 @@ def prepare(args) -> dict:
             0 if args.matching == "sequential" else 60),
         fix_intrinsics=fixed, seed=args.seed)
     t0 = time.perf_counter()
-    res = sfm.reconstruct(frames_dir, tmp / "sfm", split["train"],
-                          split["testA"], camera, opts, frames.names)
+    try:
+      res = sfm.reconstruct(frames_dir, tmp / "sfm", split["train"],
+                            split["testA"], camera, opts, frames.names)
+    except sfm.SfMError as e:
+      where = args.video or args.images or f"--scene {args.scene}"
+      raise sfm.SfMError(f"{where}: {e}") from None
     timings["sfm"] = time.perf_counter() - t0
     timings.update({f"sfm_{k}": v for k, v in res["timings_s"].items()})
 

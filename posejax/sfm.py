@@ -151,7 +151,7 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
   timings["mapping"] = time.perf_counter() - t0
   if not models:
     raise SfMError(
-        f"{frames_dir}: SfM found no initial pair among {len(train)} train "
+        "SfM found no initial pair among {len(train)} train "
         "frames (too few matches: identical, textureless or unrelated "
         "frames?)")
   rec = max(models.values(), key=lambda r: r.num_reg_images())
@@ -159,7 +159,7 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
   reg = {n: im for n, im in reg.items() if n in set(train)}
   if len(reg) < opts.min_registered * len(train):
     raise SfMError(
-        f"{frames_dir}: SfM registered only {len(reg)} of {len(train)} train "
+        f"SfM registered only {len(reg)} of {len(train)} train "
         f"frames (< {opts.min_registered:.0%}); the capture needs more "
         "overlap or texture")
   model_dir = sfm_dir / "0"

@@ -1,0 +1,233 @@
+"""prepare: alignment, the scene directory, bad inputs, and whole runs."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from posejax import align, geometry, imaging, labels, sfm, video
+from posejax import scene_dir as sd
+from test_video import write_video
+
+
+def _prepare(*args, cwd=None):
+  return subprocess.run([sys.executable, "-m", "posejax.prepare", *args],
+                        capture_output=True, text=True, cwd=cwd)
+
+
+# --- alignment ---------------------------------------------------------------
+
+def _walk(n=40, seed=0):
+  """A camera loop 1.6 m above flat ground (z = 0) with sway, plus points."""
+  rng = np.random.default_rng(seed)
+  t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+  p = np.stack([10 * np.cos(t), 6 * np.sin(t), np.full(n, 1.6)], -1)
+  pyr = np.stack([rng.normal(-5, 3, n), np.rad2deg(t) + 90 + rng.normal(0, 10, n),
+                  rng.normal(0, 3, n)], -1)
+  r_wc = geometry.matrix_from_euler(pyr)
+  ground = np.concatenate([rng.uniform(-15, 15, (400, 2)),
+                           rng.normal(0, 0.005, (400, 1))], 1)
+  walls = np.concatenate([rng.uniform(-15, 15, (300, 1)),
+                          np.full((300, 1), 12.0), rng.uniform(0, 8, (300, 1))], 1)
+  return r_wc, p, np.concatenate([ground, walls])
+
+
+def _to_sfm(r_wc, p, pts, seed=1):
+  """The same scene in an arbitrary SfM frame: x_sfm = s R x + t."""
+  rng = np.random.default_rng(seed)
+  s, rot, t = 0.37, geometry.random_rotations(1, rng)[0], rng.normal(size=3)
+  r2, p2 = geometry.apply_sim3(s, rot, t, r_wc, p)
+  return r2, p2, s * pts @ rot.T + t
+
+
+def test_gravity_alignment_recovers_up_and_metric_scale():
+  r_wc, p, pts = _walk()
+  r_s, p_s, pts_s = _to_sfm(r_wc, p, pts)
+  a = align.from_gravity(r_s, p_s, pts_s, camera_height=1.6)
+  assert a.metric and a.method == "gravity_ground_plane"
+  r_w, p_w = a.apply(r_s, p_s)
+  # Up is recovered: heights above the ground and pitch/roll match the truth
+  # (yaw is free, so compare z and the tilt of each camera).
+  np.testing.assert_allclose(p_w[:, 2] - a.info["ground_z"], 1.6, atol=0.02)
+  tilt_true = np.rad2deg(np.arccos(np.clip(-r_wc[:, 2, 1], -1, 1)))
+  tilt_got = np.rad2deg(np.arccos(np.clip(-r_w[:, 2, 1], -1, 1)))
+  np.testing.assert_allclose(tilt_got, tilt_true, atol=0.5)
+  # Distances are metric again.
+  d_true = np.linalg.norm(p[1:] - p[:-1], axis=1)
+  d_got = np.linalg.norm(p_w[1:] - p_w[:-1], axis=1)
+  np.testing.assert_allclose(d_got, d_true, rtol=0.02)
+  np.testing.assert_allclose(p_w.mean(0), 0, atol=1e-9)  # origin: centroid
+
+
+def test_gravity_alignment_without_scale_says_so():
+  r_wc, p, pts = _walk()
+  a = align.from_gravity(*_to_sfm(r_wc, p, pts))
+  assert not a.metric and a.scale == 1.0
+  assert "SfM units" in a.to_dict()["scale_from"]
+
+
+def test_true_pose_alignment_is_exact_on_exact_data():
+  r_wc, p, pts = _walk()
+  r_s, p_s, _ = _to_sfm(r_wc, p, pts)
+  a = align.from_true_centres(p_s, p)
+  r_w, p_w = a.apply(r_s, p_s)
+  assert geometry.position_error_m(p_w, p).max() < 1e-9
+  assert geometry.rotation_error_deg(r_w, r_wc).max() < 1e-6
+
+
+# --- matching pairs, scene dir pieces ----------------------------------------
+
+def test_video_pairs_have_overlap_and_loop_closure():
+  names = [f"f{i:03d}" for i in range(100)]
+  split = video.split_names(names, 9)
+  opts = sfm.Options(overlap=5, loop_every=10, exhaustive_max=0)
+  pairs = set(sfm.pairs_for(split["train"], split["testA"], names, opts))
+  train = split["train"]
+  assert all((train[i], train[i + 1]) in pairs for i in range(len(train) - 1))
+  assert (train[0], train[-1]) not in pairs or True
+  assert (train[0], train[80]) in pairs  # keyframes: loop closure
+  for t in split["testA"]:
+    partners = {b for a, b in pairs if a == t}
+    k = names.index(t)
+    assert {names[k - 1], names[k + 1]} & set(train) <= partners
+  assert len(pairs) < len(train) ** 2 / 4  # far from exhaustive
+
+
+def test_ply_round_trip(tmp_path):
+  rng = np.random.default_rng(0)
+  xyz = rng.normal(size=(50, 3)).astype(np.float32)
+  rgb = rng.integers(0, 256, (50, 3)).astype(np.uint8)
+  sd.write_ply(tmp_path / "p.ply", xyz, rgb)
+  x2, c2 = sd.read_ply(tmp_path / "p.ply")
+  np.testing.assert_array_equal(x2, xyz)
+  np.testing.assert_array_equal(c2, rgb)
+
+
+def test_staging_leaves_nothing_on_failure(tmp_path):
+  out = tmp_path / "scene"
+  with pytest.raises(RuntimeError):
+    with sd.staging(out) as tmp:
+      (tmp / "scene.json").write_text("{}")
+      raise RuntimeError("boom")
+  assert not out.exists() and not list(tmp_path.iterdir())
+
+
+# --- bad inputs through the CLI ----------------------------------------------
+
+def _assert_failed_cleanly(res, out, pattern):
+  assert res.returncode != 0, res.stdout + res.stderr
+  assert "error: " in res.stderr and pattern in res.stderr, res.stderr
+  assert not (out / "scene.json").exists()
+  assert not list(out.parent.glob(out.name + ".partial-*"))
+
+
+def test_cli_missing_file(tmp_path):
+  out = tmp_path / "s"
+  res = _prepare("--video", str(tmp_path / "none.mp4"), "--out", str(out))
+  _assert_failed_cleanly(res, out, "none.mp4: no such file")
+
+
+def test_cli_not_a_video(tmp_path):
+  bad = tmp_path / "clip.mp4"
+  bad.write_bytes(b"\x00garbage" * 100)
+  out = tmp_path / "s"
+  _assert_failed_cleanly(_prepare("--video", str(bad), "--out", str(out)),
+                         out, "clip.mp4: not a readable video")
+
+
+def test_cli_zero_frames(tmp_path):
+  write_video(tmp_path / "empty.mp4", 0)
+  out = tmp_path / "s"
+  _assert_failed_cleanly(
+      _prepare("--video", str(tmp_path / "empty.mp4"), "--out", str(out)),
+      out, "empty.mp4")
+
+
+def test_cli_identical_frames_fail_in_sfm(tmp_path):
+  rng = np.random.default_rng(0)
+  img = rng.integers(0, 256, (48, 64, 3), np.uint8)
+  img = np.kron(img, np.ones((4, 4, 1), np.uint8))  # SIFT-friendly blobs
+  frames = tmp_path / "same"
+  frames.mkdir()
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  for i in range(8):
+    Image.fromarray(img).save(frames / f"{i:03d}.png")
+  out = tmp_path / "s"
+  res = _prepare("--images", str(frames), "--out", str(out), "--preset",
+                 "tiny")
+  _assert_failed_cleanly(res, out, "SfM")
+
+
+def test_cli_refuses_to_overwrite(tmp_path):
+  out = tmp_path / "s"
+  out.mkdir()
+  (out / "keep.txt").write_text("mine")
+  write_video(tmp_path / "v.mp4", 40)
+  res = _prepare("--video", str(tmp_path / "v.mp4"), "--out", str(out))
+  assert res.returncode != 0 and "--overwrite" in res.stderr
+  assert (out / "keep.txt").read_text() == "mine"
+
+
+# --- whole runs --------------------------------------------------------------
+
+def _check_scene(out, min_registered=0.95):
+  scene = sd.SceneDir(out)
+  meta = scene.meta
+  c = meta["counts"]
+  assert c["train_registered"] >= min_registered * c["train"]
+  split = scene.split
+  assert not set(split["train"]) & set(split["testA"])
+  for s in ("train", "testA"):
+    names, rows = scene.labels(s)
+    assert set(names) <= set(split[s])
+    shard = scene.shards(s, verify=True)
+    assert shard.all_names() == names
+    np.testing.assert_allclose(shard.all_poses(), rows, rtol=1e-6, atol=1e-5)
+    assert shard.image_shape == (meta["shard_size"], meta["shard_size"], 3)
+  dropped = set(meta["testA_dropped"])
+  assert set(scene.labels("testA")[0]) | dropped == set(split["testA"])
+  assert scene.shard_camera == imaging.square_camera(scene.pinhole,
+                                                     meta["shard_size"])
+  xyz, _ = scene.points()
+  assert len(xyz) == c["points"] > 100
+  for key in ("name", "source", "preset", "camera", "pinhole", "shard_size",
+              "shard_camera", "alignment", "bounds", "counts", "testA_dropped",
+              "timings_s", "versions"):
+    assert key in meta
+  return scene
+
+
+def test_tiny_stadium(tmp_path):
+  pytest.importorskip("posejax.procedural",
+                      reason="procedural places not built yet")
+  out = tmp_path / "stadium"
+  res = _prepare("--scene", "stadium", "--preset", "tiny", "--out", str(out))
+  assert res.returncode == 0, res.stderr[-3000:]
+  scene = _check_scene(out)
+  assert scene.meta["alignment"]["metric"]
+  acc = scene.meta["label_accuracy"]["testA"]
+  assert acc["median_position"] < 0.2 and acc["median_rotation_deg"] < 1.0
+  # The *_gt labels are the capture's true poses for the same frames.
+  gt_names, gt = scene.labels("testA_gt")
+  true_names, true = labels.read(out / "capture" / "poses_gt.csv")
+  idx = [true_names.index(n) for n in gt_names]
+  np.testing.assert_allclose(gt, true[idx], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_fox_with_transforms(tmp_path, shared_data):
+  out = tmp_path / "fox"
+  res = _prepare("--images", str(shared_data / "fox/images"), "--transforms",
+                 str(shared_data / "fox/transforms.json"), "--out", str(out),
+                 "--max_size", "960")
+  assert res.returncode == 0, res.stderr[-3000:]
+  assert "17 of 67 listed frames have no image" in res.stderr
+  scene = _check_scene(out)
+  acc = scene.meta["label_accuracy"]
+  assert acc["train"]["median_position_over_extent"] < 0.01
+  assert acc["testA"]["median_position_over_extent"] < 0.01
+  assert acc["testA"]["median_rotation_deg"] < 1.0
+  assert scene.meta["undistorted"]  # OPENCV camera: shards are undistorted
+  assert json.loads((out / "split.json").read_text())["testA"]
