@@ -539,25 +539,66 @@ class DenseModel:
     return np.asarray(Image.open(self.root / "textures" /
                                  f"{self.names[i]}.jpg").convert("RGB"))
 
+  def atlas(self, max_side: int = 4096):
+    """Textures packed into pages: ([page images], per-view (page, u0, v0,
+    du, dv) in GL texture coordinates).
+
+    One primitive per page instead of one per frame: pyrender's per-draw
+    Python overhead (~1 ms a primitive) otherwise outweighs rasterizing.
+    """
+    th, tw = self.texture(0).shape[:2]
+    cols, rows = max(1, max_side // tw), max(1, max_side // th)
+    per_page = cols * rows
+    n = len(self.names)
+    pages, place = [], []
+    for start in range(0, n, per_page):
+      count = min(per_page, n - start)
+      pc, pr = min(cols, count), -(-count // cols)
+      page = np.zeros((pr * th, pc * tw, 3), np.uint8)
+      for k in range(count):
+        r, c = divmod(k, cols)
+        tex = self.texture(start + k)
+        if tex.shape[:2] != (th, tw):
+          raise DenseError(f"{self.root}/textures: {self.names[start + k]} is "
+                           f"{tex.shape[1]}x{tex.shape[0]}, not {tw}x{th}")
+        page[r * th:(r + 1) * th, c * tw:(c + 1) * tw] = tex
+        # GL's v runs up from the page's last row.
+        place.append((len(pages), c * tw / page.shape[1],
+                      1.0 - (r + 1) * th / page.shape[0],
+                      tw / page.shape[1], th / page.shape[0]))
+      pages.append(page)
+    return pages, place
+
   def pyrender_scene(self):
-    """A pyrender.Scene with one textured, unlit-ready mesh per view."""
+    """A pyrender.Scene holding the model as one textured mesh."""
     import pyrender  # pylint: disable=g-import-not-at-top
-    scene = pyrender.Scene(ambient_light=(1.0, 1.0, 1.0))
-    prims = []
-    for i in range(len(self.names)):
+    pages, place = self.atlas()
+    groups = [([], [], []) for _ in pages]
+    offsets = [0] * len(pages)
+    for i, (page, u0, v0, du, dv) in enumerate(place):
       f0, f1 = self.face_start[i], self.face_start[i + 1]
-      v0, v1 = self.vert_start[i], self.vert_start[i + 1]
+      v_0, v_1 = self.vert_start[i], self.vert_start[i + 1]
       if f1 == f0:
         continue
-      tex = pyrender.Texture(source=self.texture(i), source_channels="RGB")
+      pos, uv, faces = groups[page]
+      pos.append(self.vertices[v_0:v_1])
+      uv.append(self.uv[v_0:v_1] * [du, dv] + [u0, v0])
+      faces.append(self.faces[f0:f1] + offsets[page])
+      offsets[page] += v_1 - v_0
+    prims = []
+    for page, (pos, uv, faces) in zip(pages, groups):
+      if not faces:
+        continue
+      tex = pyrender.Texture(source=page, source_channels="RGB")
       mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=tex,
                                                metallicFactor=0.0,
                                                doubleSided=False)
       prims.append(pyrender.Primitive(
-          positions=self.vertices[v0:v1], texcoord_0=self.uv[v0:v1],
-          indices=self.faces[f0:f1], material=mat))
+          positions=np.concatenate(pos), texcoord_0=np.concatenate(uv),
+          indices=np.concatenate(faces), material=mat))
     if not prims:
       raise DenseError(f"{self.root}: the dense model has no faces")
+    scene = pyrender.Scene(ambient_light=(1.0, 1.0, 1.0))
     scene.add(pyrender.Mesh(prims))
     return scene
 

@@ -1,0 +1,199 @@
+"""Where the virtual camera goes: a translation grid times a rotation sphere.
+
+The paper moves a camera with the real intrinsics over a grid covering the
+scene and turns it through a "rotation sphere" at every node. Here:
+
+- the grid covers the walked footprint: the train camera centres (x, y)
+  dilated by `margin`, at the local camera height (the height of the nearest
+  train camera, so sloped ground is followed) plus `height_offsets`;
+- a node is dropped when it sits within `clearance` of the dense model's
+  surface, or when the straight line from the nearest train camera to it
+  passes through the surface (so nodes inside walls and objects, or behind
+  them, are never used);
+- each node gets orientations: yaw all round, pitch and roll over ranges,
+  either fixed steps or uniform random, deterministic per seed;
+- testB uses the grid shifted by half a step in x and y, and random
+  orientations offset from the train yaw steps, so no testB pose equals a
+  train pose.
+
+Lengths are metres on a metric scene. On a scene without metric scale
+(scene.json alignment.metric false) 1 "m" is taken as 2x the median spacing
+between neighbouring train cameras (a walker filmed at 3 Hz moves ~0.5 m).
+The grid step is chosen so the node count times the orientations per node
+meets the preset's photo count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from posejax import geometry
+
+
+@dataclasses.dataclass(frozen=True)
+class SamplerConfig:
+  num_photos: int = 3000          # train photos wanted (the grid adapts)
+  testb_fraction: float = 0.15    # testB count as a fraction of train
+  margin_m: float = 1.0           # footprint dilation
+  clearance_m: float = 0.3        # min distance from any dense point
+  height_offsets_m: tuple = (0.0,)
+  yaw_step_deg: float = 30.0      # fixed mode: yaw every step, full circle
+  pitches_deg: tuple = (-10.0, 0.0, 10.0)   # about the train median pitch
+  rolls_deg: tuple = (0.0,)
+  random: bool = False            # uniform random orientations instead
+  orientations: int = 36          # random mode: per node
+  pitch_range_deg: float = 15.0   # random mode: +- about the median pitch
+  roll_range_deg: float = 5.0     # random mode: +-
+
+
+PRESETS = {
+    "tiny": SamplerConfig(num_photos=48, yaw_step_deg=90.0,
+                          pitches_deg=(0.0,), testb_fraction=0.34),
+    "demo": SamplerConfig(num_photos=3000),
+    "paper": SamplerConfig(num_photos=100_000, yaw_step_deg=15.0,
+                           pitches_deg=(-20.0, -10.0, 0.0, 10.0, 20.0),
+                           rolls_deg=(-5.0, 0.0, 5.0),
+                           height_offsets_m=(-0.2, 0.0, 0.2),
+                           testb_fraction=0.18),
+}
+
+
+class SamplerError(ValueError):
+  """No usable pose could be sampled."""
+
+
+def metre(train_p: np.ndarray, metric: bool) -> float:
+  """The length used as 1 m (see the module docstring)."""
+  if metric or len(train_p) < 2:
+    return 1.0
+  d, _ = cKDTree(train_p).query(train_p, k=2)
+  return max(float(np.median(d[:, 1])) * 2.0, 1e-9)
+
+
+def orientations_fixed(cfg: SamplerConfig, pitch0: float) -> np.ndarray:
+  """[K, 3] (pitch, yaw, roll) of the fixed rotation sphere."""
+  yaws = np.arange(0.0, 360.0, cfg.yaw_step_deg)
+  grid = np.stack(np.meshgrid(np.asarray(cfg.pitches_deg) + pitch0, yaws,
+                              np.asarray(cfg.rolls_deg), indexing="ij"), -1)
+  out = grid.reshape(-1, 3)
+  out[:, 1] = geometry.wrap_deg(out[:, 1])
+  return out
+
+
+def orientations_random(cfg: SamplerConfig, pitch0: float, n: int,
+                        rng: np.random.Generator) -> np.ndarray:
+  pitch = pitch0 + rng.uniform(-cfg.pitch_range_deg, cfg.pitch_range_deg, n)
+  yaw = geometry.wrap_deg(rng.uniform(-180.0, 180.0, n))
+  roll = rng.uniform(-cfg.roll_range_deg, cfg.roll_range_deg, n)
+  return np.stack([np.clip(pitch, -90, 90), yaw, roll], -1)
+
+
+def per_node(cfg: SamplerConfig) -> int:
+  if cfg.random:
+    return cfg.orientations
+  return (len(np.arange(0.0, 360.0, cfg.yaw_step_deg)) * len(cfg.pitches_deg)
+          * len(cfg.rolls_deg))
+
+
+def free_nodes(nodes: np.ndarray, train_p: np.ndarray,
+               points: np.ndarray | None, clearance: float) -> np.ndarray:
+  """[M] bool: nodes clear of the surface and in sight of the walked path."""
+  if points is None or len(points) == 0:
+    return np.ones(len(nodes), bool)
+  tree = cKDTree(points)
+  clear = tree.query(nodes, k=1)[0] > clearance
+  _, nearest = cKDTree(train_p).query(nodes, k=1)
+  start = train_p[nearest]
+  # Sample the sight line every clearance/2; a surface point near any sample
+  # means the line passes through a wall or an object.
+  length = np.linalg.norm(nodes - start, axis=1)
+  steps = np.maximum(2, np.ceil(length / (0.5 * clearance)).astype(int))
+  ok = clear.copy()
+  for i in np.nonzero(clear)[0]:
+    t = np.linspace(0.0, 1.0, steps[i])[1:-1, None]
+    if len(t) and (tree.query(start[i] + t * (nodes[i] - start[i]), k=1)[0]
+                   < 0.5 * clearance).any():
+      ok[i] = False
+  return ok
+
+
+def grid_nodes(train_p: np.ndarray, spacing: float, margin: float,
+               offsets: np.ndarray, shift: float = 0.0) -> np.ndarray:
+  """Nodes [M, 3] over the dilated footprint at local camera heights."""
+  xy = train_p[:, :2]
+  lo, hi = xy.min(0) - margin, xy.max(0) + margin
+  xs = np.arange(lo[0] + shift * spacing, hi[0] + 1e-9, spacing)
+  ys = np.arange(lo[1] + shift * spacing, hi[1] + 1e-9, spacing)
+  gx, gy = np.meshgrid(xs, ys, indexing="ij")
+  cand = np.stack([gx.ravel(), gy.ravel()], -1)
+  dist, nearest = cKDTree(xy).query(cand, k=1)
+  inside = dist <= margin
+  cand, nearest = cand[inside], nearest[inside]
+  z = train_p[nearest, 2]
+  nodes = [np.concatenate([cand, (z + off)[:, None]], 1) for off in offsets]
+  return np.concatenate(nodes) if nodes else np.zeros((0, 3))
+
+
+@dataclasses.dataclass
+class Poses:
+  names: list[str]
+  labels: np.ndarray   # [N, 10] geometry.LABEL_COLUMNS rows
+  nodes: np.ndarray    # [M, 3] the grid nodes used
+  spacing: float       # grid step (scene units)
+
+
+def sample(train_labels: np.ndarray, cfg: SamplerConfig, seed: int,
+           points: np.ndarray | None = None, metric: bool = True
+           ) -> dict[str, Poses]:
+  """{"train": Poses, "testB": Poses} for a scene's train camera labels."""
+  r_wc, train_p = geometry.pose_from_label(np.asarray(train_labels,
+                                                      np.float64))
+  if len(train_p) == 0:
+    raise SamplerError("no train cameras to sample around")
+  unit = metre(train_p, metric)
+  margin, clearance = cfg.margin_m * unit, cfg.clearance_m * unit
+  offsets = np.asarray(cfg.height_offsets_m) * unit
+  pitch0 = float(np.median(geometry.euler_from_matrix(r_wc)[:, 0]))
+  # The footprint area: count the cells of a fine raster within the margin.
+  fine = margin / 4.0
+  area = len(grid_nodes(train_p, fine, margin, np.zeros(1))) * fine ** 2
+  n_nodes = max(1, cfg.num_photos // per_node(cfg))
+  spacing = np.sqrt(area * len(offsets) / n_nodes)
+  out = {}
+  for split, shift, count in (
+      ("train", 0.0, cfg.num_photos),
+      ("testB", 0.5, max(1, round(cfg.num_photos * cfg.testb_fraction)))):
+    rng = np.random.default_rng([seed, 0 if split == "train" else 1])
+    nodes = grid_nodes(train_p, spacing, margin, offsets, shift)
+    nodes = nodes[free_nodes(nodes, train_p, points, clearance)]
+    if len(nodes) == 0:
+      raise SamplerError(f"{split}: every grid node is blocked by the dense "
+                         f"model (margin {margin:.3g}, clearance "
+                         f"{clearance:.3g} scene units)")
+    if split == "train":
+      # Orientations cycle over the nodes so the count is met exactly.
+      k = per_node(cfg)
+      node_idx = np.arange(count) % len(nodes)
+      if cfg.random:
+        pyr = orientations_random(cfg, pitch0, count, rng)
+      else:
+        sphere = orientations_fixed(cfg, pitch0)
+        pyr = sphere[(np.arange(count) // len(nodes) +
+                      rng.integers(0, k, len(nodes))[node_idx]) % k]
+    else:
+      node_idx = rng.integers(0, len(nodes), count)
+      pyr = orientations_random(cfg, pitch0, count, rng)
+      if not cfg.random:
+        # Off the fixed yaw steps: half a step away at least a little.
+        step = cfg.yaw_step_deg
+        frac = np.mod(pyr[:, 1], step)
+        pyr[:, 1] = geometry.wrap_deg(pyr[:, 1] - frac + step / 4
+                                      + frac / 2)
+    p = nodes[node_idx]
+    rows = geometry.label_from_pose(geometry.matrix_from_euler(pyr), p)
+    names = [f"{split}_{i:07d}" for i in range(count)]
+    out[split] = Poses(names, rows, nodes, float(spacing))
+  return out

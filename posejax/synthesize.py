@@ -1,0 +1,301 @@
+"""Synthesize labelled photos of a scene: python -m posejax.synthesize.
+
+    python -m posejax.synthesize --scene_dir D [--preset demo] [--name N]
+        [--variants plain,noon,...] [--shard I --num_shards N]
+    python -m posejax.synthesize --scene_dir D --render_poses labels/testA.csv
+        --out DIR [--variant plain] [--model dense|sparse]
+
+Builds (or reuses) <scene_dir>/dense/, samples train and testB poses
+(posejax.sampler), renders each with the scene's square shard camera, gives
+it its lighting variant (posejax.shaders) and writes shards to
+<scene_dir>/synth/<name>/. Work is cut into shards of --shard_images photos;
+`--shard I --num_shards N` takes every N-th of them, complete ones are
+skipped, so a killed or split run is finished by rerunning. The manifest is
+written by whichever process completes the last shard.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+from posejax import dense, geometry, labels, sampler, shaders, shards
+from posejax.render import Pinhole, Renderer
+
+SHARD_IMAGES = {"tiny": 32, "demo": 500, "paper": 1000}
+DEFAULT_VARIANTS = ("plain", "noon", "dusk", "overcast", "clouds", "storm",
+                    "jitter")
+
+
+class SynthError(ValueError):
+  """A scene directory or request synthesis cannot work with."""
+
+
+@dataclasses.dataclass
+class Scene:
+  root: pathlib.Path
+  meta: dict
+  cam: Pinhole           # square shard camera
+  unit: float            # scene units per "metre" (sampler.metre)
+  metric: bool
+  train_labels: np.ndarray
+
+
+def load_scene(scene_dir) -> Scene:
+  root = pathlib.Path(scene_dir)
+  path = root / "scene.json"
+  if not path.exists():
+    raise SynthError(f"{path}: missing; run python -m posejax.prepare first")
+  try:
+    meta = json.loads(path.read_text())
+    cam = Pinhole.from_dict(meta["shard_camera"])
+  except (json.JSONDecodeError, KeyError, TypeError) as e:
+    raise SynthError(f"{path}: no usable 'shard_camera' ({e})") from None
+  _, rows = labels.read(root / "labels" / "train.csv")
+  metric = bool(meta.get("alignment", {}).get("metric", False))
+  return Scene(root, meta, cam, sampler.metre(rows[:, :3], metric), metric,
+               rows)
+
+
+def single_sample_renderer(cam: Pinhole, unit: float,
+                           point_size: float = 1.0) -> Renderer:
+  """A Renderer whose framebuffer has no 4x multisampling.
+
+  pyrender hard-codes 4x MSAA; on llvmpipe that made frames 2.5x slower
+  (measured, docs/synthesis.md) for edges the shard resize softens anyway.
+  The samples argument is forced to 0 only while this renderer creates its
+  framebuffer (on its first frame); other renderers are untouched.
+  """
+  import pyrender  # pylint: disable=g-import-not-at-top
+  import pyrender.renderer as pyrender_renderer  # pylint: disable=g-import-not-at-top
+  r = Renderer(cam, znear=0.02 * unit, zfar=2000.0 * unit,
+               point_size=point_size)
+  orig = pyrender_renderer.glRenderbufferStorageMultisample
+  pyrender_renderer.glRenderbufferStorageMultisample = (
+      lambda target, samples, fmt, w, h: orig(target, 0, fmt, w, h))
+  try:
+    r.render(pyrender.Scene(), np.eye(3), np.zeros(3), flat=True)
+  finally:
+    pyrender_renderer.glRenderbufferStorageMultisample = orig
+  return r
+
+
+def sparse_scene(scene_dir):
+  """The sparse SfM cloud (points.ply) as a pyrender scene of points."""
+  import pyrender  # pylint: disable=g-import-not-at-top
+  xyz, rgb = dense.read_points(pathlib.Path(scene_dir) / "points.ply")
+  scene = pyrender.Scene(ambient_light=(1.0, 1.0, 1.0))
+  scene.add(pyrender.Mesh.from_points(xyz.astype(np.float32),
+                                      colors=rgb.astype(np.float32) / 255.0))
+  return scene
+
+
+def model_scene(scene: Scene, kind: str, preset: str):
+  if kind == "dense":
+    return dense.ensure(scene.root, preset).pyrender_scene()
+  if kind == "sparse":
+    return sparse_scene(scene.root)
+  raise SynthError(f"unknown model {kind!r} (dense or sparse)")
+
+
+def photo_rng(seed: int, split: str, index: int) -> np.random.Generator:
+  # Per photo, so a photo is the same whichever process renders it.
+  return np.random.default_rng([seed, 0 if split == "train" else 1, index])
+
+
+def render_photo(renderer, gl_scene, cam, label_row, variant, rng, unit):
+  r_wc, p = geometry.pose_from_label(np.asarray(label_row, np.float64))
+  rgb, depth = renderer.render(gl_scene, r_wc, p, flat=True)
+  return shaders.shade(variant, rgb, depth, cam, r_wc, rng, unit), depth
+
+
+def plan(scene: Scene, preset: str, name: str, variants, seed: int,
+         shard_images: int):
+  """The run's config (compared on resume) and its poses per split."""
+  model = dense.ensure(scene.root, preset)
+  scfg = sampler.PRESETS[preset]
+  poses = sampler.sample(scene.train_labels, scfg, seed, model.points,
+                         metric=scene.metric)
+  config = {
+      "scene": scene.meta.get("name"), "preset": preset, "name": name,
+      "seed": seed, "variants": list(variants), "shard_images": shard_images,
+      "sampler": dataclasses.asdict(scfg), "unit": scene.unit,
+      "grid_spacing": poses["train"].spacing,
+      "nodes": {k: len(v.nodes) for k, v in poses.items()},
+      "counts": {k: len(v.names) for k, v in poses.items()},
+      "camera": scene.cam.to_dict(),
+      "dense": {"faces": model.num_faces, **model.meta["counts"]},
+  }
+  return config, poses
+
+
+def run(scene_dir, preset: str, name: str | None = None, variants=None,
+        seed: int = 0, shard: int = 0, num_shards: int = 1,
+        shard_images: int | None = None, progress: bool = True) -> dict:
+  """Synthesizes this process's shards; returns a summary."""
+  from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+  scene = load_scene(scene_dir)
+  name = name or preset
+  variants = shaders.check(variants or DEFAULT_VARIANTS)
+  if not 0 <= shard < num_shards:
+    raise SynthError(f"--shard {shard} is not in [0, --num_shards "
+                     f"{num_shards})")
+  shard_images = shard_images or SHARD_IMAGES[preset]
+  out = scene.root / "synth" / name
+  config, poses = plan(scene, preset, name, variants, seed, shard_images)
+  cfg_path = out / "config.json"
+  if cfg_path.exists():
+    old = json.loads(cfg_path.read_text())
+    if json.loads(json.dumps(config, default=str)) != old:
+      raise SynthError(f"{cfg_path}: these shards were made with another "
+                       "config (preset, seed, variants or scene changed); "
+                       "use another --name or delete the folder")
+  else:
+    out.mkdir(parents=True, exist_ok=True)
+    shards.write_json_atomic(cfg_path, config)
+
+  units = [(split, i) for split in ("train", "testB")
+           for i in range(-(-len(poses[split].names) // shard_images))]
+  mine = [u for k, u in enumerate(units) if k % num_shards == shard]
+  todo = [u for u in mine if not shards.shard_done(out, *u)]
+  total = sum(min(shard_images, len(poses[s].names) - i * shard_images)
+              for s, i in todo)
+  t0 = time.perf_counter()
+  if todo:
+    gl_scene = model_scene(scene, "dense", preset)
+    renderer = single_sample_renderer(scene.cam, scene.unit)
+    bar = tqdm(total=total, unit="img", desc=f"synth/{name}", mininterval=2,
+               disable=not progress)
+    try:
+      for split, index in todo:
+        ps = poses[split]
+        lo, hi = index * shard_images, min((index + 1) * shard_images,
+                                           len(ps.names))
+        images = np.zeros((hi - lo,) + (scene.cam.height, scene.cam.width, 3),
+                          np.uint8)
+        for k, i in enumerate(range(lo, hi)):
+          variant = variants[i % len(variants)]
+          images[k], _ = render_photo(renderer, gl_scene, scene.cam,
+                                      ps.labels[i], variant,
+                                      photo_rng(seed, split, i), scene.unit)
+          bar.update(1)
+        shards.write_shard(out, split, index, images, ps.labels[lo:hi],
+                           ps.names[lo:hi])
+    finally:
+      bar.close()
+      renderer.close()
+  elapsed = time.perf_counter() - t0
+  counts = {s: -(-len(poses[s].names) // shard_images) for s in poses}
+  missing = [u for u in units if not shards.shard_done(out, *u)]
+  manifest = None
+  if not missing:
+    manifest = shards.write_manifest(out, counts, {
+        "image_size": scene.cam.width, "camera": scene.cam.to_dict(),
+        "config": config, "seed": seed, "generator": "posejax.synthesize",
+        "variants": {s: [variants[i % len(variants)] for i in
+                         range(len(poses[s].names))] for s in poses}})
+  return {"out": str(out), "rendered": total, "seconds": elapsed,
+          "images_per_s": total / elapsed if total and elapsed else None,
+          "skipped_shards": len(mine) - len(todo),
+          "shards_left": len(missing), "manifest": manifest is not None}
+
+
+def render_poses(scene_dir, csv_path, out_dir, preset: str,
+                 variant: str | None = "plain", model: str = "dense",
+                 point_size: float = 1.0, progress: bool = True) -> dict:
+  """Renders one PNG per labels row, named by the row; returns coverages.
+
+  variant None writes the raw flat render (black where nothing was drawn).
+  """
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+  scene = load_scene(scene_dir)
+  csv_path = pathlib.Path(csv_path)
+  if not csv_path.is_absolute() and not csv_path.exists():
+    csv_path = scene.root / csv_path
+  names, rows = labels.read(csv_path)
+  if variant is not None:
+    shaders.check([variant])
+  out_dir = pathlib.Path(out_dir)
+  out_dir.mkdir(parents=True, exist_ok=True)
+  gl_scene = model_scene(scene, model, preset)
+  renderer = single_sample_renderer(scene.cam, scene.unit, point_size)
+  coverage = {}
+  try:
+    for i, (name, row) in enumerate(tqdm(list(zip(names, rows)), unit="img",
+                                         disable=not progress)):
+      r_wc, p = geometry.pose_from_label(row)
+      rgb, depth = renderer.render(gl_scene, r_wc, p, flat=True)
+      coverage[name] = float((depth > 0).mean())
+      if variant is not None:
+        rgb = shaders.shade(variant, rgb, depth, scene.cam, r_wc,
+                            np.random.default_rng([0, i]), scene.unit)
+      tmp = out_dir / f"{name}.tmp.png"
+      Image.fromarray(rgb).save(tmp)
+      tmp.replace(out_dir / f"{name}.png")
+  finally:
+    renderer.close()
+  summary = {"labels": str(csv_path), "model": model, "variant": variant,
+             "size": scene.cam.width, "coverage": coverage,
+             "mean_coverage": float(np.mean(list(coverage.values())))}
+  shards.write_json_atomic(out_dir / "render_poses.json", summary)
+  return summary
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(prog="python -m posejax.synthesize",
+                                   description=__doc__.splitlines()[0])
+  parser.add_argument("--scene_dir", required=True)
+  parser.add_argument("--preset", choices=sorted(SHARD_IMAGES),
+                      help="default: scene.json's preset, else demo")
+  parser.add_argument("--name", help="synth/<name>/ (default: the preset)")
+  parser.add_argument("--variants", help="comma list from " + ",".join(
+      shaders.ALL) + " (default: all, cycled over the photos)")
+  parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument("--shard", type=int, default=0)
+  parser.add_argument("--num_shards", type=int, default=1)
+  parser.add_argument("--shard_images", type=int,
+                      help="photos per shard file (default by preset)")
+  parser.add_argument("--render_poses", help="labels CSV: render its rows")
+  parser.add_argument("--out", help="with --render_poses: PNG folder")
+  parser.add_argument("--variant", default="plain",
+                      help="with --render_poses: a variant, or 'none' (raw)")
+  parser.add_argument("--model", default="dense", choices=["dense", "sparse"])
+  parser.add_argument("--point_size", type=float, default=2.0,
+                      help="pixels per point for --model sparse")
+  args = parser.parse_args(argv)
+  try:
+    meta_path = pathlib.Path(args.scene_dir) / "scene.json"
+    preset = args.preset
+    if preset is None:
+      scene_preset = (json.loads(meta_path.read_text()).get("preset")
+                      if meta_path.exists() else None)
+      preset = scene_preset if scene_preset in SHARD_IMAGES else "demo"
+    if args.render_poses:
+      if not args.out:
+        parser.error("--render_poses needs --out DIR")
+      summary = render_poses(args.scene_dir, args.render_poses, args.out,
+                             preset, None if args.variant == "none"
+                             else args.variant, args.model, args.point_size)
+      print(f"{len(summary['coverage'])} images in {args.out}; mean coverage "
+            f"{summary['mean_coverage']:.3f}")
+      return 0
+    summary = run(args.scene_dir, preset, args.name,
+                  args.variants.split(",") if args.variants else None,
+                  args.seed, args.shard, args.num_shards, args.shard_images)
+  except (SynthError, dense.DenseError, labels.LabelsError,
+          shaders.ShaderError, sampler.SamplerError, shards.ShardError) as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 1
+  print(json.dumps(summary, indent=2))
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
