@@ -24,10 +24,11 @@ stays linear either way. The regressors' time (from their eval JSONs under
 from __future__ import annotations
 
 import json
-import multiprocessing
 import pathlib
+import subprocess
+import sys
+import tempfile
 import time
-from concurrent import futures
 
 import numpy as np
 
@@ -61,8 +62,7 @@ def _match(q, m_desc, chunk=1024):
 
 
 def _localize(scene_dir: str, seed: int = 0) -> dict:
-  """Runs in a spawned child: pycolmap must not share a process with Pillow's
-  PNG writer (DESIGN.md)."""
+  """Localizes testA on growing maps (run in a child process, see run)."""
   import pycolmap  # pylint: disable=g-import-not-at-top
   from PIL import Image  # pylint: disable=g-import-not-at-top  # JPEG read only
   pycolmap.logging.minloglevel = 2
@@ -181,6 +181,7 @@ def _accuracy(scene_dir: pathlib.Path, poses: dict) -> dict:
   out = metrics.evaluate_rows(pred, np.array([truth[n] for n in got]))
   out["reference"] = ref.name
   out["registered_of"] = len(names)
+  out["metric"] = bool(al.get("metric", False))
   return out
 
 
@@ -204,14 +205,18 @@ def run(ctx):
     from posejax import sweep  # pylint: disable=g-import-not-at-top
     raise sweep.SweepError(f"{scene_dir}: no SfM model at sfm/0; run "
                            "python -m posejax.prepare first")
-  with futures.ProcessPoolExecutor(
-      1, mp_context=multiprocessing.get_context("spawn")) as pool:
-    res = pool.submit(_localize, str(scene_dir)).result()
+  # A child process: pycolmap must not share one with Pillow's PNG writer.
+  with tempfile.TemporaryDirectory() as tmp:
+    out = pathlib.Path(tmp) / "localize.json"
+    subprocess.run([sys.executable, __file__, str(scene_dir), str(out)],
+                   check=True)
+    res = json.loads(out.read_text())
   acc = _accuracy(scene_dir, res["poses"])
   regs = _regressor_times(ctx.extra.get("regressors"))
   lines = [
       f"Accuracy on testA of the full map (against {acc['reference']}): "
-      + (f"median {acc['median_position_m']:.3f} m / "
+      + (f"median {acc['median_position_m']:.3f} "
+         f"{'m' if acc['metric'] else 'SfM units'} / "
          f"{acc['median_rotation_deg']:.2f}°, {acc['count']} of "
          f"{acc['registered_of']} frames localized."
          if acc.get("count") else "no frame localized."), "",
@@ -234,3 +239,7 @@ def run(ctx):
   data = {"accuracy": acc, "maps": res["rows"], "sift_ms": res["sift_ms"],
           "train_frames": res["train_frames"], "regressors": regs}
   return "\n".join(lines), data
+
+
+if __name__ == "__main__":
+  pathlib.Path(sys.argv[2]).write_text(json.dumps(_localize(sys.argv[1])))
