@@ -63,6 +63,48 @@ def from_true_centres(sfm_centres, true_centres, metric: bool = True,
       "residual_max": float(np.max(resid))})
 
 
+def from_true_poses(sfm_r_wc, sfm_centres, true_r_wc, true_centres,
+                    metric: bool = True,
+                    method: str = "sim3_true_poses") -> Alignment:
+  """Sim(3) from known full poses: rotation from the orientations, scale and
+  translation from the centres.
+
+  Umeyama on centres alone leaves the rotation about the path poorly
+  determined when the path is short or nearly straight (measured on the
+  tiny stadium walk: a constant 0.85 deg rotation error in every label);
+  each camera's R_true R_sfm^T is a direct measurement of it.
+  """
+  sfm_r_wc = np.asarray(sfm_r_wc, np.float64)
+  true_r_wc = np.asarray(true_r_wc, np.float64)
+  x = np.asarray(sfm_centres, np.float64)
+  y = np.asarray(true_centres, np.float64)
+  if len(x) < 2:
+    raise AlignError(f"cannot align to the true poses: {len(x)} common "
+                     "cameras, need >= 2")
+  # Chordal mean of the per-camera rotations: nearest rotation to their sum.
+  u, _, vt = np.linalg.svd((true_r_wc @ np.swapaxes(sfm_r_wc, -1, -2)).sum(0))
+  rot = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+  xc, yc = x - x.mean(0), y - y.mean(0)
+  denom = (xc ** 2).sum()
+  if denom < 1e-20:
+    raise AlignError("cannot align to the true poses: the SfM camera "
+                     "centres coincide")
+  s = float(((xc @ rot.T) * yc).sum() / denom)
+  t = y.mean(0) - s * rot @ x.mean(0)
+  resid = geometry.position_error_m(s * x @ rot.T + t, y)
+  rot_resid = geometry.rotation_error_deg(rot @ sfm_r_wc, true_r_wc)
+  info = {"num_correspondences": int(len(x)),
+          "residual_median": float(np.median(resid)),
+          "residual_max": float(np.max(resid)),
+          "rotation_residual_median_deg": float(np.median(rot_resid))}
+  try:
+    umeyama = from_true_centres(x, y)
+    info["umeyama_centres_residual_median"] = umeyama.info["residual_median"]
+  except AlignError:
+    pass
+  return Alignment(s, rot, t, method, metric, info)
+
+
 def _fit_ground(points, up, scale_hint, rng, iters=500):
   """RANSAC plane among points, normal within 25 deg of `up`.
 

@@ -5,7 +5,7 @@
   python -m posejax.prepare --images DIR [--transforms transforms.json] --out data/x
 
 Frames -> split (every --test_every-th frame is testA) -> SfM on the train
-frames -> register testA -> align (true poses by Umeyama, else gravity and
+frames -> register testA -> align (true poses by Sim(3), else gravity and
 ground plane) -> labels, points.ply, real-frame shards, scene.json. The
 directory appears only when everything succeeded (scene_dir.staging).
 """
@@ -226,11 +226,12 @@ def prepare(args) -> dict:
     true_d = true.as_dict() if true is not None else {}
     common = [n for n in res["train"] if n in true_d]
     if len(common) >= 3:
-      alignment = align.from_true_centres(
-          [train_c[n] for n in common], [true_d[n][1] for n in common],
+      alignment = align.from_true_poses(
+          [train_r[n] for n in common], [train_c[n] for n in common],
+          [true_d[n][0] for n in common], [true_d[n][1] for n in common],
           metric=bool(args.scene))
       if not args.scene:
-        alignment.method = "umeyama_imported_poses"
+        alignment.method = "sim3_imported_poses"
     else:
       names = list(res["train"])
       alignment = align.from_gravity(

@@ -35,7 +35,7 @@ class Options:
   max_image_size: int = 1600   # SIFT works on frames downscaled to this
   max_num_features: int = 4096
   overlap: int = 8             # sequential neighbours matched per frame
-  loop_every: int = 5          # keyframe stride for loop-closure matching
+  loop_every: int = 10         # keyframe stride for loop-closure matching
   exhaustive_max: int = 60     # match all pairs up to this many train frames
   ordered: bool = True         # frames are a video sequence (names in order)
   fix_intrinsics: bool = False  # given intrinsics are exact (procedural)
