@@ -71,10 +71,27 @@ def test_gravity_alignment_without_scale_says_so():
 def test_true_pose_alignment_is_exact_on_exact_data():
   r_wc, p, pts = _walk()
   r_s, p_s, _ = _to_sfm(r_wc, p, pts)
-  a = align.from_true_centres(p_s, p)
-  r_w, p_w = a.apply(r_s, p_s)
-  assert geometry.position_error_m(p_w, p).max() < 1e-9
+  for a in (align.from_true_centres(p_s, p),
+            align.from_true_poses(r_s, p_s, r_wc, p)):
+    r_w, p_w = a.apply(r_s, p_s)
+    assert geometry.position_error_m(p_w, p).max() < 1e-9
+    assert geometry.rotation_error_deg(r_w, r_wc).max() < 1e-6
+
+
+def test_true_pose_alignment_holds_rotation_on_a_straight_path():
+  """A short, nearly straight walk with centimetre noise: the rotation about
+  the path is what centres alone cannot pin down; orientations can."""
+  rng = np.random.default_rng(3)
+  n = 22
+  p = np.stack([np.linspace(0, 5, n), rng.normal(0, 0.02, n),
+                1.6 + rng.normal(0, 0.02, n)], -1)
+  r_wc = geometry.matrix_from_euler(rng.normal(0, 3, (n, 3)))
+  r_s, p_s, _ = _to_sfm(r_wc, p, np.zeros((1, 3)))
+  noisy = p_s + rng.normal(0, 0.004, p_s.shape)
+  a = align.from_true_poses(r_s, noisy, r_wc, p)
+  r_w, _ = a.apply(r_s, noisy)
   assert geometry.rotation_error_deg(r_w, r_wc).max() < 1e-6
+  assert abs(a.scale - 1 / 0.37) < 0.01
 
 
 # --- matching pairs, scene dir pieces ----------------------------------------
@@ -103,6 +120,10 @@ def test_ply_round_trip(tmp_path):
   x2, c2 = sd.read_ply(tmp_path / "p.ply")
   np.testing.assert_array_equal(x2, xyz)
   np.testing.assert_array_equal(c2, rgb)
+  import trimesh  # pylint: disable=g-import-not-at-top
+  cloud = trimesh.load(tmp_path / "p.ply", process=False)  # others read it
+  np.testing.assert_allclose(cloud.vertices, xyz)
+  np.testing.assert_array_equal(cloud.colors[:, :3], rgb)
 
 
 def test_staging_leaves_nothing_on_failure(tmp_path):
