@@ -31,12 +31,10 @@ SPLITS = (("testA", "testsetA (real frames)"),
           ("testB", "testsetB (synthesized)"))
 
 
-def config_spec(key: str, preset: str, scene_dir, synth_name: str = "") -> str:
+def config_spec(key: str, preset: str, scene_dir) -> str:
   """`configs/<m>.py:preset=..,scene_dir=..[,..]` for a Table-2 row."""
   _, path, extra = MODELS[key]
   args = [f"preset={preset}", f"scene_dir={scene_dir}"]
-  if synth_name:
-    args.append(f"synth_name={synth_name}")
   if extra:
     args.append(extra)
   return f"{path}:{','.join(args)}"
