@@ -1,0 +1,110 @@
+"""Transfer between scenes: courtyard from a stadium-trained GoogLePose vs
+from scratch, as epochs to reach a given testA error.
+
+    python -m posejax.sweep experiments/transfer.py --scene_dir data/stadium \
+        --preset demo --workdir_root runs [--set target=data/courtyard] \
+        [--set source=runs/table2/googlepose]
+
+The target scene (default: a `courtyard` directory beside the stadium one)
+is prepared and synthesized here when missing. The source model is the
+stadium GoogLePose of experiments/table2.py (trained here first when its
+workdir has no checkpoint). Both courtyard runs log testA medians per
+evaluation step in metrics.jsonl; the table gives, for error levels set by
+the from-scratch run's final median (x2, x1.5, x1.1), the first epoch at
+which each run's testA median position is at or below it.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import subprocess
+import sys
+
+NAME = "transfer"
+LEVELS = (2.0, 1.5, 1.1)
+
+
+def _ensure_scene(target: pathlib.Path, preset: str):
+  if not (target / "shards" / "manifest.json").exists():
+    subprocess.run([sys.executable, "-m", "posejax.prepare", "--scene",
+                    "courtyard", "--preset", preset, "--out", str(target)],
+                   check=True)
+  if not (target / "synth" / preset / "manifest.json").exists():
+    subprocess.run([sys.executable, "-m", "posejax.synthesize", "--scene_dir",
+                    str(target), "--preset", preset], check=True)
+
+
+def get_sweep(ctx):
+  from posejax import report as table  # pylint: disable=g-import-not-at-top
+  from posejax import sweep  # pylint: disable=g-import-not-at-top
+  stadium = pathlib.Path(ctx.scene_dir)
+  target = pathlib.Path(ctx.extra.get("target", stadium.parent / "courtyard"))
+  _ensure_scene(target, ctx.preset)
+  source = pathlib.Path(ctx.extra.get(
+      "source", pathlib.Path(ctx.workdir_root) / "table2" / "googlepose"))
+  if not (source / "sweep.json").exists():
+    point = {"name": source.name, "overrides": {}, "eval": ["testA"],
+             "config": table.config_spec("googlepose", ctx.preset, stadium)}
+    rec = sweep.run_point(point, source.parent, "posejax.train",
+                          "posejax.evaluate", show_output=True)
+    if rec["status"] != "ok":
+      raise sweep.SweepError(f"{source}: training the stadium source model "
+                             f"failed ({rec['status']})")
+  spec = table.config_spec("googlepose", ctx.preset, target)
+  return [{"name": "from_scratch", "config": spec, "eval": ["testA"]},
+          {"name": "from_stadium", "config": spec, "eval": ["testA"],
+           "overrides": {"init_from": str(source)}}]
+
+
+def epochs_to_reach(records, level: float, key="testA/median_position_m"):
+  for r in records:
+    if key in r and r[key] <= level:
+      return r.get("epoch", r.get("step"))
+  return None
+
+
+def _curves(records):
+  out = {}
+  for r in records:
+    path = pathlib.Path(r["workdir"]) / "metrics.jsonl"
+    if path.exists():
+      out[r["name"]] = [json.loads(l) for l in path.read_text().splitlines()
+                        if l.strip()]
+  return out
+
+
+def _levels(records):
+  scratch = next((r for r in records if r["name"] == "from_scratch"), None)
+  if not scratch or "testA" not in scratch["eval"]:
+    return []
+  final = scratch["eval"]["testA"]["median_position_m"]
+  return [(f, f * final) for f in LEVELS]
+
+
+def report(records, ctx):
+  curves = _curves(records)
+  levels = _levels(records)
+  lines = ["| run | final testA median m / ° | " +
+           " | ".join(f"epochs to ≤ {m:.2f} m (x{f:g})" for f, m in levels) +
+           " |", "|---|---|" + "---|" * len(levels)]
+  for r in records:
+    e = r["eval"].get("testA")
+    final = (f"{e['median_position_m']:.2f} / {e['median_rotation_deg']:.2f}"
+             if e else f"({r['status']})")
+    cells = [str(epochs_to_reach(curves.get(r["name"], []), m) or "not reached")
+             for _, m in levels]
+    lines.append(f"| {r['name']} | {final} | " + " | ".join(cells) + " |")
+  if not any("testA/median_position_m" in x for c in curves.values()
+             for x in c):
+    lines += ["", "(metrics.jsonl has no testA/median_position_m: the "
+              "trainer did not evaluate during training)"]
+  return "\n".join(lines)
+
+
+def summarize(records, ctx):
+  curves = _curves(records)
+  return {"levels_m": [m for _, m in _levels(records)],
+          "epochs_to_reach": {
+              name: [epochs_to_reach(c, m) for _, m in _levels(records)]
+              for name, c in curves.items()}}
