@@ -1,0 +1,231 @@
+"""Captures of the procedural places: a phone video plus its true poses.
+
+    python -m posejax.procedural.capture --scene stadium --preset tiny --out DIR
+
+writes DIR/video.mp4 (H.264, 30 fps: the kind of file a user brings),
+DIR/poses_gt.csv (posejax.labels rows, one per video frame, `frame_{i:06d}`)
+and DIR/camera.json (render.Pinhole.to_dict() plus fps and provenance).
+`render_views` renders the same true scene at any poses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import atexit
+import functools
+import json
+import os
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+from posejax import labels
+from posejax import render
+from posejax.procedural import courtyard
+from posejax.procedural import lighting as lt
+from posejax.procedural import path as walkpath
+from posejax.procedural import stadium
+
+SCENES = {"stadium": stadium.build, "courtyard": courtyard.build}
+FPS = 30
+HFOV_DEG = 65.0
+# Video size and length per preset; prepare samples every 10th frame (3 Hz).
+PRESETS = {
+    "tiny": dict(width=320, height=240, num_frames=240),     # 24 samples, 8 s
+    "demo": dict(width=640, height=480, num_frames=2000),    # 200 samples, 67 s
+    "paper": dict(width=960, height=720, num_frames=13500),  # 1,350 samples
+}
+CRF = 17  # x264 quality: keeps codec loss well under the textures' detail
+
+
+def phone_camera(width: int, height: int, hfov_deg: float = HFOV_DEG) -> render.Pinhole:
+  """Square pixels, principal point at the image centre."""
+  f = width / 2 / np.tan(np.deg2rad(hfov_deg) / 2)
+  return render.Pinhole(width, height, f, f, width / 2, height / 2)
+
+
+def _check(scene: str, preset: str | None = None, lighting: str | None = None):
+  if scene not in SCENES:
+    raise ValueError(f"unknown scene {scene!r}; choose from {sorted(SCENES)}")
+  if preset is not None and preset not in PRESETS:
+    raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
+  if lighting is not None:
+    lt.get(lighting)
+
+
+@functools.lru_cache(maxsize=4)
+def build_place(scene: str, seed: int = 0):
+  """The place (geometry, textures, obstacles, loops); cached per seed."""
+  _check(scene)
+  return SCENES[scene](int(seed))
+
+
+_SCENES: dict = {}  # (scene, seed, lighting) -> pyrender.Scene
+_RENDERER: list = []  # at most one live GL context
+
+
+@atexit.register
+def close_renderer() -> None:
+  """Frees the GL context at exit (pyrender's own finalizers would run while
+  Python tears modules down and print errors)."""
+  while _RENDERER:
+    _RENDERER.pop().close()
+
+
+def _view(scene: str, seed: int, lighting: str, cam: render.Pinhole):
+  """The pyrender scene for a lighting and a renderer for the camera size.
+
+  One renderer is kept (a new camera size replaces it): creating a GL
+  context costs far more than a frame, and on EGL closing one of several
+  live contexts failed here. Scenes are kept per lighting; switching between
+  them re-uploads the textures (~1 s).
+  """
+  key = (scene, seed, lighting)
+  if key not in _SCENES:
+    if len(_SCENES) >= 6:
+      _SCENES.pop(next(iter(_SCENES)))
+    _SCENES[key] = lt.pyrender_scene(build_place(scene, seed), lt.get(lighting))
+  if not _RENDERER or _RENDERER[0].cam != cam:
+    close_renderer()
+    _RENDERER.append(render.Renderer(cam, znear=0.1, zfar=2000.0))
+  return _SCENES[key], _RENDERER[0]
+
+
+def walk_poses(scene: str, preset: str, seed: int = 0):
+  """True poses of the preset's walk: (R_WC [N, 3, 3], p [N, 3])."""
+  _check(scene, preset)
+  place = build_place(scene, seed)
+  return walkpath.walk(place.loops[preset], PRESETS[preset]["num_frames"], FPS, seed)
+
+
+def render_views(scene: str, seed: int, lighting: str, cam: render.Pinhole,
+                 r_wc, p, progress: bool = False):
+  """Renders the true scene -> (rgb uint8 [N, H, W, 3], depth float32 [N, H, W]).
+
+  Poses follow DESIGN.md (R_WC, camera centre, OpenCV axes). Depth is the
+  camera-z distance to the scene's surfaces; sky pixels get 0, like
+  render.Renderer's "nothing drawn".
+  """
+  _check(scene, lighting=lighting)
+  r_wc, p = np.asarray(r_wc, np.float64), np.asarray(p, np.float64)
+  if r_wc.ndim == 2:
+    r_wc, p = r_wc[None], p[None]
+  sc, rend = _view(scene, int(seed), lighting, cam)
+  sky_depth = 0.5 * build_place(scene, seed).dome_radius
+  rgb = np.empty((len(p), cam.height, cam.width, 3), np.uint8)
+  depth = np.empty((len(p), cam.height, cam.width), np.float32)
+  it = range(len(p))
+  if progress:
+    from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+    it = tqdm(it, desc=f"render {scene}/{lighting}", unit="frame")
+  for i in it:
+    rgb[i], d = rend.render(sc, r_wc[i], p[i], flat=True)
+    depth[i] = np.where(d > sky_depth, 0.0, d)
+  return rgb, depth
+
+
+def frame_name(i: int) -> str:
+  return f"frame_{i:06d}"
+
+
+def _encode(frames_iter, path: pathlib.Path, width: int, height: int, fps: int):
+  import av  # pylint: disable=g-import-not-at-top
+  with av.open(str(path), "w", format="mp4") as container:
+    stream = container.add_stream("libx264", rate=fps)
+    stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
+    stream.options = {"crf": str(CRF), "preset": "fast"}
+    # Fixed thread count: the same seed gives the same bytes on any machine.
+    stream.thread_count = 2
+    n = 0
+    for rgb in frames_iter:
+      frame = av.VideoFrame.from_ndarray(rgb, format="rgb24")
+      for packet in stream.encode(frame):
+        container.mux(packet)
+      n += 1
+    for packet in stream.encode():
+      container.mux(packet)
+  return n
+
+
+def make_capture(scene: str, preset: str, out_dir, seed: int = 0,
+                 lighting: str = "noon", progress: bool = True,
+                 num_frames: int | None = None) -> dict:
+  """Renders the preset's walk through `scene` and writes the capture.
+
+  Returns {"video", "poses", "camera"} paths, "num_frames", "fps", "width",
+  "height", "seconds" (wall time). Files are written under temporary names
+  and renamed at the end, so an interrupted run leaves no complete-looking
+  capture. num_frames overrides the preset's length (tests).
+  """
+  _check(scene, preset, lighting)
+  out = pathlib.Path(out_dir)
+  out.mkdir(parents=True, exist_ok=True)
+  t0 = time.perf_counter()
+  spec = dict(PRESETS[preset])
+  cam = phone_camera(spec["width"], spec["height"])
+  r_wc, p = walk_poses(scene, preset, seed)
+  if num_frames is not None:
+    r_wc, p = r_wc[:num_frames], p[:num_frames]
+  n = len(p)
+  names = [frame_name(i) for i in range(n)]
+  place = build_place(scene, seed)
+  t_build = time.perf_counter() - t0
+  final = {"video": out / "video.mp4", "poses": out / "poses_gt.csv",
+           "camera": out / "camera.json"}
+  tmp = {k: v.with_name(v.stem + ".tmp" + v.suffix) for k, v in final.items()}
+
+  def frames():
+    it = range(n)
+    if progress:
+      from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+      it = tqdm(it, desc=f"capture {scene}/{preset}/{lighting}", unit="frame")
+    for i in it:
+      rgb, _ = render_views(scene, seed, lighting, cam, r_wc[i], p[i])
+      yield rgb[0]
+
+  try:
+    written = _encode(frames(), tmp["video"], cam.width, cam.height, FPS)
+    if written != n:
+      raise RuntimeError(f"{tmp['video']}: encoded {written} of {n} frames")
+    labels.write_poses(tmp["poses"], names, r_wc, p)
+    meta = cam.to_dict()
+    meta.update(fps=FPS, num_frames=n, scene=scene, preset=preset, seed=int(seed),
+                lighting=lighting, hfov_deg=HFOV_DEG,
+                note="true poses of every video frame are in poses_gt.csv")
+    with open(tmp["camera"], "w") as f:
+      json.dump(meta, f, indent=1)
+    for k in ("poses", "camera", "video"):
+      os.replace(tmp[k], final[k])
+  finally:
+    for v in tmp.values():
+      if v.exists():
+        v.unlink()
+  return {"video": str(final["video"]), "poses": str(final["poses"]),
+          "camera": str(final["camera"]), "num_frames": n, "fps": FPS,
+          "width": cam.width, "height": cam.height,
+          "faces": place.face_count, "texture_mb": place.texture_bytes / 2**20,
+          "seconds": time.perf_counter() - t0, "build_seconds": t_build}
+
+
+def main(argv=None) -> int:
+  ap = argparse.ArgumentParser(prog="python -m posejax.procedural.capture",
+                               description=__doc__.split("\n\n")[0])
+  ap.add_argument("--scene", required=True, choices=sorted(SCENES))
+  ap.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
+  ap.add_argument("--lighting", default="noon", choices=sorted(lt.LIGHTINGS))
+  ap.add_argument("--seed", type=int, default=0)
+  ap.add_argument("--out", required=True)
+  args = ap.parse_args(argv)
+  try:
+    info = make_capture(args.scene, args.preset, args.out, args.seed, args.lighting)
+  except (OSError, ValueError, RuntimeError) as e:
+    print(f"error: {args.out}: {e}", file=sys.stderr)
+    return 1
+  print(json.dumps(info, indent=1))
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
