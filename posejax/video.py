@@ -68,7 +68,7 @@ def _open_video(path: pathlib.Path):
     raise InputError(f"{path}: not a readable video ({e})") from None
   if not container.streams.video:
     container.close()
-    raise InputError(f"{path}: has no video stream")
+    raise InputError(f"{path}: has no video stream (zero frames)")
   return container
 
 

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from posejax import align, geometry, imaging, labels, sfm, video
+from posejax import align, geometry, imaging, labels, prepare, sfm, video
 from posejax import scene_dir as sd
 from test_video import write_video
 
@@ -137,36 +137,44 @@ def test_staging_leaves_nothing_on_failure(tmp_path):
 
 # --- bad inputs through the CLI ----------------------------------------------
 
-def _assert_failed_cleanly(res, out, pattern):
-  assert res.returncode != 0, res.stdout + res.stderr
-  assert "error: " in res.stderr and pattern in res.stderr, res.stderr
-  assert not (out / "scene.json").exists()
+def _fails_cleanly(capsys, out, pattern, *args):
+  """prepare.main exits non-zero with `error: ...pattern...` and no scene."""
+  with pytest.raises(SystemExit) as e:
+    prepare.main([*args, "--out", str(out)])
+  err = capsys.readouterr().err
+  assert e.value.code != 0
+  assert "error: " in err and pattern in err, err
+  assert not out.exists()
   assert not list(out.parent.glob(out.name + ".partial-*"))
 
 
-def test_cli_missing_file(tmp_path):
-  out = tmp_path / "s"
-  res = _prepare("--video", str(tmp_path / "none.mp4"), "--out", str(out))
-  _assert_failed_cleanly(res, out, "none.mp4: no such file")
+def test_cli_missing_file(tmp_path, capsys):
+  _fails_cleanly(capsys, tmp_path / "s", "none.mp4: no such file",
+                 "--video", str(tmp_path / "none.mp4"))
 
 
-def test_cli_not_a_video(tmp_path):
+def test_cli_not_a_video(tmp_path, capsys):
   bad = tmp_path / "clip.mp4"
   bad.write_bytes(b"\x00garbage" * 100)
-  out = tmp_path / "s"
-  _assert_failed_cleanly(_prepare("--video", str(bad), "--out", str(out)),
-                         out, "clip.mp4: not a readable video")
+  _fails_cleanly(capsys, tmp_path / "s", "clip.mp4: not a readable video",
+                 "--video", str(bad))
 
 
-def test_cli_zero_frames(tmp_path):
+def test_cli_zero_frames(tmp_path, capsys):
   write_video(tmp_path / "empty.mp4", 0)
-  out = tmp_path / "s"
-  _assert_failed_cleanly(
-      _prepare("--video", str(tmp_path / "empty.mp4"), "--out", str(out)),
-      out, "empty.mp4")
+  _fails_cleanly(capsys, tmp_path / "s", "empty.mp4: has no video stream (zero frames)",
+                 "--video", str(tmp_path / "empty.mp4"))
 
 
-def test_cli_identical_frames_fail_in_sfm(tmp_path):
+def test_cli_bad_pose_file(tmp_path, capsys):
+  write_video(tmp_path / "v.mp4", 40)
+  (tmp_path / "t.json").write_text("[]")
+  _fails_cleanly(capsys, tmp_path / "s", "t.json: no \"frames\" list",
+                 "--video", str(tmp_path / "v.mp4"), "--transforms",
+                 str(tmp_path / "t.json"))
+
+
+def test_cli_identical_frames_fail_in_sfm(tmp_path, capsys):
   rng = np.random.default_rng(0)
   img = rng.integers(0, 256, (48, 64, 3), np.uint8)
   img = np.kron(img, np.ones((4, 4, 1), np.uint8))  # SIFT-friendly blobs
@@ -175,19 +183,18 @@ def test_cli_identical_frames_fail_in_sfm(tmp_path):
   from PIL import Image  # pylint: disable=g-import-not-at-top
   for i in range(8):
     Image.fromarray(img).save(frames / f"{i:03d}.png")
-  out = tmp_path / "s"
-  res = _prepare("--images", str(frames), "--out", str(out), "--preset",
-                 "tiny")
-  _assert_failed_cleanly(res, out, "SfM")
+  _fails_cleanly(capsys, tmp_path / "s", "SfM found no initial pair",
+                 "--images", str(frames), "--preset", "tiny")
 
 
-def test_cli_refuses_to_overwrite(tmp_path):
+def test_cli_refuses_to_overwrite(tmp_path, capsys):
   out = tmp_path / "s"
   out.mkdir()
   (out / "keep.txt").write_text("mine")
   write_video(tmp_path / "v.mp4", 40)
-  res = _prepare("--video", str(tmp_path / "v.mp4"), "--out", str(out))
-  assert res.returncode != 0 and "--overwrite" in res.stderr
+  with pytest.raises(SystemExit):
+    prepare.main(["--video", str(tmp_path / "v.mp4"), "--out", str(out)])
+  assert "--overwrite" in capsys.readouterr().err
   assert (out / "keep.txt").read_text() == "mine"
 
 
@@ -252,3 +259,38 @@ def test_fox_with_transforms(tmp_path, shared_data):
   assert acc["testA"]["median_rotation_deg"] < 1.0
   assert scene.meta["undistorted"]  # OPENCV camera: shards are undistorted
   assert json.loads((out / "split.json").read_text())["testA"]
+
+
+_UNDISTORT = """
+import json, sys, pycolmap
+from posejax import sfm
+cam = pycolmap.Camera.create_from_model_name(1, "OPENCV", 0.0, 64, 48)
+cam.params = [60.0, 58.0, 31.0, 25.0, -0.2, 0.05, 0.003, -0.002]
+pin, umap = sfm._undistortion(pycolmap, cam)
+print(json.dumps({"pinhole": pin, "map": umap.tolist()}))
+"""
+
+
+def test_undistortion_map_follows_the_opencv_model():
+  """Each undistorted pixel samples where the OPENCV model maps its ray
+  (pycolmap in its own process, as in prepare)."""
+  res = subprocess.run([sys.executable, "-c", _UNDISTORT], capture_output=True,
+                       text=True, check=True)
+  got = json.loads(res.stdout.strip().splitlines()[-1])
+  pin, umap = got["pinhole"], np.array(got["map"])
+  assert umap.shape == (pin["height"], pin["width"], 2)
+  u, v = np.meshgrid(np.arange(pin["width"]) + 0.5,
+                     np.arange(pin["height"]) + 0.5)
+  x, y = (u - pin["cx"]) / pin["fx"], (v - pin["cy"]) / pin["fy"]
+  k1, k2, p1, p2 = -0.2, 0.05, 0.003, -0.002
+  r2 = x * x + y * y
+  radial = 1 + k1 * r2 + k2 * r2 * r2
+  xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+  yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+  np.testing.assert_allclose(umap[..., 0], 60.0 * xd + 31.0, atol=1e-3)
+  np.testing.assert_allclose(umap[..., 1], 58.0 * yd + 25.0, atol=1e-3)
+  # Resampling with an identity map returns the frame unchanged.
+  img = np.random.default_rng(0).integers(0, 256, (8, 10, 3), np.uint8)
+  ident = np.stack(np.meshgrid(np.arange(10) + 0.5, np.arange(8) + 0.5), -1)
+  np.testing.assert_array_equal(sfm.undistort(img, ident.astype(np.float32)),
+                                img)

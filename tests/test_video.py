@@ -15,6 +15,7 @@ def write_video(path, n, size=(96, 64), fps=30, seed=0):
   with av.open(str(path), "w") as out:
     stream = out.add_stream("mpeg4", rate=fps)
     stream.width, stream.height, stream.pix_fmt = size[0], size[1], "yuv420p"
+    out.start_encoding()  # so that n = 0 still writes a (frameless) file
     for i in range(n):
       frame = np.ascontiguousarray(base[:, i * 2 % (size[0] * 3):][:, :size[0]])
       for packet in stream.encode(av.VideoFrame.from_ndarray(frame, "rgb24")):
@@ -64,7 +65,7 @@ def test_missing_and_non_video_files_fail_clearly(tmp_path):
 
 def test_zero_and_too_few_frames_fail_clearly(tmp_path):
   write_video(tmp_path / "empty.mp4", 0)
-  with pytest.raises(video.InputError, match="empty.mp4"):
+  with pytest.raises(video.InputError, match="empty.mp4: .*zero frames"):
     video.extract_video(tmp_path / "empty.mp4", tmp_path / "f")
   write_video(tmp_path / "short.mp4", 12)
   with pytest.raises(video.InputError, match="short.mp4: only 2 frame"):
