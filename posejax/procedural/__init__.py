@@ -7,6 +7,8 @@ its true poses, and `render_views` renders the true scene at any poses
 See docs/procedural.md.
 """
 
+import numpy as np
+
 from posejax.procedural.capture import PRESETS
 from posejax.procedural.capture import SCENES
 from posejax.procedural.capture import build_place
@@ -29,8 +31,12 @@ def inside_obstacle(scene: str, seed, points):
 
 
 def ground_height(scene: str, seed, xy):
-  """Ground height (metres) at [..., 2] world xy: the plane z = 0."""
-  return build_place(scene, seed).ground_height(xy)
+  """Ground height (metres) at [..., 2] world xy: the plane z = 0 in both
+  places (so this needs no build)."""
+  del seed
+  if scene not in SCENES:
+    raise ValueError(f"unknown scene {scene!r}; choose from {sorted(SCENES)}")
+  return np.zeros(np.asarray(xy).shape[:-1])
 
 
 __all__ = ["PRESETS", "SCENES", "LIGHTINGS", "build_place", "make_capture",

@@ -28,7 +28,8 @@ from posejax.procedural import lighting as lt
 from posejax.procedural import path as walkpath
 from posejax.procedural import stadium
 
-SCENES = {"stadium": stadium.build, "courtyard": courtyard.build}
+_MODULES = {"stadium": stadium, "courtyard": courtyard}
+SCENES = {name: m.build for name, m in _MODULES.items()}
 FPS = 30
 HFOV_DEG = 65.0
 # Video size and length per preset; prepare samples every 10th frame (3 Hz).
@@ -96,8 +97,8 @@ def _view(scene: str, seed: int, lighting: str, cam: render.Pinhole):
 def walk_poses(scene: str, preset: str, seed: int = 0):
   """True poses of the preset's walk: (R_WC [N, 3, 3], p [N, 3])."""
   _check(scene, preset)
-  place = build_place(scene, seed)
-  return walkpath.walk(place.loops[preset], PRESETS[preset]["num_frames"], FPS, seed)
+  return walkpath.walk(_MODULES[scene].LOOPS[preset], PRESETS[preset]["num_frames"],
+                       FPS, seed)
 
 
 def render_views(scene: str, seed: int, lighting: str, cam: render.Pinhole,

@@ -21,6 +21,13 @@ DEPTH = 10.0          # building depth
 EXTENT = (-34.0, -29.0, 34.0, 29.0)
 GROUND_PPM = 40.0     # 2.5 cm texels
 
+# Walking loops per capture preset (static: a walk needs no textures).
+LOOPS = {
+    "tiny": pl.Loop((0.0, -8.5), (3.5, 1.2), (0.0, 14.0)),
+    "demo": pl.Loop((0.0, 0.0), (13.5, 9.0), (0.0, 0.0)),
+    "paper": pl.Loop((0.0, 0.0), (14.0, 9.5), (0.0, 0.0), laps=7),
+}
+
 
 def _ground(seed: int) -> np.ndarray:
   rng = tx.rng_for(seed, "courtyard-ground")
@@ -115,10 +122,5 @@ def build(seed: int = 0) -> pl.Place:
                     (21, -4, np.pi / 2)):
     kit.board(float(x), float(y), rng.uniform(1.8, 3.0), yaw, height=1.4, z0=0.6)
   ground = shapes.ground_part(_ground(seed), *EXTENT)
-  loops = {
-      "tiny": pl.Loop((0.0, -8.5), (4.0, 0.8), (0.0, 14.0)),
-      "demo": pl.Loop((0.0, 0.0), (13.5, 9.0), (0.0, 0.0)),
-      "paper": pl.Loop((0.0, 0.0), (14.0, 9.5), (0.0, 0.0), laps=7),
-  }
   return pl.Place("courtyard", seed, [ground, builder.build()], obstacles,
-                  EXTENT, (-hx, -hy, hx, hy), loops)
+                  EXTENT, (-hx, -hy, hx, hy), LOOPS)

@@ -81,7 +81,7 @@ def walk(loop: pl.Loop, num_frames: int, fps: float, seed: int):
   # direction, plus a slow pan.
   out = xy - np.asarray(loop.look_from)
   out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-9)
-  view = out + 0.3 * tangent
+  view = out + 0.15 * tangent
   yaw = np.rad2deg(np.arctan2(-view[:, 0], view[:, 1]))  # yaw 0 looks along +y
   yaw = np.rad2deg(np.unwrap(np.deg2rad(yaw)))
   pan = np.zeros_like(tau)

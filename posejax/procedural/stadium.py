@@ -23,6 +23,15 @@ R_OUT = R_IN + LANES * LANE_W
 EXTENT = (-90.0, -66.0, 90.0, 66.0)
 GROUND_PPM = 16.0    # ground texels per metre (6.25 cm)
 
+# Walking loops per capture preset (static: a walk needs no textures).
+LOOPS = {
+    # Short walks hug the main stand; the full preset laps the track.
+    "tiny": pl.Loop((0.0, -18.0), (3.5, 1.2), (0.0, 12.0)),
+    "demo": pl.Loop((0.0, -17.5), (15.0, 3.0), (0.0, 14.0)),
+    "paper": pl.Loop((0.0, 0.0), (STRAIGHT + 15.0, R_OUT - 3.0), (0.0, 0.0),
+                     power=3.0, laps=3),
+}
+
 
 def _oval_distance(x, y):
   """Distance from the track's centre line set: |y| on the straights,
@@ -226,12 +235,5 @@ def build(seed: int = 0) -> pl.Place:
   for x in np.arange(-54, 55, 9.0):  # an avenue behind the north stand
     kit.tree(float(x + rng.uniform(-1, 1)), 38.5 + rng.uniform(-0.5, 0.5))
   ground = shapes.ground_part(_ground(seed), *EXTENT)
-  loops = {
-      # Short walks hug the main stand; the full preset laps the track.
-      "tiny": pl.Loop((0.0, -18.0), (4.0, 0.8), (0.0, 12.0)),
-      "demo": pl.Loop((0.0, -17.5), (15.0, 3.0), (0.0, 14.0)),
-      "paper": pl.Loop((0.0, 0.0), (STRAIGHT + 15.0, R_OUT - 3.0), (0.0, 0.0),
-                       power=3.0, laps=3),
-  }
   return pl.Place("stadium", seed, [ground, builder.build()], obstacles,
-                  EXTENT, (-58.0, -36.0, 58.0, 36.0), loops)
+                  EXTENT, (-58.0, -36.0, 58.0, 36.0), LOOPS)
