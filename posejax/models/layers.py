@@ -16,7 +16,7 @@ import jax.numpy as jnp
 # He init keeps activations from shrinking through 8-22 ReLU layers when a
 # model trains from scratch (flax's default lecun_normal halves variance per
 # layer, which stalls the deep non-BN GoogLeNet).
-conv_init = nn.initializers.kaiming_normal()
+conv_init = nn.initializers.variance_scaling(2.0, "fan_in", "normal")
 # The final regressor starts near zero so the first steps do not fling the
 # prediction (and the loss) far from the targets' scale.
 out_init = nn.initializers.normal(0.01)
@@ -109,3 +109,36 @@ class PoseHead(nn.Module):
     x = nn.relu(nn.Dense(self.dim, name="fc_new")(x))
     x = nn.Dropout(self.dropout, deterministic=not train)(x)
     return nn.Dense(self.num_outputs, kernel_init=out_init, name="fc_out")(x)
+
+
+def init_params(model: nn.Module, input_shape, seed: int):
+  """Variables for `model` drawn with numpy, leaf by leaf.
+
+  Same distributions as the modules declare (He-normal kernels, N(0, 0.01)
+  for fc_out, zero biases, unit BN scale/variance), but without running
+  `model.init` through XLA: on this 2-core CPU jit-compiling GoogLeNet's
+  init took 4 minutes and running it eagerly 1-2 (one small compile per
+  parameter shape). Each leaf's generator is seeded by (seed, its path), so
+  adding a layer does not change the others' initial values.
+  """
+  import zlib  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  shapes = jax.eval_shape(
+      lambda: model.init(jax.random.key(0), jnp.zeros(input_shape, jnp.float32)))
+
+  def leaf(path, spec):
+    keys = [getattr(k, "key", str(k)) for k in path]
+    name = "/".join(keys)
+    rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
+    shape = spec.shape
+    if keys[-1] == "kernel":
+      fan_in = int(np.prod(shape[:-1]))
+      std = 0.01 if "fc_out" in keys else np.sqrt(2.0 / fan_in)
+      value = rng.normal(0.0, std, shape)
+    elif keys[-1] in ("scale", "var"):
+      value = np.ones(shape)
+    else:  # bias, BN bias and mean
+      value = np.zeros(shape)
+    return jnp.asarray(value.astype(spec.dtype))
+
+  return jax.tree_util.tree_map_with_path(leaf, shapes)

@@ -1,0 +1,20 @@
+"""CaffePose: CaffeNet regressing [x, y, z, pitch, yaw, roll] (the paper).
+
+Command:
+  python -m posejax.train --config configs/caffepose.py:preset=demo,scene_dir=data/x \
+      --workdir runs/caffepose
+Result: see docs/training.md.
+"""
+
+from posejax import configlib, train
+
+
+def get_config(arg=None):
+  a = configlib.parse_arg(arg, preset="paper", scene_dir="", synth_name="",
+                          real_fraction=0.0)
+  c = train.base_config(a.preset, a.scene_dir, a.synth_name or a.preset,
+                        "caffenet")
+  c.data.real_fraction = a.real_fraction
+  if a.preset == "paper":
+    c.optim.base_lr, c.optim.decay_factor = 1e-5, 0.1
+  return c

@@ -1,0 +1,29 @@
+"""PoseNet* (Kendall et al. 2015), the paper's baseline, on real frames only.
+
+GoogLeNet with a 2048-d FC per head regressing xyz + quaternion; loss
+||x_hat - x|| + beta ||q_hat - q/|q||| per head, heads weighted 0.3 / 0.3 / 1.
+learn_weights=true swaps beta for Kendall 2017's learned weighting.
+
+Command:
+  python -m posejax.train --config configs/posenet.py:preset=demo,scene_dir=data/x \
+      --workdir runs/posenet
+Result: see docs/training.md.
+"""
+
+from posejax import configlib, train
+
+
+def get_config(arg=None):
+  a = configlib.parse_arg(arg, preset="paper", scene_dir="", beta=500.0,
+                          learn_weights=False)
+  c = train.base_config(a.preset, a.scene_dir, "", "posenet")
+  c.data.real_fraction = 1.0
+  c.loss.name, c.loss.kind = "posenet", "norm"
+  c.loss.beta, c.loss.learn_weights = a.beta, a.learn_weights
+  c.loss.aux_weights = {"aux1": 0.3, "aux2": 0.3}
+  if a.preset == "paper":
+    # Kendall 2015: base rate 1e-5, reduced by 90% every 80 epochs, batch 75.
+    c.optim.base_lr, c.optim.decay_factor, c.optim.decay_epochs = 1e-5, 0.1, 80.0
+    c.batch_size = 75
+    c.optim.weight_decay = 2e-4
+  return c

@@ -1,0 +1,22 @@
+"""VGGPose: VGG16 with a middle auxiliary head, regressing the 6-DOF pose.
+
+Command:
+  python -m posejax.train --config configs/vggpose.py:preset=demo,scene_dir=data/x \
+      --workdir runs/vggpose
+Result: see docs/training.md.
+"""
+
+from posejax import configlib, train
+
+
+def get_config(arg=None):
+  a = configlib.parse_arg(arg, preset="paper", scene_dir="", synth_name="",
+                          real_fraction=0.0)
+  c = train.base_config(a.preset, a.scene_dir, a.synth_name or a.preset,
+                        "vgg16")
+  c.data.real_fraction = a.real_fraction
+  c.loss.aux_weights = {"aux1": 0.3}
+  if a.preset == "paper":
+    c.optim.base_lr, c.optim.decay_factor = 1e-6, 0.9
+    c.optim.lr_mults = (("fc_new|fc_out|aux1", 10.0),)  # the aux head is new
+  return c

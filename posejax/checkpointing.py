@@ -1,0 +1,97 @@
+"""Checkpoints of a run: orbax CheckpointManager under <workdir>/checkpoints.
+
+Each step directory holds three items:
+  params  the model variables (params and, for BN variants, batch_stats) as a
+          plain nested dict: inference restores this item alone, no
+          optimizer needed;
+  train   the step counter, optimizer state and loss parameters, saved as a
+          flat {index: leaf} dict so that optax's namedtuple / placeholder
+          nodes never have to round-trip through orbax;
+  data    {"next_batch": b}: the input stream is a function of the batch
+          index (posejax.input_pipeline), so this is its whole state.
+
+Save decisions use save_decision_policy (every N steps, plus forced saves
+at the end and on a stop), retention uses preservation_policy LatestN; the
+deprecated max_to_keep family is not used, and neither is BestN, which keeps
+every checkpoint saved without metrics unless
+keep_checkpoints_without_metrics=False (so with LatestN nothing would ever
+be deleted). orbax writes each step to a temporary directory and renames it
+when complete, so a run killed mid-save resumes from the last complete one.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+_POLICIES = ocp.checkpoint_managers
+
+
+class Checkpointer:
+
+  def __init__(self, directory, every_steps: int = 0, keep: int = 3,
+               read_only: bool = False):
+    self.directory = pathlib.Path(directory).absolute()
+    save_policy = (_POLICIES.FixedIntervalPolicy(every_steps)
+                   if every_steps > 0 else _POLICIES.SpecificStepsPolicy([]))
+    options = ocp.CheckpointManagerOptions(
+        save_decision_policy=save_policy,
+        preservation_policy=_POLICIES.LatestN(max(1, keep)),
+        cleanup_tmp_directories=not read_only,
+        read_only=read_only,
+        create=not read_only)
+    self.manager = ocp.CheckpointManager(
+        self.directory, options=options, item_names=("params", "train", "data"))
+
+  def latest_step(self) -> int | None:
+    return self.manager.latest_step()
+
+  def all_steps(self) -> list[int]:
+    return list(self.manager.all_steps())
+
+  def save(self, step: int, variables, train_leaves, data_state: dict,
+           force: bool = False) -> bool:
+    train = {str(i): leaf for i, leaf in enumerate(train_leaves)}
+    return self.manager.save(
+        step, force=force,
+        args=ocp.args.Composite(params=ocp.args.StandardSave(variables),
+                                train=ocp.args.StandardSave(train),
+                                data=ocp.args.JsonSave(data_state)))
+
+  def restore(self, step: int, variables_like, train_leaves_like):
+    """(variables, train leaves, data state) with the targets' structure."""
+    train_like = {str(i): leaf for i, leaf in enumerate(train_leaves_like)}
+    out = self.manager.restore(step, args=ocp.args.Composite(
+        params=ocp.args.StandardRestore(_abstract(variables_like)),
+        train=ocp.args.StandardRestore(_abstract(train_like)),
+        data=ocp.args.JsonRestore()))
+    leaves = [out["train"][str(i)] for i in range(len(train_leaves_like))]
+    return out["params"], leaves, dict(out["data"])
+
+  def restore_variables(self, step: int | None = None):
+    """The model variables alone (for inference), as numpy arrays."""
+    step = self.latest_step() if step is None else step
+    if step is None:
+      raise FileNotFoundError(f"{self.directory}: no complete checkpoint")
+    if step not in self.all_steps():
+      raise FileNotFoundError(f"{self.directory}: no checkpoint at step "
+                              f"{step}; there are {self.all_steps()}")
+    out = self.manager.restore(step, args=ocp.args.Composite(
+        params=ocp.args.StandardRestore()))
+    return jax.tree.map(np.asarray, out["params"]), step
+
+  def wait(self) -> None:
+    self.manager.wait_until_finished()
+
+  def close(self) -> None:
+    self.manager.close()
+
+
+def _abstract(tree):
+  def leaf(x):
+    x = jax.numpy.asarray(x) if not isinstance(x, jax.Array) else x
+    return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding)
+  return jax.tree.map(leaf, tree)

@@ -1,0 +1,199 @@
+"""Training and evaluation data: grain MapDatasets over memory-mapped shards.
+
+The training stream is a pure function of (seed, batch index): each source
+is shuffled per epoch by grain (a fresh permutation each pass), mixed
+(GoogLePose-dagger: real train frames and synthesized photos at
+config.data.real_fraction), cut per process (ds[process_index::count]) and
+batched. So the iterator state is one integer, the next batch index, which
+the checkpoint stores beside the model and which resumes the stream exactly.
+
+Preprocessing is the paper's: centre crop to config.data.crop (224 in the
+paper), per-channel mean subtraction with the train set's mean (computed
+once, stored in the workdir as mean.json, reused on resume and by
+inference), no mirroring. config.data.std divides afterwards (torchvision's
+ImageNet weights expect it; 1 = Caffe's plain mean subtraction). Optional
+photometric jitter (config.data.photometric > 0) changes brightness,
+contrast and colour balance per image, seeded by the image's stream index.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import grain
+import numpy as np
+
+from posejax import shards
+
+
+class DataError(ValueError):
+  """A missing or unusable data directory, named with the problem."""
+
+
+def real_dir(config) -> pathlib.Path:
+  return pathlib.Path(config.scene_dir) / "shards"
+
+
+def synth_dir(config) -> pathlib.Path | None:
+  if not config.synth_name:
+    return None
+  return pathlib.Path(config.scene_dir) / "synth" / config.synth_name
+
+
+def _open(root: pathlib.Path, split: str) -> shards.ShardedSplit:
+  try:
+    return shards.ShardedSplit(root, split)
+  except shards.ShardError as e:
+    raise DataError(str(e)) from None
+
+
+def train_sources(config) -> dict[str, shards.ShardedSplit]:
+  """{"real": ..., "synth": ...}: the train splits this run reads."""
+  sources = {}
+  frac = config.data.real_fraction
+  sdir = synth_dir(config)
+  if sdir is None or frac != 0:
+    sources["real"] = _open(real_dir(config), "train")
+  if sdir is not None and frac != 1:
+    sources["synth"] = _open(sdir, "train")
+  if not sources:
+    raise DataError("config reads no training data (synth_name='' needs "
+                    "data.real_fraction != 0)")
+  return sources
+
+
+def eval_sources(config) -> dict[str, shards.ShardedSplit]:
+  """testA (real held-out frames) and testB (synthesized) where they exist."""
+  out = {}
+  if (real_dir(config) / "manifest.json").exists():
+    m = shards.read_manifest(real_dir(config))
+    if "testA" in m["splits"]:
+      out["testA"] = _open(real_dir(config), "testA")
+  sdir = synth_dir(config)
+  if sdir is not None and (sdir / "manifest.json").exists():
+    if "testB" in shards.read_manifest(sdir)["splits"]:
+      out["testB"] = _open(sdir, "testB")
+  return out
+
+
+class _Pooled:
+  """Several splits as one sequence (real_fraction = -1: natural proportion)."""
+
+  def __init__(self, splits):
+    self.splits = list(splits)
+    self.starts = np.cumsum([0] + [len(s) for s in self.splits])
+
+  def __len__(self):
+    return int(self.starts[-1])
+
+  def __getitem__(self, i):
+    k = int(np.searchsorted(self.starts, i, side="right") - 1)
+    return self.splits[k][i - int(self.starts[k])]
+
+
+def channel_mean(splits, max_images: int = 2000) -> list[float]:
+  """Per-channel mean (0-255) over evenly spaced images of the train splits."""
+  total, count = np.zeros(3), 0
+  for split in splits:
+    n = len(split)
+    take = np.unique(np.linspace(0, n - 1, min(n, max_images)).astype(int))
+    for i in take:
+      img = split[int(i)]["image"]
+      total += img.reshape(-1, 3).astype(np.float64).sum(0)
+      count += img.shape[0] * img.shape[1]
+  return (total / count).tolist()
+
+
+def load_or_compute_mean(workdir: pathlib.Path, sources) -> list[float]:
+  """The run's mean: read from workdir/mean.json, or computed and stored."""
+  path = pathlib.Path(workdir) / "mean.json"
+  if path.exists():
+    return json.loads(path.read_text())["mean"]
+  mean = channel_mean(list(sources.values()))
+  shards.write_json_atomic(path, {"mean": mean,
+                                  "sources": {k: str(v.root) for k, v in
+                                              sources.items()}})
+  return mean
+
+
+def center_crop(images: np.ndarray, crop: int) -> np.ndarray:
+  """[..., S, S, 3] -> [..., crop, crop, 3] (the paper's centre crop)."""
+  h, w = images.shape[-3], images.shape[-2]
+  if crop > min(h, w):
+    raise DataError(f"crop {crop} is larger than the shard images ({h}x{w})")
+  top, left = (h - crop) // 2, (w - crop) // 2
+  return images[..., top:top + crop, left:left + crop, :]
+
+
+def normalize(images, mean, std) -> np.ndarray:
+  """uint8 crops -> float32 (x - mean) / std."""
+  x = np.asarray(images, np.float32) - np.asarray(mean, np.float32)
+  return x / np.asarray(std, np.float32)
+
+
+def photometric(image: np.ndarray, strength: float,
+                rng: np.random.Generator) -> np.ndarray:
+  """Brightness, contrast and per-channel gain jitter, in 0-255 floats."""
+  x = image.astype(np.float32)
+  gain = 1.0 + rng.uniform(-strength, strength)
+  color = 1.0 + rng.uniform(-strength / 2, strength / 2, size=3)
+  mean = x.mean()
+  contrast = 1.0 + rng.uniform(-strength, strength)
+  x = (x - mean) * contrast + mean
+  return np.clip(x * gain * color, 0.0, 255.0)
+
+
+def train_dataset(config, sources, mean, process_index: int = 0,
+                  process_count: int = 1) -> grain.MapDataset:
+  """Batches {"image": float32 [B, crop, crop, 3], "pose": [B, 10]} by index.
+
+  B is this process's share of config.batch_size. Index b is batch b of the
+  run, whatever process or restart reads it.
+  """
+  seed = config.seed
+  frac = config.data.real_fraction
+  if frac == -1 or len(sources) == 1:
+    ds = grain.MapDataset.source(_Pooled(sources.values()))
+    ds = ds.shuffle(seed=seed).repeat()
+  elif 0 < frac < 1:
+    parts = [grain.MapDataset.source(sources[k]).shuffle(seed=seed + i).repeat()
+             for i, k in enumerate(("real", "synth"))]
+    ds = grain.MapDataset.mix(parts, weights=[frac, 1.0 - frac])
+  else:
+    raise DataError(f"data.real_fraction={frac}: use -1 (pool), 0 (synth "
+                    "only), 1 (real only) or a fraction in (0, 1)")
+  if process_count > 1:
+    ds = ds[process_index::process_count]
+  crop, std = config.data.crop, tuple(config.data.std)
+  strength = config.data.photometric
+
+  def prep(index, record):
+    image = center_crop(record["image"], crop)
+    if strength > 0:
+      rng = np.random.default_rng([seed, 7, index])
+      image = photometric(image, strength, rng)
+    return {"image": normalize(image, mean, std),
+            "pose": np.asarray(record["pose"], np.float32)}
+
+  ds = ds.map_with_index(prep)
+  if config.batch_size % process_count:
+    raise DataError(f"batch_size {config.batch_size} does not split over "
+                    f"{process_count} processes")
+  return ds.batch(config.batch_size // process_count, drop_remainder=True)
+
+
+def iterate(ds: grain.MapDataset, start: int, num_threads: int):
+  """Batches start, start+1, ... with grain's threaded prefetch."""
+  options = grain.ReadOptions(num_threads=num_threads,
+                              prefetch_buffer_size=max(2, 2 * num_threads))
+  return iter(ds[start:].to_iter_dataset(options))
+
+
+def eval_batches(split: shards.ShardedSplit, batch: int):
+  """(uint8 images, label rows) of a split in order, `batch` at a time."""
+  n = len(split)
+  for start in range(0, n, batch):
+    records = [split[i] for i in range(start, min(n, start + batch))]
+    yield (np.stack([r["image"] for r in records]),
+           np.stack([r["pose"] for r in records]))

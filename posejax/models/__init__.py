@@ -1,0 +1,34 @@
+"""Pose regressors by name (config.model.name), big_vision style.
+
+Every family's top module is `Model`; `Model(...)(images, train)` returns
+(pose, extras): extras holds the auxiliary heads' poses by name ("aux1",
+"aux2"), which the loss weights by key, and "pre_logits" (the features the
+pose head reads, for comparing against torchvision).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import ml_collections
+
+FAMILIES = {"caffenet": "caffenet", "googlenet": "googlenet", "vgg16": "vgg",
+            "posenet": "posenet"}
+# How many numbers each target kind has: the paper's [x,y,z,pitch,yaw,roll]
+# or PoseNet's [x,y,z,qw,qx,qy,qz].
+TARGET_WIDTH = {"pose6": 6, "pose7": 7}
+
+
+def get_model_cls(name: str):
+  if name not in FAMILIES:
+    raise ValueError(f"model {name!r} is not known; choose one of "
+                     f"{', '.join(sorted(FAMILIES))}")
+  return importlib.import_module(f"posejax.models.{FAMILIES[name]}").Model
+
+
+def build(model_config: ml_collections.ConfigDict, target: str):
+  """The Flax module for config.model and the loss's target kind."""
+  cls = get_model_cls(model_config.name)
+  return cls(num_outputs=TARGET_WIDTH[target], width=model_config.width,
+             head_dim=model_config.head_dim, dropout=model_config.dropout,
+             variant=model_config.variant)

@@ -1,0 +1,138 @@
+"""GoogLePose: GoogLeNet (Inception v1) with its two auxiliary heads.
+
+variant="caffe" is BVLC GoogLeNet: LRN after conv1 and conv2, biased convs,
+5x5 convs in the third branch, 3x3/2 pools, aux heads (5x5/3 average pool,
+1x1 conv 128, FC 1024) after inception 4a and 4d. variant="torchvision" is
+torchvision's: BatchNorm after every conv and no LRN, a 3x3 conv where BVLC
+has 5x5, a 2x2 pool before inception 5a, adaptive pools; its ImageNet weights
+load through posejax.convert_torch.
+
+BatchNorm is frozen (running statistics, never updated): gradient
+accumulation must give the same update as one large batch, which batch
+statistics of micro-batches would break, and fine-tuning at the paper's
+small batches is where frozen BN is the usual choice.
+
+Every head (main, aux1, aux2) ends in the paper's added FC and a final FC of
+num_outputs (6 for GoogLePose, 7 = xyz + quaternion for PoseNet*).
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+from posejax.models import layers
+
+# name: (1x1, 3x3 reduce, 3x3, 5x5 reduce, 5x5, pool proj)
+_INCEPTION = {
+    "3a": (64, 96, 128, 16, 32, 32), "3b": (128, 128, 192, 32, 96, 64),
+    "4a": (192, 96, 208, 16, 48, 64), "4b": (160, 112, 224, 24, 64, 64),
+    "4c": (128, 128, 256, 24, 64, 64), "4d": (112, 144, 288, 32, 64, 64),
+    "4e": (256, 160, 320, 32, 128, 128), "5a": (256, 160, 320, 32, 128, 128),
+    "5b": (384, 192, 384, 48, 128, 128),
+}
+
+
+class ConvBlock(nn.Module):
+  """conv + ReLU (Caffe), or conv without bias + frozen BN + ReLU (torchvision)."""
+  features: int
+  kernel: int
+  stride: int = 1
+  bn: bool = False
+
+  @nn.compact
+  def __call__(self, x):
+    p = self.kernel // 2
+    x = nn.Conv(self.features, (self.kernel, self.kernel),
+                (self.stride, self.stride), padding=((p, p), (p, p)),
+                use_bias=not self.bn, kernel_init=layers.conv_init,
+                name="conv")(x)
+    if self.bn:
+      x = nn.BatchNorm(use_running_average=True, epsilon=1e-3, name="bn")(x)
+    return nn.relu(x)
+
+
+class Inception(nn.Module):
+  channels: tuple
+  width: float
+  bn: bool
+
+  @nn.compact
+  def __call__(self, x):
+    c1, c3r, c3, c5r, c5, cp = (layers.scaled(c, self.width)
+                                for c in self.channels)
+    b1 = ConvBlock(c1, 1, bn=self.bn, name="branch1")(x)
+    b2 = ConvBlock(c3r, 1, bn=self.bn, name="branch2_0")(x)
+    b2 = ConvBlock(c3, 3, bn=self.bn, name="branch2_1")(b2)
+    b3 = ConvBlock(c5r, 1, bn=self.bn, name="branch3_0")(x)
+    # torchvision's GoogLeNet has a 3x3 here (a known deviation it keeps
+    # for its released weights); BVLC's is 5x5.
+    b3 = ConvBlock(c5, 3 if self.bn else 5, bn=self.bn, name="branch3_1")(b3)
+    b4 = layers.max_pool(x, 3, 1, pad=1)
+    b4 = ConvBlock(cp, 1, bn=self.bn, name="branch4_1")(b4)
+    return jnp.concatenate([b1, b2, b3, b4], axis=-1)
+
+
+class AuxHead(nn.Module):
+  num_outputs: int
+  width: float
+  head_dim: int
+  dropout: float
+  bn: bool
+
+  @nn.compact
+  def __call__(self, x, train: bool):
+    if self.bn:
+      x = layers.adaptive_avg_pool(x, (4, 4))
+    else:
+      x = layers.avg_pool(x, 5, 3)
+    x = ConvBlock(layers.scaled(128, self.width), 1, bn=self.bn, name="conv")(x)
+    x = nn.relu(nn.Dense(layers.scaled(1024, self.width),
+                         name="fc1")(layers.flatten_chw(x)))
+    x = nn.Dropout(self.dropout, deterministic=not train)(x)
+    return layers.PoseHead(self.num_outputs, self.head_dim, 0.0,
+                           name="head")(x, train)
+
+
+class Model(nn.Module):
+  """Returns (pose, {"aux1", "aux2", "pre_logits"})."""
+  num_outputs: int = 6
+  width: float = 1.0
+  head_dim: int = 2048
+  dropout: bool = True
+  variant: str = "caffe"
+
+  @nn.compact
+  def __call__(self, x, train: bool = False):
+    if self.variant not in ("caffe", "torchvision"):
+      raise ValueError(f"googlenet variant {self.variant!r}: use caffe or "
+                       "torchvision")
+    bn = self.variant == "torchvision"
+    w = self.width
+    head_dim = layers.scaled(self.head_dim, w)
+    x = ConvBlock(layers.scaled(64, w), 7, 2, bn=bn, name="conv1")(x)
+    x = layers.max_pool(x, 3, 2)
+    if not bn:
+      x = layers.lrn(x)
+    x = ConvBlock(layers.scaled(64, w), 1, bn=bn, name="conv2")(x)
+    x = ConvBlock(layers.scaled(192, w), 3, bn=bn, name="conv3")(x)
+    if not bn:
+      x = layers.lrn(x)
+    x = layers.max_pool(x, 3, 2)
+    extras = {}
+    for name, channels in _INCEPTION.items():
+      if name in ("4a", "5a"):
+        x = layers.max_pool(x, 2 if (bn and name == "5a") else 3, 2)
+      x = Inception(channels, w, bn, name=f"inception{name}")(x)
+      if name in ("4a", "4d"):
+        aux = "aux1" if name == "4a" else "aux2"
+        extras[aux] = AuxHead(self.num_outputs, w, head_dim,
+                              0.7 if self.dropout else 0.0, bn,
+                              name=aux)(x, train)
+    x = jnp.mean(x, axis=(1, 2))
+    extras["pre_logits"] = x
+    x = nn.Dropout((0.2 if bn else 0.4) if self.dropout else 0.0,
+                   deterministic=not train)(x)
+    pose = layers.PoseHead(self.num_outputs, head_dim, 0.0, name="head")(
+        x, train)
+    return pose, extras

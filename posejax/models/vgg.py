@@ -1,0 +1,59 @@
+"""VGGPose: VGG16 (configuration D) with a middle auxiliary pose head.
+
+The paper adds an auxiliary loss in the middle of VGG16 as GoogLeNet has;
+it sits after block 4 (pool4) and is built like GoogLeNet's aux head (5x5/3
+average pool, 1x1 conv 128, FC 1024, dropout 0.7) plus the paper's added FC.
+variant="torchvision" adds torchvision's adaptive 7x7 average pool before
+fc6 so its ImageNet fc6 weights apply at any input size; at 224 both
+variants are the same network.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+
+from posejax.models import layers
+from posejax.models.googlenet import AuxHead
+
+BLOCKS = ((64, 64), (128, 128), (256, 256, 256), (512, 512, 512),
+          (512, 512, 512))
+
+
+class Model(nn.Module):
+  """Returns (pose, {"aux1", "pre_logits"})."""
+  num_outputs: int = 6
+  width: float = 1.0
+  head_dim: int = 2048
+  dropout: bool = True
+  variant: str = "caffe"
+
+  @nn.compact
+  def __call__(self, x, train: bool = False):
+    if self.variant not in ("caffe", "torchvision"):
+      raise ValueError(f"vgg variant {self.variant!r}: use caffe or "
+                       "torchvision")
+    drop = 0.5 if self.dropout else 0.0
+    head_dim = layers.scaled(self.head_dim, self.width)
+    extras = {}
+    for b, block in enumerate(BLOCKS):
+      for i, c in enumerate(block):
+        x = nn.Conv(layers.scaled(c, self.width), (3, 3),
+                    padding=((1, 1), (1, 1)), kernel_init=layers.conv_init,
+                    name=f"conv{b + 1}_{i + 1}")(x)
+        x = nn.relu(x)
+      x = layers.max_pool(x, 2, 2, ceil=False)
+      if b == 3:
+        extras["aux1"] = AuxHead(self.num_outputs, self.width, head_dim,
+                                 0.7 if self.dropout else 0.0, False,
+                                 name="aux1")(x, train)
+    if self.variant == "torchvision":
+      x = layers.adaptive_avg_pool(x, (7, 7))
+    x = layers.flatten_chw(x)
+    fc = layers.scaled(4096, self.width)
+    for name in ("fc6", "fc7"):
+      x = nn.relu(nn.Dense(fc, name=name)(x))
+      x = nn.Dropout(drop, deterministic=not train)(x)
+    extras["pre_logits"] = x
+    pose = layers.PoseHead(self.num_outputs, head_dim, 0.0, name="head")(
+        x, train)
+    return pose, extras

@@ -1,0 +1,481 @@
+"""Trains a pose regressor: `python -m posejax.train --config C --workdir W`.
+
+    python -m posejax.train --config configs/googlepose.py:preset=tiny,scene_dir=D \
+        --workdir runs/x [--config.optim.base_lr=1e-4 ...]
+
+Writes W/config.json (the resolved config), W/mean.json (the train mean),
+W/metrics.jsonl (one JSON object per logged step, names `split/name_unit`),
+W/tb/ (TensorBoard events) and W/checkpoints/ (orbax). Rerunning the same
+command resumes from the latest checkpoint, the data stream included, and
+ends with the same parameters as a run that was never stopped.
+
+One jit-compiled step runs forward, backward and update; a batch of
+config.batch_size is accumulated over config.accum_steps micro-batches by a
+lax.scan inside that step (the average of the micro-batch gradients is the
+full batch's gradient, so the update is the same). The batch is sharded over
+every device (data parallel over a 1-D mesh); several hosts join through
+jax.distributed (--distributed, docs/training.md). A non-finite loss or
+gradient stops the run: the step keeps the last good state, which is saved,
+and the command exits non-zero saying where.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import optax
+from jax.sharding import NamedSharding, PartitionSpec as P
+
+from posejax import configlib, input_pipeline, losses, models, optim, shards
+from posejax.checkpointing import Checkpointer
+from posejax.models import layers
+
+PRESETS = ("tiny", "demo", "paper")
+
+
+def base_config(preset: str, scene_dir: str, synth_name: str,
+                model: str) -> ml_collections.ConfigDict:
+  """Fields every experiment config shares, at a preset's sizes."""
+  if preset not in PRESETS:
+    raise configlib.ConfigError(f"preset {preset!r} is not known; use one of "
+                                f"{', '.join(PRESETS)}")
+  c = ml_collections.ConfigDict()
+  c.preset = preset
+  c.scene_dir = scene_dir
+  c.synth_name = synth_name
+  c.seed = 0
+  c.init_from = ""  # npz from posejax.convert_torch
+  c.model = dict(name=model, width={"tiny": 0.125, "demo": 0.25,
+                                     "paper": 1.0}[preset],
+                 head_dim=2048, dropout=preset == "paper", variant="caffe")
+  c.loss = dict(name="euclidean", kind="squared", w=(1.0,) * 6,
+                wrap_angles=True, beta=500.0, learn_weights=False,
+                init_s_x=0.0, init_s_q=-3.0, aux_weights={})
+  # The paper's SGD settings; tiny/demo train from scratch in minutes on a
+  # CPU, where those rates would barely move, so they use Adam.
+  c.optim = dict(name="sgd", base_lr=1e-6, momentum=0.9, weight_decay=5e-4,
+                 decay_epochs=30.0, decay_factor=0.2,
+                 lr_mults=(("fc_new|fc_out", 10.0),), clip_norm=0.0)
+  c.data = dict(crop={"tiny": 56, "demo": 112, "paper": 224}[preset],
+                std=(1.0, 1.0, 1.0), real_fraction=0.0, photometric=0.0,
+                num_threads=2)
+  c.batch_size = {"tiny": 8, "demo": 32, "paper": 90}[preset]
+  c.accum_steps = 1
+  c.total_epochs = 300.0
+  c.total_steps = 0  # > 0 overrides total_epochs
+  c.log_every_steps = {"tiny": 5, "demo": 25, "paper": 100}[preset]
+  c.eval_every_steps = {"tiny": 20, "demo": 200, "paper": 5000}[preset]
+  c.checkpoint_every_steps = {"tiny": 10, "demo": 100, "paper": 2000}[preset]
+  c.keep_checkpoints = 3
+  c.eval = dict(batch_size={"tiny": 16, "demo": 64, "paper": 90}[preset],
+                max_images={"tiny": 64, "demo": 500, "paper": 0}[preset])
+  if preset != "paper":
+    c.optim.name = "adam"
+    c.optim.base_lr = 1e-3
+    c.optim.weight_decay = 0.0
+    c.optim.lr_mults = ()
+    c.optim.decay_epochs = 0.0
+    c.total_epochs = 0.0
+    c.total_steps = {"tiny": 30, "demo": 600}[preset]
+  return c
+
+
+class TrainError(RuntimeError):
+  """A run that cannot go on; the message says why and what was kept."""
+
+
+# ---------------------------------------------------------------- the step
+
+
+def _model_input_shape(config):
+  return (1, config.data.crop, config.data.crop, 3)
+
+
+def init_state(config, model, tx_factory, steps_per_epoch):
+  """The train state dict, initialized (and loaded from init_from)."""
+  variables = layers.init_params(model, _model_input_shape(config), config.seed)
+  if config.init_from:
+    from posejax import convert_torch  # pylint: disable=g-import-not-at-top
+    variables, loaded, fresh = convert_torch.load_into(variables,
+                                                       config.init_from)
+    print(f"init_from {config.init_from}: loaded {len(loaded)} arrays, "
+          f"{len(fresh)} new ({', '.join(sorted(fresh)[:8])}"
+          f"{', ...' if len(fresh) > 8 else ''})", file=sys.stderr)
+  params = {"model": variables["params"],
+            "loss": losses.init_loss_params(config.loss)}
+  tx, sched = tx_factory(params)
+  state = {"step": jnp.zeros((), jnp.int32), "params": params,
+           "model_state": {k: v for k, v in variables.items() if k != "params"},
+           "opt_state": tx.init(params),
+           "bad_step": jnp.full((), -1, jnp.int32)}
+  return state, tx, sched
+
+
+def make_train_step(config, model, tx, sched):
+  kind = losses.target_kind(config.loss)
+  k = config.accum_steps
+
+  def loss_fn(params, model_state, images, poses, rng):
+    variables = {"params": params["model"], **model_state}
+    pose, extras = model.apply(variables, images, train=True,
+                               rngs={"dropout": rng})
+    loss, parts = losses.total_loss(pose, extras, poses, config.loss,
+                                    params["loss"])
+    pos_err, rot_err = losses.pose_errors(pose, poses, kind)
+    return loss, (parts, pos_err, rot_err)
+
+  grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+
+  def step_fn(state, batch, base_rng):
+    rng = jax.random.fold_in(base_rng, state["step"])
+    images, poses = batch["image"], batch["pose"]
+    b = images.shape[0]
+    # Micro-batch j takes rows j, j+k, ...: with the batch sharded over
+    # devices in contiguous blocks, every micro-batch stays spread over all
+    # devices instead of landing on one.
+    def split(x):
+      return jnp.swapaxes(x.reshape((b // k, k) + x.shape[1:]), 0, 1)
+
+    def micro(carry, xs):
+      grads_sum, loss_sum = carry
+      j, imgs, ps = xs
+      (loss, aux), grads = grad_fn(state["params"], state["model_state"], imgs,
+                                   ps, jax.random.fold_in(rng, j))
+      grads_sum = jax.tree.map(jnp.add, grads_sum, grads)
+      return (grads_sum, loss_sum + loss), aux
+
+    zeros = jax.tree.map(jnp.zeros_like, state["params"])
+    (grads, loss), (parts, pos_err, rot_err) = jax.lax.scan(
+        micro, (zeros, jnp.zeros((), jnp.float32)),
+        (jnp.arange(k), split(images), split(poses)))
+    grads = jax.tree.map(lambda g: g / k, grads)
+    loss = loss / k
+    updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
+    params = optax.apply_updates(state["params"], updates)
+    grad_norm = optax.global_norm(grads)
+    finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
+    # Sticky: after the first bad step nothing changes any more, so what the
+    # host finds (at its next check) is exactly the last good state.
+    good = finite & (state["bad_step"] < 0)
+    keep = lambda new, old: jax.tree.map(
+        lambda n, o: jnp.where(good, n, o), new, old)
+    new_state = {
+        "step": state["step"] + good.astype(jnp.int32),
+        "params": keep(params, state["params"]),
+        "model_state": state["model_state"],
+        "opt_state": keep(opt_state, state["opt_state"]),
+        "bad_step": jnp.where((state["bad_step"] < 0) & ~finite,
+                              state["step"], state["bad_step"]),
+    }
+    metrics = {"train/loss": loss, "train/grad_norm": grad_norm,
+               "train/lr": sched(state["step"]),
+               "train/median_position_m": jnp.median(pos_err),
+               "train/median_rotation_deg": jnp.median(rot_err)}
+    for name, value in parts.items():
+      metrics[f"train/loss_{name}"] = jnp.mean(value)
+    if state["params"]["loss"]:
+      metrics["train/s_x"] = state["params"]["loss"]["s_x"]
+      metrics["train/s_q"] = state["params"]["loss"]["s_q"]
+    return new_state, metrics
+
+  return step_fn
+
+
+def compile_step(config, model, tx, sched, mesh):
+  repl = NamedSharding(mesh, P())
+  data = NamedSharding(mesh, P("data"))
+  step = jax.jit(make_train_step(config, model, tx, sched),
+                 in_shardings=(repl, data, repl), out_shardings=(repl, repl))
+  return step, repl, data
+
+
+# --------------------------------------------------------------- the loop
+
+
+def _steps(config, num_train: int):
+  steps_per_epoch = max(1, num_train // config.batch_size)
+  if config.total_steps > 0:
+    total = config.total_steps
+  else:
+    total = int(math.ceil(config.total_epochs * steps_per_epoch))
+  if total <= 0:
+    raise configlib.ConfigError("set config.total_steps or total_epochs > 0")
+  return steps_per_epoch, total
+
+
+def _check_config(config, n_devices: int, process_count: int):
+  b, k = config.batch_size, config.accum_steps
+  if k < 1 or b % k:
+    raise configlib.ConfigError(f"batch_size {b} is not a multiple of "
+                                f"accum_steps {k}")
+  if (b // k) % n_devices:
+    raise configlib.ConfigError(
+        f"micro-batch {b // k} (batch_size / accum_steps) does not split "
+        f"over {n_devices} devices")
+  if b % process_count:
+    raise configlib.ConfigError(f"batch_size {b} does not split over "
+                                f"{process_count} processes")
+  losses.target_kind(config.loss)
+  models.get_model_cls(config.model.name)
+
+
+def evaluate(predictor, splits, max_images: int) -> dict:
+  """Median / mean errors per split: {"testA/median_position_m": ...}."""
+  from posejax import geometry  # pylint: disable=g-import-not-at-top
+  out = {}
+  for name, split in splits.items():
+    n = len(split)
+    take = (np.arange(n) if not max_images or n <= max_images else
+            np.unique(np.linspace(0, n - 1, max_images).astype(int)))
+    images = np.stack([split[int(i)]["image"] for i in take])
+    truth = np.stack([split[int(i)]["pose"] for i in take]).astype(np.float64)
+    rows = predictor(images)
+    r_pred, p_pred = geometry.pose_from_label(rows)
+    r_true, p_true = geometry.pose_from_label(truth)
+    pos = geometry.position_error_m(p_pred, p_true)
+    rot = geometry.rotation_error_deg(r_pred, r_true)
+    out.update({f"{name}/median_position_m": float(np.median(pos)),
+                f"{name}/median_rotation_deg": float(np.median(rot)),
+                f"{name}/mean_position_m": float(np.mean(pos)),
+                f"{name}/mean_rotation_deg": float(np.mean(rot)),
+                f"{name}/num_images": int(len(take))})
+  return out
+
+
+class MetricsLog:
+  """metrics.jsonl plus TensorBoard events; process 0 only."""
+
+  def __init__(self, workdir: pathlib.Path, resume_step: int, enabled: bool):
+    self.enabled = enabled
+    self.path = workdir / "metrics.jsonl"
+    self.writer = None
+    if not enabled:
+      return
+    if self.path.exists():  # drop lines logged after the checkpoint we resume
+      kept = [l for l in self.path.read_text().splitlines()
+              if l.strip() and json.loads(l)["step"] <= resume_step]
+      tmp = self.path.with_name(self.path.name + ".tmp")
+      tmp.write_text("".join(l + "\n" for l in kept))
+      tmp.replace(self.path)
+    from tensorboardX import SummaryWriter  # pylint: disable=g-import-not-at-top
+    self.writer = SummaryWriter(str(workdir / "tb"))
+
+  def write(self, step: int, metrics: dict) -> None:
+    if not self.enabled:
+      return
+    row = {"step": int(step), **{k: (float(v) if not isinstance(v, int) else v)
+                                 for k, v in metrics.items()}}
+    with open(self.path, "a") as f:
+      f.write(json.dumps(row) + "\n")
+    for k, v in row.items():
+      if k != "step":
+        self.writer.add_scalar(k, v, step)
+    self.writer.flush()
+
+  def close(self):
+    if self.writer is not None:
+      self.writer.close()
+
+
+def _write_config(workdir: pathlib.Path, config, allow_change: bool) -> None:
+  path = workdir / "config.json"
+  new = json.loads(configlib.to_json(config))
+  if path.exists() and not allow_change:
+    old = json.loads(path.read_text())
+    if old != new:
+      diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+      raise TrainError(f"{path}: this workdir was started with a different "
+                       f"config (fields {', '.join(diff)} differ); use a new "
+                       "--workdir, or --config_changed_ok to resume anyway")
+  shards.write_json_atomic(path, new)
+
+
+def train(config, workdir, allow_config_change: bool = False,
+          progress: bool = True) -> dict:
+  """Runs (or resumes) training; returns the last logged metrics."""
+  from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+  from posejax import inference  # pylint: disable=g-import-not-at-top
+  workdir = pathlib.Path(workdir)
+  pi, pc = jax.process_index(), jax.process_count()
+  devices = jax.devices()
+  _check_config(config, len(devices), pc)
+  workdir.mkdir(parents=True, exist_ok=True)
+  if pi == 0:
+    _write_config(workdir, config, allow_config_change)
+
+  sources = input_pipeline.train_sources(config)
+  evals = input_pipeline.eval_sources(config)
+  num_train = sum(len(s) for s in sources.values())
+  steps_per_epoch, total_steps = _steps(config, num_train)
+  mean = input_pipeline.load_or_compute_mean(workdir, sources)
+  ds = input_pipeline.train_dataset(config, sources, mean, pi, pc)
+
+  model = models.build(config.model, losses.target_kind(config.loss))
+  state, tx, sched = init_state(
+      config, model, lambda p: optim.make(config.optim, p, steps_per_epoch),
+      steps_per_epoch)
+  mesh = jax.make_mesh((len(devices),), ("data",), devices=devices)
+  step_fn, repl, data_sharding = compile_step(config, model, tx, sched, mesh)
+
+  ckpt = Checkpointer(workdir / "checkpoints", config.checkpoint_every_steps,
+                      config.keep_checkpoints)
+  train_leaves, train_def = jax.tree.flatten(
+      {"step": state["step"], "params_loss": state["params"]["loss"],
+       "opt_state": state["opt_state"], "bad_step": state["bad_step"]})
+  variables = {"params": state["params"]["model"], **state["model_state"]}
+  start = 0
+  latest = ckpt.latest_step()
+  if latest is not None:
+    variables, leaves, data_state = ckpt.restore(latest, variables,
+                                                 train_leaves)
+    rest = jax.tree.unflatten(train_def, leaves)
+    state = {"step": rest["step"],
+             "params": {"model": variables["params"],
+                        "loss": rest["params_loss"]},
+             "model_state": {k: v for k, v in variables.items()
+                             if k != "params"},
+             "opt_state": rest["opt_state"], "bad_step": rest["bad_step"]}
+    start = int(data_state["next_batch"])
+    if start != int(state["step"]):
+      raise TrainError(f"{ckpt.directory}/{latest}: data state "
+                       f"{start} != step {int(state['step'])}")
+    print(f"resuming {workdir} at step {start}", file=sys.stderr)
+  state = jax.device_put(state, repl)
+  base_rng = jax.device_put(jax.random.key_data(jax.random.key(config.seed)),
+                            repl)
+  log = MetricsLog(workdir, start, pi == 0)
+
+  def save(step, force):
+    variables = {"params": state["params"]["model"], **state["model_state"]}
+    leaves = jax.tree.leaves(
+        {"step": state["step"], "params_loss": state["params"]["loss"],
+         "opt_state": state["opt_state"], "bad_step": state["bad_step"]})
+    ckpt.save(step, variables, leaves, {"next_batch": int(step)}, force=force)
+
+  def run_eval():
+    if not evals:
+      return {}
+    variables = {"params": state["params"]["model"], **state["model_state"]}
+    predictor = inference.Predictor(config, variables, mean)
+    return evaluate(predictor, evals, config.eval.max_images)
+
+  batches = input_pipeline.iterate(ds, start, config.data.num_threads)
+  bar = tqdm(total=total_steps * config.batch_size,
+             initial=start * config.batch_size, unit="img", unit_scale=True,
+             disable=not progress or pi != 0, dynamic_ncols=True,
+             desc=f"train {config.model.name}")
+  last = {}
+  t_log, step_log = time.time(), start
+  pending = []
+  try:
+    for step in range(start, total_steps):
+      local = next(batches)
+      batch = {k: jax.make_array_from_process_local_data(data_sharding, v)
+               for k, v in local.items()}
+      state, metrics = step_fn(state, batch, base_rng)
+      pending.append(metrics)
+      done = step + 1
+      bar.update(config.batch_size)
+      is_last = done == total_steps
+      wants_ckpt = is_last or (config.checkpoint_every_steps > 0 and
+                               done % config.checkpoint_every_steps == 0)
+      wants_log = is_last or done % config.log_every_steps == 0
+      wants_eval = is_last or (config.eval_every_steps > 0 and
+                               done % config.eval_every_steps == 0)
+      if not (wants_ckpt or wants_log or wants_eval):
+        continue
+      bad = int(state["bad_step"])
+      if bad >= 0:
+        save(bad, force=True)
+        ckpt.wait()
+        raise TrainError(
+            f"loss or gradient became non-finite at step {bad} (batch "
+            f"{bad}); stopped. The last good state (step {bad}) is saved in "
+            f"{ckpt.directory}/{bad}; lower config.optim.base_lr or set "
+            "config.optim.clip_norm and rerun with a new --workdir")
+      if wants_log:
+        fetched = jax.device_get(pending)
+        now = time.time()
+        row = {k: float(np.mean([m[k] for m in fetched])) for k in fetched[-1]}
+        row["train/lr"] = float(fetched[-1]["train/lr"])
+        row["train/images_per_s"] = ((done - step_log) * config.batch_size /
+                                     max(now - t_log, 1e-9))
+        row["train/epoch"] = done / steps_per_epoch
+        pending, t_log, step_log = [], now, done
+        bar.set_postfix(loss=f"{row['train/loss']:.3g}",
+                        pos=f"{row['train/median_position_m']:.3g}m",
+                        rot=f"{row['train/median_rotation_deg']:.3g}deg")
+        if wants_eval:
+          row.update(run_eval())
+          t_log = time.time()  # eval time is not training throughput
+        log.write(done, row)
+        last = row
+      elif wants_eval:
+        row = run_eval()
+        log.write(done, row)
+        last.update(row)
+      if wants_ckpt:
+        save(done, force=is_last)
+    ckpt.wait()
+  finally:
+    bar.close()
+    log.close()
+    ckpt.close()
+  return last
+
+
+# ---------------------------------------------------------------- the CLI
+
+
+def main(argv=None) -> int:
+  argv = list(sys.argv[1:] if argv is None else argv)
+  try:
+    spec, overrides, rest = configlib.split_argv(argv)
+  except configlib.ConfigError as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 2
+  parser = argparse.ArgumentParser(
+      prog="python -m posejax.train",
+      description="Train a pose regressor (see docs/training.md). Config: "
+      "--config configs/X.py[:preset=tiny|demo|paper,scene_dir=D] and "
+      "--config.a.b=v overrides.")
+  parser.add_argument("--workdir", required=True)
+  parser.add_argument("--distributed", action="store_true",
+                      help="call jax.distributed.initialize() first (one "
+                      "process per host; see docs/training.md)")
+  parser.add_argument("--config_changed_ok", action="store_true",
+                      help="resume a workdir whose config.json differs")
+  parser.add_argument("--no_progress", action="store_true")
+  args = parser.parse_args(rest)
+  if spec is None:
+    parser.error("--config is required")
+  try:
+    config = configlib.load(spec, overrides)
+  except configlib.ConfigError as e:
+    print(f"error: {spec.partition(':')[0]}: {e}", file=sys.stderr)
+    return 2
+  if args.distributed:
+    jax.distributed.initialize()
+  try:
+    train(config, args.workdir, args.config_changed_ok,
+          progress=not args.no_progress)
+  except (input_pipeline.DataError, shards.ShardError) as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 2
+  except (configlib.ConfigError, TrainError, FileNotFoundError) as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 1
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
