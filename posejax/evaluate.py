@@ -145,10 +145,16 @@ def read_frames_csv(path) -> dict[str, np.ndarray]:
           "true": body[:, 12:22]}
 
 
-def evaluate(predictor, workdir, spec: str = "testA", batch_size: int = 32,
-             latency_runs: int = 0, progress: bool = True) -> dict:
-  """Scores `predictor` on split `spec`; writes and returns the summary."""
+def evaluate(predictor, workdir, spec: str = "testA",
+             batch_size: int | None = None, latency_runs: int = 0,
+             progress: bool = True) -> dict:
+  """Scores `predictor` on split `spec`; writes and returns the summary.
+
+  batch_size defaults to the predictor's own (it pads every call to it, so a
+  smaller one only wastes work).
+  """
   workdir = pathlib.Path(workdir)
+  batch_size = batch_size or int(getattr(predictor, "batch_size", 32))
   config = predictor.config
   data, name = load_split(config, spec)
   pred, timing = predict_split(predictor, data, batch_size, progress)
@@ -192,7 +198,8 @@ def main(argv=None) -> int:
                       "default testA)")
   parser.add_argument("--step", type=int, default=None,
                       help="checkpoint step (default: the latest)")
-  parser.add_argument("--batch_size", type=int, default=32)
+  parser.add_argument("--batch_size", type=int, default=None,
+                      help="default: the run's eval batch size")
   parser.add_argument("--latency_runs", type=int, default=0,
                       help="also time this many batch-1 calls (p50, p99)")
   args = parser.parse_args(argv)

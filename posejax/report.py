@@ -16,7 +16,7 @@ MODELS = {
     "vggpose": ("VGGPose", "configs/vggpose.py", ""),
     "googlepose": ("GoogLePose", "configs/googlepose.py", ""),
     "googlepose_dagger": ("GoogLePose†", "configs/googlepose.py",
-                          "real_train=True"),
+                          "real_fraction=0.5"),
 }
 
 # Median errors (m, deg) that DESIGN.md quotes from the paper (school
