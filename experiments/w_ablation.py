@@ -14,7 +14,7 @@ from posejax import sweep
 
 NAME = "w_ablation"
 W_FIELD = "loss.w"            # the 6-vector of per-dimension weights
-LEARNED_FIELD = "loss.learned_weighting"
+LEARNED_FIELD = "loss.learn_weights"
 ANGLE_WEIGHTS = (0.1, 0.3, 1.0, 3.0, 10.0)
 
 
