@@ -46,13 +46,14 @@ FORMAT = "posejax-dense/1"
 @dataclasses.dataclass(frozen=True)
 class DenseConfig:
   long_side: int = 160        # depth-map resolution (long side, pixels)
-  num_depths: int = 64        # inverse-depth planes swept
+  num_depths: int = 64        # fronto-parallel planes (inverse depth)
+  ground_planes: int = 32     # ground-parallel planes (inverse height)
   num_sources: int = 4        # neighbours per reference frame
   window: int = 5             # NCC window (pixels, odd)
   min_ncc: float = 0.5        # best-half mean NCC a depth must reach
   min_std: float = 0.01       # ref-window std (0..1 grey): textureless below
   check_views: int = 6        # neighbours used for the consistency check
-  min_consistent: int = 2     # of which this many must agree
+  min_consistent: int = 1     # of which this many must agree
   reproj_px: float = 2.0      # consistency: reprojection error (pixels)
   rel_depth: float = 0.02     # consistency: relative depth difference
   fill_px: int = 4            # fill holes up to this radius before meshing
@@ -62,12 +63,14 @@ class DenseConfig:
 
 
 PRESETS = {
-    "tiny": DenseConfig(long_side=64, num_depths=24, num_sources=3,
+    "tiny": DenseConfig(long_side=64, num_depths=24, ground_planes=12,
+                        num_sources=3,
                         check_views=4, max_faces=20_000, texture_short=128,
                         fill_px=3, max_points=50_000),
     "demo": DenseConfig(),
-    "paper": DenseConfig(long_side=320, num_depths=128, num_sources=6,
-                         check_views=8, min_consistent=3, max_faces=300_000,
+    "paper": DenseConfig(long_side=320, num_depths=128, ground_planes=64,
+                         num_sources=6,
+                         check_views=8, min_consistent=2, max_faces=300_000,
                          texture_short=768, fill_px=6),
 }
 
@@ -150,8 +153,15 @@ def depth_ranges(views: Views, points: np.ndarray | None) -> np.ndarray:
     proj = np.eye(3)[None] - fwd[:, :, None] * fwd[:, None, :]
     centre = np.linalg.lstsq(proj.sum(0), np.einsum("nij,nj->i", proj,
                                                     views.p), rcond=None)[0]
-    d = np.maximum(np.einsum("ni,ni->n", centre - views.p, fwd), 1e-3)
+    d = np.einsum("ni,ni->n", centre - views.p, fwd)
+    base = np.linalg.norm(views.p[:, None] - views.p[None], axis=-1)
+    np.fill_diagonal(base, np.inf)
+    b = max(float(np.median(base.min(1))), 1e-6)
     out[:, 0], out[:, 1] = d * 0.25, d * 4.0
+    # Axes that meet behind the cameras (an outward-looking walk): only the
+    # baseline gives a scale.
+    diverge = d < 2 * b
+    out[diverge] = 1.5 * b, 100.0 * b
     return out
   cam = views.cam
   for i in range(n):
@@ -226,43 +236,97 @@ def _sample(img, u, v, order):
 
 
 @functools.partial(jax.jit, static_argnames=("cam", "window", "keep"))
-def sweep(ref, srcs, rot, trans, inv_depths, *, cam, window, keep):
+def sweep(ref, srcs, rot, trans, normals, params, family, *, cam, window,
+          keep):
   """Plane sweep: ([H, W] depth, [H, W] best-half NCC, [H, W] ref std).
 
   ref [H, W], srcs [S, H, W] grey; rot [S, 3, 3], trans [S, 3] map ref
-  camera coordinates to each source's; inv_depths [D] ascending.
+  camera coordinates to each source's. Hypothesis k is the plane
+  {X : normals[k] . X = 1 / params[k]} in ref camera coordinates, so a
+  pixel's depth is 1 / (params[k] * normals[k] . ray). Planes come in
+  families (family[k]), each ascending in params: fronto-parallel planes
+  (params = inverse depth) and ground-parallel ones (inverse camera
+  height), which is what lets a slanted floor seen at a grazing angle match
+  through a fronto-parallel window (Gallup et al. 2007).
   """
   rays = _rays(cam)
   mu_r = _box_mean(ref, window)
   var_r = jnp.maximum(_box_mean(ref * ref, window) - mu_r ** 2, 0.0)
 
-  def cost(inv_d):
-    x = jnp.einsum("sij,hwj->shwi", rot, rays / inv_d) + trans[:, None, None]
+  def depth_of(n, q):
+    dot = rays @ n
+    return jnp.where(dot > 1e-3, 1.0 / (q * jnp.maximum(dot, 1e-3)), -1.0)
+
+  def cost(hyp):
+    n, q = hyp
+    depth = depth_of(n, q)
+    x = jnp.einsum("sij,hwj->shwi", rot, rays * jnp.abs(depth)[..., None]
+                   ) + trans[:, None, None]
     u, v, z = _project(cam, x)
     inside = (z > 1e-6) & (u >= 0) & (u < cam.width) & (v >= 0) & (
-        v < cam.height)
+        v < cam.height) & (depth > 0)
     warped = jax.vmap(lambda s, uu, vv: _sample(s, uu, vv, 1))(srcs, u, v)
     mu_w = _box_mean(warped, window)
     var_w = jnp.maximum(_box_mean(warped * warped, window) - mu_w ** 2, 0.0)
     cov = _box_mean(warped * ref, window) - mu_w * mu_r
     ncc = cov / jnp.sqrt(var_r * var_w + 1e-8)
-    ncc = jnp.where(inside, ncc, -1.0)
+    # A source that does not see the pixel abstains instead of voting -1:
+    # in a walk-through most pixels are seen by only some neighbours.
+    ncc = jnp.where(inside, ncc, -3.0)
     best = jnp.sort(ncc, axis=0)[-keep:]
-    return 1.0 - best.mean(0)
+    seen = best > -2.0
+    count = seen.sum(0)
+    mean = jnp.where(seen, best, 0.0).sum(0) / jnp.maximum(count, 1)
+    return 1.0 - jnp.where(count > 0, mean, -1.0)
 
-  costs = jax.lax.map(cost, inv_depths, batch_size=4)  # [D, H, W]
-  d = len(inv_depths)
+  costs = jax.lax.map(cost, (normals, params), batch_size=4)  # [D, H, W]
+  d = len(params)
   idx = jnp.argmin(costs, axis=0)
   lo, hi = jnp.clip(idx - 1, 0, d - 1), jnp.clip(idx + 1, 0, d - 1)
   pick = lambda i: jnp.take_along_axis(costs, i[None], 0)[0]
   c0, c1, c2 = pick(lo), pick(idx), pick(hi)
+  fam = family[idx]
+  inner = (lo != idx) & (hi != idx) & (family[lo] == fam) & (
+      family[hi] == fam)
   denom = c0 - 2 * c1 + c2
-  offset = jnp.where((denom > 1e-9) & (lo != idx) & (hi != idx),
+  offset = jnp.where((denom > 1e-9) & inner,
                      jnp.clip(0.5 * (c0 - c2) / jnp.where(denom > 1e-9,
                                                            denom, 1.0),
                               -0.5, 0.5), 0.0)
-  inv = jnp.interp(idx + offset, jnp.arange(d, dtype=jnp.float32), inv_depths)
-  return 1.0 / inv, 1.0 - c1, jnp.sqrt(var_r)
+  # Interpolate the parameter towards the neighbour on the offset's side.
+  other = jnp.where(offset < 0, lo, hi)
+  q = params[idx] + jnp.abs(offset) * (params[other] - params[idx])
+  n = normals[idx]  # [H, W, 3]
+  dot = jnp.sum(rays * n, -1)
+  depth = jnp.where(dot > 1e-3, 1.0 / (q * jnp.maximum(dot, 1e-3)), 0.0)
+  return depth, 1.0 - c1, jnp.sqrt(var_r)
+
+
+def hypotheses(views: Views, i: int, near: float, far: float,
+               heights: tuple[float, float], cfg: "DenseConfig"):
+  """(normals [D, 3], params [D], family [D]) for view i's sweep."""
+  fronto_q = np.linspace(1.0 / far, 1.0 / near, cfg.num_depths)
+  down = -(views.r_wc[i].T @ np.array([0.0, 0.0, 1.0]))  # ground normal
+  ground_q = np.linspace(1.0 / heights[1], 1.0 / heights[0],
+                         cfg.ground_planes)
+  normals = np.concatenate([np.tile([0.0, 0.0, 1.0], (cfg.num_depths, 1)),
+                            np.tile(down, (cfg.ground_planes, 1))])
+  params = np.concatenate([fronto_q, ground_q])
+  family = np.repeat([0, 1], [cfg.num_depths, cfg.ground_planes])
+  return (jnp.asarray(normals, jnp.float32), jnp.asarray(params, jnp.float32),
+          jnp.asarray(family, jnp.int32))
+
+
+def height_range(views: Views, points, ranges) -> tuple[float, float]:
+  """Camera heights above the ground to sweep: from the cloud's points
+  below the cameras, else from the depth range."""
+  if points is not None and len(points) >= 50:
+    below = (np.median(views.p[:, 2]) - points[:, 2])
+    below = below[below > 0]
+    if len(below) >= 20:
+      lo, hi = np.percentile(below, [2, 98])
+      return float(max(lo * 0.5, 1e-3)), float(hi * 1.5)
+  return float(np.min(ranges[:, 0]) * 0.2), float(np.max(ranges[:, 1]))
 
 
 @functools.partial(jax.jit, static_argnames=("cam",))
@@ -345,16 +409,17 @@ def stereo_depths(views: Views, cfg: DenseConfig, points=None, progress=True):
   n = len(views.names)
   raw = np.zeros_like(views.grey)
   keep = max(1, (min(cfg.num_sources, n - 1) + 1) // 2)
+  heights = height_range(views, points, ranges)
   for i in tqdm(range(n), desc="plane sweep", disable=not progress):
     src = sources[i, :cfg.num_sources]
     rt = [relative(views.r_wc, views.p, i, j) for j in src]
     near, far = ranges[i]
-    inv_d = np.linspace(1.0 / far, 1.0 / near, cfg.num_depths, dtype=np.float32)
     depth, ncc, std = sweep(
         jnp.asarray(views.grey[i]), jnp.asarray(views.grey[src]),
         jnp.asarray(np.stack([r for r, _ in rt]), jnp.float32),
         jnp.asarray(np.stack([t for _, t in rt]), jnp.float32),
-        jnp.asarray(inv_d), cam=views.cam, window=cfg.window, keep=keep)
+        *hypotheses(views, i, near, far, heights, cfg), cam=views.cam,
+        window=cfg.window, keep=keep)
     good = (np.asarray(ncc) >= cfg.min_ncc) & (np.asarray(std) >= cfg.min_std)
     raw[i] = np.where(good, np.asarray(depth), 0.0)
   filtered = np.zeros_like(raw)
@@ -409,7 +474,7 @@ def drop_redundant(views: Views, depths: np.ndarray, cfg: DenseConfig,
           rel_depth=3.0 * cfg.rel_depth)) > 0
       # Opening first: a scatter of single "new" pixels is stereo noise on a
       # surface already owned, and would texture it in confetti.
-      own = _grow(~_grow(~(valid & ~seen), 1), 1 + 1)
+      own = _grow(~_grow(~(valid & ~seen), 1), 1 + 2)
       keep[i] = own & valid
     else:
       keep[i] = valid
@@ -476,7 +541,7 @@ def mesh_views(views: Views, depths, keep, cfg: DenseConfig):
   stride = 1
   while _count_faces(keep, stride) > cfg.max_faces and stride < 16:
     stride += 1
-  max_jump = 0.05 * stride
+  max_jump = 0.1 + 0.05 * stride
   meshes = [grid_mesh(depths[i], keep[i], views.cam, views.r_wc[i],
                       views.p[i], stride, max_jump)
             for i in range(len(views.names))]

@@ -1,0 +1,210 @@
+"""Dense model: plane sweep, consistency, and a textured model that renders
+like the scene it was built from (real EGL rendering, tiny sizes)."""
+
+import json
+import pathlib
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from posejax import dense, geometry, imaging, labels, shards
+from posejax.render import Pinhole, Renderer
+
+FRAME = Pinhole(96, 72, 70.0, 70.0, 48.0, 36.0)
+SIZE = 64  # the tiny shard size
+
+
+def _noise_texture(rng, size=256):
+  """Multi-scale colour blobs: texture plane-sweep NCC can lock on to."""
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  img = np.zeros((size, size, 3))
+  for cells in (4, 8, 16, 32):
+    coarse = (rng.random((cells, cells, 3)) * 255).astype(np.uint8)
+    img += np.asarray(Image.fromarray(coarse).resize(
+        (size, size), Image.Resampling.BICUBIC), np.float64)
+  img -= img.min()
+  return (img / img.max() * 255).astype(np.uint8)
+
+
+def room_scene(seed=0):
+  """A 8 x 8 x 3 m room without a ceiling (open sky), textured walls/floor."""
+  import pyrender  # pylint: disable=g-import-not-at-top
+  rng = np.random.default_rng(seed)
+  h = 4.0
+  quads = [  # corners counter-clockwise seen from inside
+      [(-h, h, 0), (h, h, 0), (h, h, 3), (-h, h, 3)],
+      [(h, -h, 0), (-h, -h, 0), (-h, -h, 3), (h, -h, 3)],
+      [(h, h, 0), (h, -h, 0), (h, -h, 3), (h, h, 3)],
+      [(-h, -h, 0), (-h, h, 0), (-h, h, 3), (-h, -h, 3)],
+      [(-h, -h, 0), (h, -h, 0), (h, h, 0), (-h, h, 0)],
+  ]
+  scene = pyrender.Scene(ambient_light=(1.0, 1.0, 1.0))
+  prims = []
+  for q in quads:
+    tex = pyrender.Texture(source=_noise_texture(rng), source_channels="RGB")
+    mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=tex,
+                                             doubleSided=True)
+    prims.append(pyrender.Primitive(
+        positions=np.asarray(q, np.float32),
+        texcoord_0=np.asarray([(0, 0), (1, 0), (1, 1), (0, 1)], np.float32),
+        indices=np.asarray([[0, 1, 2], [0, 2, 3]], np.int32), material=mat))
+  scene.add(pyrender.Mesh(prims))
+  return scene
+
+
+def ring_poses(n, offset_deg=0.0, radius=1.2):
+  """Cameras on a ring at 1.5 m looking outwards, slightly down."""
+  ang = np.deg2rad(np.arange(n) * 360.0 / n + offset_deg)
+  p = np.stack([radius * np.cos(ang), radius * np.sin(ang),
+                np.full(n, 1.5)], -1)
+  # yaw = 0 looks along +y; looking along (cos a, sin a) is yaw = a - 90.
+  pyr = np.stack([np.full(n, -8.0), np.rad2deg(ang) - 90.0, np.zeros(n)], -1)
+  return geometry.matrix_from_euler(pyr), p
+
+
+def make_room_dir(root: pathlib.Path) -> pathlib.Path:
+  """A scene dir as prepare writes it: frames, labels, scene.json, shards."""
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  root.mkdir(parents=True)
+  (root / "frames").mkdir()
+  scene = room_scene()
+  splits = {"train": ring_poses(16), "testA": ring_poses(4, 11.25 + 45)}
+  with Renderer(FRAME) as r:
+    for split, (r_wc, p) in splits.items():
+      names = [f"{split}_{i:03d}" for i in range(len(p))]
+      ims = []
+      for name, rr, pp in zip(names, r_wc, p):
+        rgb, _ = r.render(scene, rr, pp, flat=True)
+        Image.fromarray(rgb).save(root / "frames" / f"{name}.jpg", quality=95)
+        ims.append(imaging.square_image(rgb, SIZE))
+      labels.write_poses(root / "labels" / f"{split}.csv", names, r_wc, p)
+      shards.write_shard(root / "shards", split, 0, np.stack(ims),
+                         geometry.label_from_pose(r_wc, p), names)
+  # A sparse cloud on the surfaces, as SfM leaves in points.ply.
+  rng = np.random.default_rng(2)
+  wall = rng.uniform(-4, 4, 400)
+  pts = np.stack([np.where(np.arange(400) % 2, 4.0, -4.0), wall,
+                  rng.uniform(0, 3, 400)], -1)
+  pts = np.concatenate([pts, pts[:, [1, 0, 2]]])
+  dense.write_points(root / "points.ply", pts,
+                     np.full((len(pts), 3), 128, np.uint8))
+  shards.write_manifest(root / "shards", {"train": 1, "testA": 1},
+                        {"image_size": SIZE})
+  meta = {"name": "room", "source": {"kind": "test"}, "preset": "tiny",
+          "pinhole": FRAME.to_dict(), "shard_size": SIZE,
+          "shard_camera": imaging.square_camera(FRAME, SIZE).to_dict(),
+          "alignment": {"scale": 1.0, "metric": True}}
+  (root / "scene.json").write_text(json.dumps(meta))
+  return root
+
+
+def room_with_dense(tmp_path_factory) -> pathlib.Path:
+  """One room scene with its tiny dense model per test session."""
+  root = tmp_path_factory.getbasetemp() / "room_scene"
+  if not dense.is_built(root):
+    if not root.exists():
+      make_room_dir(root)
+    dense.build(root, dense.PRESETS["tiny"], progress=False)
+  return root
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+  return room_with_dense(tmp_path_factory)
+
+
+def test_sweep_recovers_plane_depth():
+  """A textured plane 3 m away: the swept depth is within 2 % almost everywhere."""
+  cam = Pinhole(64, 48, 50.0, 50.0, 32.0, 24.0)
+  rng = np.random.default_rng(1)
+  tex = _noise_texture(rng, 128).astype(np.float32).mean(-1) / 255.0
+  z = 3.0
+
+  def view(shift):  # camera translated by `shift` metres along x
+    v, u = np.mgrid[0:cam.height, 0:cam.width] + 0.5
+    x = (u - cam.cx) / cam.fx * z + shift
+    y = (v - cam.cy) / cam.fy * z
+    iu = np.clip(((x + 2) / 4 * 127).astype(int), 0, 127)
+    iv = np.clip(((y + 2) / 4 * 127).astype(int), 0, 127)
+    return tex[iv, iu]
+
+  ref = view(0.0)
+  srcs = np.stack([view(0.3), view(-0.3)])
+  rot = np.stack([np.eye(3)] * 2)
+  trans = np.array([[-0.3, 0, 0], [0.3, 0, 0]])  # X_s = X_r - shift
+  inv = np.linspace(1 / 10.0, 1 / 1.0, 48, dtype=np.float32)
+  normals = np.tile([0.0, 0.0, 1.0], (48, 1)).astype(np.float32)
+  depth, ncc, _ = dense.sweep(jnp.asarray(ref), jnp.asarray(srcs),
+                              jnp.asarray(rot, jnp.float32),
+                              jnp.asarray(trans, jnp.float32),
+                              jnp.asarray(normals), jnp.asarray(inv),
+                              jnp.zeros(48, jnp.int32), cam=cam, window=5,
+                              keep=1)
+  depth = np.asarray(depth)[4:-4, 8:-8]
+  assert np.mean(np.abs(depth - z) / z < 0.02) > 0.95
+  assert np.median(np.asarray(ncc)) > 0.8
+
+
+def test_consistency_confirms_true_depth_and_rejects_wrong():
+  cam = Pinhole(48, 36, 40.0, 40.0, 24.0, 18.0)
+  depth = np.full((36, 48), 4.0, np.float32)
+  rot = np.eye(3)[None]
+  trans = np.array([[-0.2, 0.0, 0.0]])
+  args = dict(cam=cam, reproj_px=1.0, rel_depth=0.01)
+  ok = np.asarray(dense.consistent_count(
+      jnp.asarray(depth), jnp.asarray(depth[None]),
+      jnp.asarray(rot, jnp.float32), jnp.asarray(trans, jnp.float32), **args))
+  bad = np.asarray(dense.consistent_count(
+      jnp.asarray(depth * 1.1), jnp.asarray(depth[None]),
+      jnp.asarray(rot, jnp.float32), jnp.asarray(trans, jnp.float32), **args))
+  # Pixels that leave the neighbour's image cannot be confirmed.
+  assert ok[:, 6:].mean() > 0.99
+  assert bad.max() == 0
+
+
+def test_dense_model_renders_like_the_scene_at_held_out_poses(room):
+  """Most pixels drawn, in the right colours, at poses between the frames."""
+  model = dense.load(room)
+  assert model.num_faces <= dense.PRESETS["tiny"].max_faces
+  meta = json.loads((room / "scene.json").read_text())
+  cam = Pinhole.from_dict(meta["shard_camera"])
+  real = shards.ShardedSplit(room / "shards", "testA")
+  gl = model.pyrender_scene()
+  with Renderer(cam) as r:
+    for i in range(len(real)):
+      item = real[i]
+      r_wc, p = geometry.pose_from_label(item["pose"].astype(np.float64))
+      rgb, depth = r.render(gl, r_wc, p, flat=True)
+      covered = depth > 0
+      assert covered.mean() > 0.85  # tiny: 64 px depth maps, 16 frames
+      err = np.abs(rgb.astype(float) - item["image"])[covered].mean()
+      assert err < 30, f"mean abs colour error {err:.1f} at {item['name']}"
+
+
+def test_dense_points_lie_on_the_room_walls(room):
+  model = dense.load(room)
+  x, y, z = np.abs(model.points).T
+  dist = np.minimum(np.minimum(np.abs(x - 4.0), np.abs(y - 4.0)),
+                    model.points[:, 2])
+  assert np.median(dist) < 0.05
+  assert np.mean(dist < 0.2) > 0.9
+
+
+def test_missing_frame_is_an_error_naming_it(tmp_path, room):
+  import shutil  # pylint: disable=g-import-not-at-top
+  broken = tmp_path / "broken"
+  shutil.copytree(room, broken, ignore=shutil.ignore_patterns("dense"))
+  (broken / "frames" / "train_003.jpg").unlink()
+  with pytest.raises(dense.DenseError, match="train_003.jpg"):
+    dense.build(broken, dense.PRESETS["tiny"], progress=False)
+  assert not dense.is_built(broken)
+  assert dense.main(["--scene_dir", str(tmp_path / "nowhere")]) == 1
+
+
+def test_partial_build_does_not_look_complete(tmp_path):
+  (tmp_path / "dense.tmp").mkdir()
+  (tmp_path / "dense.tmp" / "dense.json").write_text("{}")
+  assert not dense.is_built(tmp_path)
+  with pytest.raises(dense.DenseError, match="no complete dense model"):
+    dense.load(tmp_path)
