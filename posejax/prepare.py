@@ -58,6 +58,13 @@ def parse_args(argv=None):
                  help="square shard image size (default by preset)")
   p.add_argument("--matching", default="auto",
                  choices=["auto", "sequential", "exhaustive"])
+  p.add_argument("--max_features", type=int, default=None,
+                 help="SIFT features per frame (default by preset)")
+  p.add_argument("--sift_size", type=int, default=None,
+                 help="SIFT runs on frames downscaled to this long side "
+                 "(default by preset)")
+  p.add_argument("--overlap", type=int, default=8,
+                 help="sequential neighbours matched per frame (video)")
   p.add_argument("--lighting", default="noon", help="--scene lighting")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--overwrite", action="store_true")
@@ -112,10 +119,16 @@ def _procedural(args, tmp: pathlib.Path, timings: dict):
   return cap / "video.mp4", true, info
 
 
-def _true_poses_for(true: formats.Poses, names: list[str], source: str):
+def _true_poses_for(true: formats.Poses, names: list[str], source: str,
+                    sampled: bool):
+  """The known poses of the frames we have; warns about the rest.
+
+  sampled: the poses cover every video frame and only some were sampled, so
+  poses without a frame are expected.
+  """
   have = set(true.names)
   missing_frames = [n for n in true.names if n not in set(names)]
-  if missing_frames:
+  if missing_frames and not sampled:
     warnings.warn(f"{source}: {len(missing_frames)} of {len(true.names)} "
                   "listed frames have no image and are skipped (e.g. "
                   f"{missing_frames[0]!r})")
@@ -192,7 +205,8 @@ def prepare(args) -> dict:
       source["poses"] = str(pathlib.Path(args.poses).resolve())
     camera, fixed = None, False
     if true is not None:
-      true = _true_poses_for(true, frames.names, args.poses or "poses_gt.csv")
+      true = _true_poses_for(true, frames.names, args.poses or "poses_gt.csv",
+                             sampled=not args.images)
       if true.camera is not None:
         camera = _camera_for_frames(true.camera, frames.width, frames.height)
         # Procedural intrinsics are exact; imported ones are estimates.
@@ -202,7 +216,9 @@ def prepare(args) -> dict:
     sd.write_json(tmp / "split.json", split)
     sift_size, sift_features = SIFT[args.preset]
     opts = sfm.Options(
-        max_image_size=max(sift_size, 0), max_num_features=sift_features,
+        max_image_size=args.sift_size or sift_size,
+        max_num_features=args.max_features or sift_features,
+        overlap=args.overlap,
         ordered=args.matching != "exhaustive" and not (
             args.images and args.matching == "auto"),
         exhaustive_max=10**9 if args.matching == "exhaustive" else (
@@ -312,6 +328,8 @@ def prepare(args) -> dict:
 
 def main(argv=None) -> int:
   args = parse_args(argv)
+  # Warnings are for the user here: one line each, no source location.
+  warnings.formatwarning = lambda msg, *_, **__: f"warning: {msg}\n"
   try:
     meta = prepare(args)
   except (video.InputError, sfm.SfMError, formats.FormatError,

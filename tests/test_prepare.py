@@ -236,7 +236,7 @@ def test_tiny_stadium(tmp_path):
   scene = _check_scene(out)
   assert scene.meta["alignment"]["metric"]
   acc = scene.meta["label_accuracy"]["testA"]
-  assert acc["median_position"] < 0.2 and acc["median_rotation_deg"] < 1.0
+  assert acc["median_position"] < 0.05 and acc["median_rotation_deg"] < 0.5
   # The *_gt labels are the capture's true poses for the same frames.
   gt_names, gt = scene.labels("testA_gt")
   true_names, true = labels.read(out / "capture" / "poses_gt.csv")
