@@ -1,0 +1,108 @@
+"""Sampler: grid over the walked footprint, rotation sphere, testB disjoint."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from posejax import geometry, sampler
+
+
+def walk_labels(n=40):
+  """A camera walking a 20 m line along x at 1.6 m, looking along +y."""
+  p = np.stack([np.linspace(0, 20, n), np.zeros(n), np.full(n, 1.6)], -1)
+  pyr = np.stack([np.zeros(n), np.zeros(n), np.zeros(n)], -1)
+  return geometry.label_from_pose(geometry.matrix_from_euler(pyr), p)
+
+
+CFG = sampler.SamplerConfig(num_photos=3600, yaw_step_deg=30.0,
+                            pitches_deg=(-10.0, 0.0, 10.0), margin_m=2.0)
+
+
+def test_nodes_cover_the_dilated_footprint_at_camera_height():
+  out = sampler.sample(walk_labels(), CFG, seed=0)
+  nodes = out["train"].nodes
+  assert len(out["train"].names) == 3600
+  # Every node within the margin of the walked line, at the walk's height.
+  assert np.all(nodes[:, 0] >= -2.0 - 1e-9) and np.all(nodes[:, 0] <= 22.0)
+  assert np.all(np.abs(nodes[:, 1]) <= 2.0 + 1e-9)
+  np.testing.assert_allclose(nodes[:, 2], 1.6)
+  # And the grid reaches out to the margin (not just the path itself).
+  assert np.abs(nodes[:, 1]).max() > 1.0
+
+
+def test_rotation_sphere_turns_full_circle_at_each_node():
+  out = sampler.sample(walk_labels(), CFG, seed=0)["train"]
+  r_wc, p = geometry.pose_from_label(out.labels)
+  pyr = geometry.euler_from_matrix(r_wc)
+  node = np.unique(p, axis=0, return_inverse=True)[1]
+  counts = np.bincount(node)
+  assert counts.min() >= 30  # 12 yaws x 3 pitches = 36 per node, cycled
+  busiest = node == np.argmax(counts)
+  yaws = np.unique(np.round(pyr[busiest, 1]).astype(int) % 360)
+  assert set(yaws) == set(range(0, 360, 30))
+  assert set(np.round(pyr[busiest, 0]).astype(int)) == {-10, 0, 10}
+  # Label rows are consistent: quaternion and Euler describe one rotation.
+  r_e = geometry.matrix_from_euler(out.labels[:, 7:10])
+  assert geometry.rotation_error_deg(r_e, r_wc).max() < 1e-6
+
+
+def test_deterministic_per_seed():
+  cfg = dataclasses.replace(CFG, random=True, orientations=20)
+  a = sampler.sample(walk_labels(), cfg, seed=3)
+  b = sampler.sample(walk_labels(), cfg, seed=3)
+  c = sampler.sample(walk_labels(), cfg, seed=4)
+  for split in ("train", "testB"):
+    np.testing.assert_array_equal(a[split].labels, b[split].labels)
+    assert a[split].names == b[split].names
+  assert not np.allclose(a["train"].labels, c["train"].labels)
+
+
+def test_random_mode_stays_in_the_pitch_and_roll_ranges():
+  cfg = dataclasses.replace(CFG, random=True, pitch_range_deg=12.0,
+                            roll_range_deg=4.0)
+  pyr = sampler.sample(walk_labels(), cfg, seed=0)["train"].labels[:, 7:10]
+  assert np.abs(pyr[:, 0]).max() <= 12.0 + 1e-6
+  assert np.abs(pyr[:, 2]).max() <= 4.0 + 1e-6
+  assert pyr[:, 1].min() < -150 and pyr[:, 1].max() > 150
+
+
+def test_testb_poses_are_disjoint_from_the_train_grid():
+  out = sampler.sample(walk_labels(), CFG, seed=0)
+  train, test = out["train"], out["testB"]
+  assert len(test.names) == round(3600 * CFG.testb_fraction)
+  d, _ = cKDTree(train.nodes).query(test.labels[:, :3])
+  assert d.min() > 0.4 * train.spacing  # half a step off in x and y
+  yaw = test.labels[:, 8]
+  off = np.abs(((yaw + 15.0) % 30.0) - 15.0)  # distance to a train yaw step
+  assert off.min() >= 30.0 / 4 - 1e-6
+  assert not set(train.names) & set(test.names)
+
+
+def test_nodes_inside_or_behind_a_wall_are_rejected():
+  # A wall of surface points 1 m beside the walk, parallel to it.
+  xs, zs = np.meshgrid(np.linspace(-3, 23, 130), np.linspace(0, 3, 16))
+  wall = np.stack([xs.ravel(), np.full(xs.size, 1.0), zs.ravel()], -1)
+  cfg = dataclasses.replace(CFG, margin_m=2.5, clearance_m=0.3)
+  free = sampler.sample(walk_labels(), cfg, seed=0, points=wall)["train"]
+  blocked = sampler.sample(walk_labels(), cfg, seed=0)["train"]
+  assert free.nodes[:, 1].max() < 1.0 - 0.3  # nothing in or beyond the wall
+  assert blocked.nodes[:, 1].max() > 1.5     # without it, nodes go there
+  assert cKDTree(wall).query(free.nodes)[0].min() > 0.3
+
+
+def test_non_metric_scene_scales_lengths_by_camera_spacing():
+  labels = walk_labels()
+  scaled = labels.copy()
+  scaled[:, :3] *= 0.01  # same walk in centimetre-ish arbitrary units
+  a = sampler.sample(labels, CFG, 0, metric=False)["train"]
+  b = sampler.sample(scaled, CFG, 0, metric=False)["train"]
+  np.testing.assert_allclose(b.nodes, a.nodes * 0.01, atol=1e-9)
+
+
+def test_everything_blocked_is_a_clear_error():
+  pts = np.stack(np.meshgrid(np.linspace(-4, 24, 60), np.linspace(-4, 4, 20),
+                             np.linspace(0, 3, 8)), -1).reshape(-1, 3)
+  with pytest.raises(sampler.SamplerError, match="blocked"):
+    sampler.sample(walk_labels(), CFG, 0, points=pts)

@@ -1,0 +1,143 @@
+"""python -m posejax.synthesize on a tiny room scene, with real EGL rendering."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from posejax import geometry, shaders, shards, synthesize
+from posejax.render import Pinhole
+from test_dense import room_with_dense  # pylint: disable=g-bad-import-order
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+  return room_with_dense(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(room):
+  return synthesize.run(room, "tiny", progress=False)
+
+
+def test_tiny_run_writes_train_and_testb_shards_the_loader_reads(room,
+                                                                 tiny_run):
+  out = room / "synth" / "tiny"
+  assert tiny_run["manifest"] and tiny_run["shards_left"] == 0
+  cam = json.loads((room / "scene.json").read_text())["shard_camera"]
+  for split in ("train", "testB"):
+    ds = shards.ShardedSplit(out, split, verify=True)
+    assert ds.image_shape == (cam["height"], cam["width"], 3)
+    assert len(set(ds.all_names())) == len(ds)
+    poses = ds.all_poses()
+    np.testing.assert_allclose(np.linalg.norm(poses[:, 3:7], axis=1), 1,
+                               atol=1e-5)
+    images = np.stack([ds[i]["image"] for i in range(len(ds))])
+    assert images.reshape(len(ds), -1).std(1).min() > 1.0  # no blank photo
+  manifest = shards.read_manifest(out)
+  assert manifest["camera"] == cam
+  assert manifest["splits"]["train"]["count"] == 48
+  assert set(manifest["variants"]["train"]) == set(
+      synthesize.DEFAULT_VARIANTS)
+
+
+def test_rerun_skips_complete_shards_and_redoes_a_missing_one(room, tiny_run):
+  out = room / "synth" / "tiny"
+  again = synthesize.run(room, "tiny", progress=False)
+  assert again["rendered"] == 0 and again["skipped_shards"] == 3
+  before = np.load(out / "train" / "00001.images.npy")
+  # A killed writer leaves the shard without its JSON: it is not complete.
+  (out / "train" / "00001.json").unlink()
+  (out / "manifest.json").unlink()
+  with pytest.raises(shards.ShardError):
+    shards.ShardedSplit(out, "train")
+  redo = synthesize.run(room, "tiny", progress=False)
+  assert redo["skipped_shards"] == 2 and redo["rendered"] == 16
+  np.testing.assert_array_equal(np.load(out / "train" / "00001.images.npy"),
+                                before)  # deterministic per photo
+
+
+def test_split_over_processes_writes_the_manifest_when_all_are_done(room):
+  first = synthesize.run(room, "tiny", name="split", num_shards=2, shard=0,
+                         progress=False)
+  assert not first["manifest"] and first["shards_left"] == 1
+  assert not (room / "synth" / "split" / "manifest.json").exists()
+  second = synthesize.run(room, "tiny", name="split", num_shards=2, shard=1,
+                          progress=False)
+  assert second["manifest"]
+  a = shards.ShardedSplit(room / "synth" / "split", "train")
+  b = shards.ShardedSplit(room / "synth" / "tiny", "train")
+  np.testing.assert_array_equal(a.all_poses(), b.all_poses())
+
+
+def test_changed_config_is_refused_not_mixed(room, tiny_run):
+  with pytest.raises(synthesize.SynthError, match="another config"):
+    synthesize.run(room, "tiny", variants=["plain"], progress=False)
+
+
+def test_render_poses_lines_up_with_the_real_frames(room, tmp_path):
+  out = tmp_path / "renders"
+  rc = synthesize.main(["--scene_dir", str(room), "--preset", "tiny",
+                        "--render_poses", "labels/train.csv", "--out",
+                        str(out), "--variant", "none"])
+  assert rc == 0
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  real = shards.ShardedSplit(room / "shards", "train")
+  summary = json.loads((out / "render_poses.json").read_text())
+  assert summary["mean_coverage"] > 0.85
+  errs = []
+  for i in range(len(real)):
+    item = real[i]
+    img = np.asarray(Image.open(out / f"{item['name']}.png"))
+    assert img.shape == item["image"].shape
+    drawn = img.sum(-1) > 0
+    errs.append(np.abs(img.astype(float) - item["image"])[drawn].mean())
+  # Misaligned by even a few pixels, this noise texture would differ by ~40.
+  assert np.median(errs) < 15
+
+
+def test_bad_scene_dir_exits_nonzero_naming_the_file(tmp_path, capsys):
+  rc = synthesize.main(["--scene_dir", str(tmp_path)])
+  assert rc == 1
+  err = capsys.readouterr().err
+  assert err.startswith("error: ") and "scene.json" in err
+
+
+def test_unknown_variant_is_refused(room):
+  with pytest.raises(shaders.ShaderError, match="sepia"):
+    synthesize.run(room, "tiny", name="bad", variants=["sepia"],
+                   progress=False)
+
+
+def test_shaders_fill_sky_only_where_nothing_was_drawn():
+  cam = Pinhole(32, 24, 20.0, 20.0, 16.0, 12.0)
+  rng = np.random.default_rng(0)
+  rgb = rng.integers(0, 255, (24, 32, 3), dtype=np.uint8)
+  depth = np.full((24, 32), 5.0, np.float32)
+  depth[:8] = 0  # the top third is empty
+  r_wc = geometry.matrix_from_euler(np.array([0.0, 0.0, 0.0]))
+  plain = shaders.shade("plain", rgb, depth, cam, r_wc, rng)
+  np.testing.assert_array_equal(plain[8:], rgb[8:])
+  sky = plain[:8].reshape(-1, 3).astype(float)
+  assert sky[:, 2].mean() > sky[:, 0].mean()  # a clear sky is blue
+  dusk = shaders.shade("dusk", rgb, depth, cam, r_wc, rng)
+  assert not np.array_equal(dusk, plain)
+  j1 = shaders.shade("jitter", rgb, depth, cam, r_wc,
+                     np.random.default_rng(5))
+  j2 = shaders.shade("jitter", rgb, depth, cam, r_wc,
+                     np.random.default_rng(5))
+  np.testing.assert_array_equal(j1, j2)
+
+
+@pytest.mark.slow
+def test_fidelity_cli_writes_metrics_and_figures(room, tmp_path):
+  from posejax import fidelity  # pylint: disable=g-import-not-at-top
+  shutil.copy(room / "scene.json", tmp_path / "scene.json")
+  rc = fidelity.main(["--scene_dir", str(room), "--preset", "tiny", "--out",
+                      str(tmp_path / "fid")])
+  assert rc == 0
+  summary = json.loads((tmp_path / "fid" / "fidelity.json").read_text())
+  assert summary["models"]["dense"]["mean_coverage"] > 0.85
+  assert summary["models"]["sparse"]["mean_coverage"] < 0.5
+  assert (tmp_path / "fid" / "variants.png").stat().st_size > 1000
