@@ -22,7 +22,7 @@ import struct
 
 import numpy as np
 
-from posejax import geometry
+from posejax import geometry, labels
 
 
 class FormatError(ValueError):
@@ -441,5 +441,18 @@ def read_poses(path) -> Poses:
     return read_transforms(path)
   if path.suffix == ".txt":
     return read_cambridge(path)
+  if path.suffix == ".csv":
+    return read_labels(path)
   raise FormatError(f"{path}: unknown pose format (transforms .json, COLMAP "
-                    "model folder, Cambridge .txt, 7-Scenes folder)")
+                    "model folder, Cambridge .txt, 7-Scenes folder, posejax "
+                    "labels .csv)")
+
+
+def read_labels(path) -> Poses:
+  """posejax's own labels/*.csv (e.g. a procedural capture's poses_gt.csv)."""
+  try:
+    names, rows = labels.read(path)
+  except labels.LabelsError as e:
+    raise FormatError(str(e)) from None
+  r_wc, p = geometry.pose_from_label(rows)
+  return Poses(names, r_wc, p)

@@ -119,7 +119,10 @@ def test_read_poses_detects_the_format(tmp_path):
   formats.write_colmap(tmp_path / "colmap", poses)
   formats.write_cambridge(tmp_path / "dataset_test.txt", poses)
   formats.write_7scenes(tmp_path / "seven", poses)
-  for p in ("t.json", "colmap", "dataset_test.txt", "seven"):
+  from posejax import labels  # pylint: disable=g-import-not-at-top
+  labels.write_poses(tmp_path / "poses_gt.csv", poses.names, poses.r_wc,
+                     poses.p)
+  for p in ("t.json", "colmap", "dataset_test.txt", "seven", "poses_gt.csv"):
     _same(poses, formats.read_poses(tmp_path / p), 1e-6)
 
 
