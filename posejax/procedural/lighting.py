@@ -30,20 +30,23 @@ class Lighting:
   sky: dict                    # textures.sky colours and cloud cover
 
 
+# The sun stands in the north at noon (a southern-hemisphere site): the
+# faces the short walks look at face north, so noon lights them directly and
+# differs clearly from overcast; the dusk sun is low in the west-south-west.
 LIGHTINGS = {
     "noon": Lighting(
-        "noon", 62.0, 160.0, (1.0, 0.96, 0.88), 0.68, (0.30, 0.34, 0.42),
+        "noon", 60.0, 340.0, (1.0, 0.96, 0.88), 0.68, (0.30, 0.34, 0.42),
         (0.12, 0.12, 0.13),
         dict(zenith=(70, 120, 200), horizon=(175, 205, 235), ground=(120, 125, 110),
              cloud=(250, 250, 252), clouds=0.35, far=(120, 135, 150))),
     "overcast": Lighting(
-        "overcast", 70.0, 150.0, (0.9, 0.92, 0.95), 0.08, (0.58, 0.59, 0.62),
-        (0.20, 0.20, 0.21),
+        "overcast", 70.0, 330.0, (0.9, 0.92, 0.95), 0.06, (0.50, 0.51, 0.54),
+        (0.16, 0.16, 0.17),
         dict(zenith=(150, 155, 162), horizon=(190, 192, 195), ground=(105, 108, 100),
              cloud=(170, 172, 178), clouds=1.0, far=(140, 144, 150))),
     "dusk": Lighting(
-        "dusk", 7.0, 255.0, (1.0, 0.50, 0.24), 0.9, (0.16, 0.11, 0.12),
-        (0.06, 0.045, 0.05),
+        "dusk", 7.0, 255.0, (1.0, 0.50, 0.24), 0.9, (0.12, 0.08, 0.09),
+        (0.045, 0.035, 0.04),
         dict(zenith=(35, 45, 95), horizon=(235, 135, 70), ground=(55, 45, 45),
              cloud=(200, 110, 90), clouds=0.45, far=(60, 45, 60))),
 }

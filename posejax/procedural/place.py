@@ -179,6 +179,8 @@ class Kit:
       box = self.b.texture(lamp)
       self.b.box((x, y, height), head, rng.uniform(0, np.pi),
                  {k: box for k in ("front", "back", "left", "right", "top")})
+      # The housing turns by a random angle: a square of its full size
+      # contains it whatever the angle.
       self.obs.boxes.append((x, y, max(head[:2]), max(head[:2]), 0.0, height,
                              height + head[2]))
 

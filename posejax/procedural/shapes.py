@@ -48,15 +48,6 @@ class Atlas:
           img, ((self.pad, self.pad), (self.pad, self.pad), (0, 0)), mode="edge")
     return out
 
-  def uv(self, box, u, v):
-    """Local (u, v) in [0, 1] of a placed box (v = 0 at its bottom) ->
-    atlas UVs; the atlas height must be final (call after all adds)."""
-    x, y, w, h = box
-    H = self.height  # pylint: disable=invalid-name
-    uu = (x + np.asarray(u) * w) / self.width
-    vv = 1.0 - (y + (1.0 - np.asarray(v)) * h) / H
-    return np.stack([uu, vv], -1)
-
 
 @dataclasses.dataclass
 class Part:
