@@ -114,48 +114,102 @@ def _camera_rays(cam: Pinhole) -> np.ndarray:
   v, u = np.mgrid[0:cam.height, 0:cam.width] + 0.5
   rays = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy,
                    np.ones_like(u)], -1)
-  return (rays / np.linalg.norm(rays, axis=-1, keepdims=True)).reshape(-1, 3)
+  rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+  return rays.reshape(-1, 3).astype(np.float32)
+
+
+_LUT = 256  # elevation steps of the gradient lookup table
+
+
+@functools.lru_cache(maxsize=16)
+def _gradient_lut(sky_name: str) -> np.ndarray:
+  """[2 * _LUT + 1, 3] colours for sin(elevation) from -1 to 1."""
+  sky = SKIES[sky_name]
+  s = np.linspace(-1.0, 1.0, 2 * _LUT + 1)
+  elev = np.arcsin(s)
+  t = np.clip(elev / (np.pi / 2), 0, 1)[:, None] ** 0.6
+  col = (1 - t) * np.asarray(sky.horizon, float) + t * np.asarray(sky.zenith,
+                                                                   float)
+  g = np.clip(-elev / 0.3, 0, 1)[:, None]
+  ground = (1 - g) * np.asarray(sky.horizon) + g * np.asarray(sky.ground)
+  col = np.where((elev < 0)[:, None], ground, col)
+  return col.astype(np.float32)
+
+
+@functools.lru_cache(maxsize=32)
+def _panorama(sky_name: str, seed: int) -> np.ndarray:
+  """[2 * _LUT + 1, W, 3] sky colours: rows by sin(elevation), columns by
+  azimuth (one column when the sky has no clouds)."""
+  sky = SKIES[sky_name]
+  col = _gradient_lut(sky_name)[:, None]  # [R, 1, 3]
+  if sky.clouds <= 0:
+    return col
+  # A stable per-sky seed (str hash() changes with every process).
+  tex = _cloud_texture(seed + 1000 * sorted(SKIES).index(sky_name))
+  th, tw = tex.shape
+  up = np.linspace(-1.0, 1.0, 2 * _LUT + 1)
+  t = np.clip(up, 0, 1) ** 0.6  # ~ elevation / 90 deg, as the gradient
+  rows = np.clip((t * (th - 1)).astype(int), 0, th - 1)
+  cover = np.clip((tex[rows] - (1 - sky.clouds)) * 4.0, 0, 1)  # [R, tw]
+  cover *= np.clip(up * 20.0, 0, 1)[:, None]  # clouds fade at the horizon
+  cover = cover[..., None]
+  pano = (1 - cover) * col + cover * np.asarray(sky.cloud_rgb, float)
+  return pano.astype(np.float32)
+
+
+def sky_image(sky_name: str, cam: Pinhole, r_wc, seed: int = 0) -> np.ndarray:
+  """The sky box seen by camera (cam, R_WC): [H, W, 3] float32.
+
+  Only the world ray's elevation and azimuth matter, so the sky is one
+  look-up per pixel in a cached panorama.
+  """
+  pano = _panorama(sky_name, seed)
+  r_wc = np.asarray(r_wc, np.float32)
+  rays = _camera_rays(cam)
+  up = rays @ r_wc[2]  # world z of each ray = sin(elevation)
+  row = np.clip(((up + 1.0) * _LUT).astype(np.int32), 0, 2 * _LUT)
+  if pano.shape[1] == 1:
+    col = pano[row, 0]
+  else:
+    tw = pano.shape[1]
+    az = np.arctan2(rays @ r_wc[1], rays @ r_wc[0])
+    col = pano[row, ((az * (1 / (2 * np.pi)) + 0.5) * tw).astype(np.int32)
+               % tw]
+  return col.reshape(cam.height, cam.width, 3)
 
 
 def sky_colors(sky_name: str, cam: Pinhole, r_wc, mask: np.ndarray,
                seed: int = 0) -> np.ndarray:
-  """Sky colours [K, 3] float for the K pixels where mask is true."""
-  sky = SKIES[sky_name]
-  rays = _camera_rays(cam)[mask.ravel()] @ np.asarray(r_wc).T
-  elev = np.arcsin(np.clip(rays[:, 2], -1, 1))
-  t = np.clip(elev / (np.pi / 2), 0, 1)[:, None] ** 0.6
-  col = (1 - t) * np.asarray(sky.horizon, float) + t * np.asarray(sky.zenith,
-                                                                   float)
-  below = elev < 0
-  g = np.clip(-elev[below] / 0.3, 0, 1)[:, None]
-  col[below] = (1 - g) * np.asarray(sky.horizon) + g * np.asarray(sky.ground)
-  if sky.clouds > 0:
-    # A stable per-sky seed (str hash() changes with every process).
-    tex = _cloud_texture(seed + 1000 * sorted(SKIES).index(sky_name))
-    th, tw = tex.shape
-    az = np.arctan2(rays[:, 1], rays[:, 0])
-    col_i = ((az / (2 * np.pi) + 0.5) * tw).astype(int) % tw
-    row_i = np.clip((t[:, 0] * (th - 1)).astype(int), 0, th - 1)
-    n = tex[row_i, col_i]
-    cover = np.clip((n - (1 - sky.clouds)) / 0.25, 0, 1)
-    cover *= np.clip(elev / 0.05, 0, 1)  # clouds fade into the horizon
-    col = (1 - cover[:, None]) * col + cover[:, None] * np.asarray(
-        sky.cloud_rgb, float)
-  return col
+  """Sky colours [K, 3] for the K pixels where mask is true."""
+  return sky_image(sky_name, cam, r_wc, seed)[mask]
+
+
+_GREY = np.asarray([0.299, 0.587, 0.114], np.float32)
+
+
+def colour_transform(light: Light) -> tuple[np.ndarray, np.ndarray]:
+  """(M [3, 3], b [3]) with relit = rgb @ M + b.
+
+  Gain, tint, saturation and contrast are all affine in the colour, so they
+  fold into one matrix: one small matmul per photo instead of four passes.
+  """
+  m = np.diag(light.gain * np.asarray(light.tint, np.float32))
+  sat = (1 - light.saturation) * np.outer(np.ones(3), _GREY).T
+  m = m @ (sat + light.saturation * np.eye(3))
+  m = m * light.contrast
+  b = np.full(3, 128.0 * (1 - light.contrast))
+  return m.astype(np.float32), b.astype(np.float32)
 
 
 def _relight(rgb: np.ndarray, depth: np.ndarray, light: Light,
              sky_rgb: np.ndarray, unit: float) -> np.ndarray:
-  x = rgb.astype(np.float32) * (light.gain * np.asarray(light.tint,
-                                                        np.float32))
-  if light.saturation != 1.0:
-    grey = x @ np.asarray([0.299, 0.587, 0.114], np.float32)
-    x = grey[..., None] + light.saturation * (x - grey[..., None])
-  if light.contrast != 1.0:
-    x = 128.0 + light.contrast * (x - 128.0)
+  m, b = colour_transform(light)
+  x = rgb.reshape(-1, 3).astype(np.float32) @ m + b
+  x = x.reshape(rgb.shape)
   if light.haze_m > 0:
-    a = 1.0 - np.exp(-depth / (light.haze_m * unit))
-    x = (1 - a[..., None]) * x + a[..., None] * sky_rgb
+    a = 1.0 - np.exp(-depth * (1.0 / (light.haze_m * unit)))
+    a = a.astype(np.float32)[..., None]
+    x = (1 - a) * x + a * sky_rgb
   return x
 
 
@@ -184,6 +238,8 @@ def shade(variant: str, rgb: np.ndarray, depth: np.ndarray, cam: Pinhole,
   horizon = np.asarray(SKIES[light.sky].horizon, np.float32)
   out = _relight(rgb, depth, light, horizon, unit)
   if empty.any():
-    seed = int(rng.integers(0, 2 ** 16)) if variant == "jitter" else 0
-    out[empty] = sky_colors(light.sky, cam, r_wc, empty, seed)
+    # A few cloud layouts, so their panoramas stay cached.
+    seed = int(rng.integers(0, 8)) if variant == "jitter" else 0
+    out = np.where(empty[..., None], sky_image(light.sky, cam, r_wc, seed),
+                   out)
   return np.clip(out + 0.5, 0, 255).astype(np.uint8)
