@@ -58,9 +58,17 @@ def get_sweep(ctx):
 
 
 def epochs_to_reach(records, level: float, key="testA/median_position_m"):
+  """First epoch whose logged testA median is <= level (None: never)."""
+  per_step = None  # epochs per step, from any record that logs both
+  for r in records:
+    if "train/epoch" in r and r.get("step"):
+      per_step = r["train/epoch"] / r["step"]
   for r in records:
     if key in r and r[key] <= level:
-      return r.get("epoch", r.get("step"))
+      epoch = r.get("train/epoch")
+      if epoch is None and per_step is not None:
+        epoch = r["step"] * per_step
+      return round(epoch, 2) if epoch is not None else f"step {r['step']}"
   return None
 
 

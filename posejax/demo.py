@@ -169,8 +169,8 @@ def write_report(out, scene_dir, results, records, demo, figs, args) -> str:
     scene = json.loads((scene_dir / "scene.json").read_text())
   lines = [
       "# posejax demo: stadium, preset " + args.preset, "",
-      f"Command: `python -m posejax.demo --out {args.out} --preset "
-      f"{args.preset}` on {_cpu()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+      f"Command: `{args.command}` on {_cpu()}, "
+      f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
       "", "## Table 2 (median errors)", "",
       report.table2_markdown(results), "", claim, "",
       "## Data", "",
@@ -214,6 +214,8 @@ def main(argv=None) -> int:
   parser.add_argument("--models", default=",".join(DEFAULT_MODELS),
                       help=f"comma list of {', '.join(report.MODELS)}")
   args = parser.parse_args(argv)
+  args.command = "python -m posejax.demo " + " ".join(
+      sys.argv[1:] if argv is None else argv)
   args.models = [m for m in args.models.split(",") if m]
   unknown = [m for m in args.models if m not in report.MODELS]
   if unknown:

@@ -79,19 +79,27 @@ def map_figure(out, true_rows, pred_rows=None, points=None, colors=None,
                title: str = "", arrow_m: float | None = None) -> pathlib.Path:
   """Top-down map: scene points, the true path, predictions with headings."""
   true_rows = np.asarray(true_rows, np.float64)
+  pred_rows = None if pred_rows is None else np.asarray(pred_rows, np.float64)
+  t = true_rows[:, :2]
+  # Stray SfM points far outside the place would shrink the path to a dot:
+  # frame the path, the predictions and the bulk (5-95 %) of the points.
+  xy = [t] + ([pred_rows[:, :2]] if pred_rows is not None else [])
+  if points is not None and len(points):
+    xy.append(np.percentile(points[:, :2], [5, 95], axis=0))
+  xy = np.concatenate(xy)
+  lo, hi = xy.min(0), xy.max(0)
+  extent = max(float(np.max(hi - lo)), 1e-3)
+  arrow_m = arrow_m or extent / 30
+  pad = max(0.05 * extent, 2 * arrow_m)
   fig, ax = plt.subplots(figsize=(7, 7))
   if points is not None and len(points):
-    ax.scatter(points[:, 0], points[:, 1], s=0.3, c=colors, alpha=0.5,
+    ax.scatter(points[:, 0], points[:, 1], s=1.5, c=colors, alpha=0.6,
                linewidths=0, rasterized=True)
-  extent = np.ptp(true_rows[:, :2], axis=0).max() if len(true_rows) > 1 else 1
-  arrow_m = arrow_m or max(extent, 1e-3) / 25
-  t = true_rows[:, :2]
   ax.plot(t[:, 0], t[:, 1], "-", color="black", lw=1, label="true path")
   dt = headings(true_rows) * arrow_m
   ax.quiver(t[:, 0], t[:, 1], dt[:, 0], dt[:, 1], color="black", angles="xy",
             scale_units="xy", scale=1, width=0.003)
   if pred_rows is not None:
-    pred_rows = np.asarray(pred_rows, np.float64)
     p = pred_rows[:, :2]
     for a, b in zip(t, p):  # residual lines show which frame went where
       ax.plot([a[0], b[0]], [a[1], b[1]], "-", color="tab:red", lw=0.4,
@@ -100,6 +108,8 @@ def map_figure(out, true_rows, pred_rows=None, points=None, colors=None,
     ax.quiver(p[:, 0], p[:, 1], dp[:, 0], dp[:, 1], color="tab:red",
               angles="xy", scale_units="xy", scale=1, width=0.003,
               label="predicted")
+  ax.set_xlim(lo[0] - pad, hi[0] + pad)
+  ax.set_ylim(lo[1] - pad, hi[1] + pad)
   ax.set_aspect("equal")
   ax.set_xlabel("x (m)")
   ax.set_ylabel("y (m)")

@@ -139,10 +139,12 @@ def train_command(point: dict, workdir: pathlib.Path,
            for k, v in point["overrides"].items()])
 
 
-def eval_command(workdir: pathlib.Path, split: str,
+def eval_command(workdir: pathlib.Path, splits,
                  module: str = "posejax.evaluate") -> list[str]:
-  return [sys.executable, "-m", module, "--workdir", str(workdir),
-          "--split", split]
+  # One process for every split: loading and compiling the model costs more
+  # than scoring a test set.
+  return [sys.executable, "-m", module, "--workdir", str(workdir)] + [
+      a for s in splits for a in ("--split", s)]
 
 
 def _shell(cmd) -> str:
@@ -170,8 +172,8 @@ def run_point(point: dict, root: pathlib.Path, train_module: str,
             "overrides": point["overrides"], "workdir": str(workdir),
             "train_command": _shell(train_command(point, workdir,
                                                   train_module)),
-            "eval_commands": [_shell(eval_command(workdir, s, eval_module))
-                              for s in point["eval"]],
+            "eval_commands": [_shell(eval_command(workdir, point["eval"],
+                                                  eval_module))],
             "status": "ok", "eval": {}}
   if dry_run:
     record["status"] = "dry_run"
@@ -193,15 +195,20 @@ def run_point(point: dict, root: pathlib.Path, train_module: str,
     shards.write_json_atomic(marker, done)
     record["trained_now"] = True
   record["train_s"] = done.get("train_s")
+  def out(split):
+    return workdir / "eval" / f"{evaluate.eval_name(split)}.json"
+  pending = [s for s in point["eval"] if not out(s).exists() or
+             out(s).stat().st_mtime < done["finished"]]
+  if pending:
+    rc = _run_logged(eval_command(workdir, pending, eval_module), log)
+    if rc:
+      record.update(status="eval_failed", returncode=rc,
+                    log=str(log or "(shown)"))
   for split in point["eval"]:
-    out = workdir / "eval" / f"{evaluate.eval_name(split)}.json"
-    if not out.exists() or out.stat().st_mtime < done["finished"]:
-      rc = _run_logged(eval_command(workdir, split, eval_module), log)
-      if rc or not out.exists():
-        record.update(status="eval_failed", returncode=rc,
-                      log=str(log or "(shown)"))
-        continue
-    record["eval"][split] = json.loads(out.read_text())
+    if out(split).exists() and out(split).stat().st_mtime >= done["finished"]:
+      record["eval"][split] = json.loads(out(split).read_text())
+    elif record["status"] == "ok":
+      record["status"] = "eval_failed"
   return record
 
 

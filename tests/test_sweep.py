@@ -31,12 +31,13 @@ EVALUATE = textwrap.dedent("""
     import json, pathlib, sys
     args = sys.argv[1:]
     workdir = pathlib.Path(args[args.index("--workdir") + 1])
-    split = args[args.index("--split") + 1]
     over = json.loads((workdir / "config.json").read_text())
     w = float(over.get("loss.w", 1))
     (workdir / "eval").mkdir(exist_ok=True)
-    (workdir / "eval" / f"{split}.json").write_text(json.dumps(
-        {"median_position_m": w, "median_rotation_deg": 2 * w}))
+    for i, a in enumerate(args):
+      if a == "--split":
+        (workdir / "eval" / f"{args[i + 1]}.json").write_text(json.dumps(
+            {"median_position_m": w, "median_rotation_deg": 2 * w}))
 """)
 
 
