@@ -129,6 +129,18 @@ def run(args) -> int:
   return 0
 
 
+def stage_order(item):
+  """Pipeline order for the timings table (the JSON keeps keys sorted)."""
+  stage = item[0]
+  head = stage.split(" ")[0]
+  rank = {"prepare": 0, "synthesize": 1, "train": 2, "evaluate": 2,
+          "figures": 4}.get(head, 3)
+  model = stage.split(" ", 1)[1] if head in ("train", "evaluate") else ""
+  keys = list(report.MODELS)
+  return (rank, keys.index(model) if model in keys else -1,
+          head != "train")
+
+
 def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models):
   from posejax import evaluate  # pylint: disable=g-import-not-at-top
   from posejax import figures  # pylint: disable=g-import-not-at-top
@@ -180,7 +192,7 @@ def write_report(out, scene_dir, results, records, demo, figs, args) -> str:
       f"{scene.get('alignment', {}).get('metric', '?')}.", "",
       "## Wall time per stage", "", "| stage | seconds | status |",
       "|---|---|---|"]
-  for stage, t in demo.timings.items():
+  for stage, t in sorted(demo.timings.items(), key=stage_order):
     sec = "" if t["seconds"] is None else f"{t['seconds']:.0f}"
     lines.append(f"| {stage} | {sec} | {t['status']} |")
   lines += ["", "## Commands", "", "```"]
