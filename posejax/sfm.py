@@ -106,30 +106,46 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
   extraction.max_image_size = opts.max_image_size
   extraction.sift.max_num_features = opts.max_num_features
   extraction.num_threads = opts.num_threads
-  with tqdm(total=1, desc=f"sfm: SIFT on {len(files)} frames",
+  # In chunks so that the progress bar moves; later chunks reuse the first
+  # chunk's camera, so the capture keeps one camera.
+  chunk = max(10, len(files) // 20)
+  with tqdm(total=len(files), desc="sfm: SIFT", unit="frame",
             leave=False) as bar:
-    pycolmap.extract_features(db_path, frames_dir, image_names=files,
-                              camera_mode=pycolmap.CameraMode.SINGLE,
-                              reader_options=reader,
-                              extraction_options=extraction,
-                              device=pycolmap.Device.cpu)
-    bar.update()
+    for i in range(0, len(files), chunk):
+      pycolmap.extract_features(db_path, frames_dir,
+                                image_names=files[i:i + chunk],
+                                camera_mode=pycolmap.CameraMode.SINGLE,
+                                reader_options=reader,
+                                extraction_options=extraction,
+                                device=pycolmap.Device.cpu)
+      if i == 0:
+        db = pycolmap.Database.open(db_path)
+        reader.existing_camera_id = db.read_all_cameras()[0].camera_id
+        db.close()
+      bar.update(len(files[i:i + chunk]))
   timings["features"] = time.perf_counter() - t0
 
   t0 = time.perf_counter()
   pairs = pairs_for(train, test, order, opts)
-  pair_path = sfm_dir / "pairs.txt"
-  pair_path.write_text("".join(f"{a}.jpg {b}.jpg\n" for a, b in pairs))
+  (sfm_dir / "pairs.txt").write_text(
+      "".join(f"{a}.jpg {b}.jpg\n" for a, b in pairs))
   matching = pycolmap.FeatureMatchingOptions()
   matching.num_threads = opts.num_threads
-  with tqdm(total=1, desc=f"sfm: matching {len(pairs)} pairs",
+  # Matched in chunks only so that the progress bar moves.
+  chunk = max(50, len(pairs) // 20)
+  pair_path = sfm_dir / "pairs.chunk.txt"
+  with tqdm(total=len(pairs), desc="sfm: matching", unit="pair",
             leave=False) as bar:
-    pycolmap.match_image_pairs(
-        db_path, matching_options=matching,
-        pairing_options=pycolmap.ImportedPairingOptions(
-            match_list_path=str(pair_path)),
-        device=pycolmap.Device.cpu)
-    bar.update()
+    for i in range(0, len(pairs), chunk):
+      part = pairs[i:i + chunk]
+      pair_path.write_text("".join(f"{a}.jpg {b}.jpg\n" for a, b in part))
+      pycolmap.match_image_pairs(
+          db_path, matching_options=matching,
+          pairing_options=pycolmap.ImportedPairingOptions(
+              match_list_path=str(pair_path)),
+          device=pycolmap.Device.cpu)
+      bar.update(len(part))
+  pair_path.unlink()
   timings["matching"] = time.perf_counter() - t0
 
   t0 = time.perf_counter()
