@@ -249,7 +249,8 @@ def test_fox_with_transforms(tmp_path, shared_data):
   out = tmp_path / "fox"
   res = _prepare("--images", str(shared_data / "fox/images"), "--transforms",
                  str(shared_data / "fox/transforms.json"), "--out", str(out),
-                 "--max_size", "960")
+                 "--max_size", "960", "--matching", "sequential",
+                 "--preset", "tiny")
   assert res.returncode == 0, res.stderr[-3000:]
   assert "17 of 67 listed frames have no image" in res.stderr
   scene = _check_scene(out)
