@@ -105,8 +105,11 @@ def _procedural(args, tmp: pathlib.Path, timings: dict):
     raise video.InputError(f"--scene {args.scene}: the procedural places "
                            f"are not available ({e})") from None
   t0 = time.perf_counter()
-  info = procedural.make_capture(args.scene, args.preset, tmp / "capture",
-                                 seed=args.seed, lighting=args.lighting)
+  try:
+    info = procedural.make_capture(args.scene, args.preset, tmp / "capture",
+                                   seed=args.seed, lighting=args.lighting)
+  except ValueError as e:  # unknown scene or lighting
+    raise video.InputError(f"--scene {args.scene}: {e}") from None
   timings["capture"] = time.perf_counter() - t0
   cap = tmp / "capture"
   names, rows = labels.read(cap / "poses_gt.csv")
@@ -179,6 +182,10 @@ def prepare(args) -> dict:
   t_start = time.perf_counter()
   timings = {}
   out = pathlib.Path(args.out)
+  if args.camera_height is not None and args.scale is not None:
+    raise align.AlignError("give --camera_height or --scale, not both")
+  # Read a pose file before the long steps, so a bad one fails at once.
+  imported = formats.read_poses(args.poses) if args.poses else None
   with sd.staging(out, args.overwrite) as tmp:
     frames_dir = tmp / "frames"
     true, capture_info, source = None, None, None
@@ -200,8 +207,8 @@ def prepare(args) -> dict:
                 "path": str(pathlib.Path(args.images).resolve())}
       frames = video.extract_folder(args.images, frames_dir, args.max_size)
     timings["frames"] = time.perf_counter() - t0
-    if args.poses:
-      true = formats.read_poses(args.poses)
+    if imported is not None:
+      true = imported
       source["poses"] = str(pathlib.Path(args.poses).resolve())
     camera, fixed = None, False
     if true is not None:

@@ -295,3 +295,9 @@ def test_undistortion_map_follows_the_opencv_model():
   ident = np.stack(np.meshgrid(np.arange(10) + 0.5, np.arange(8) + 0.5), -1)
   np.testing.assert_array_equal(sfm.undistort(img, ident.astype(np.float32)),
                                 img)
+
+
+def test_cli_unknown_scene(tmp_path, capsys):
+  pytest.importorskip("posejax.procedural")
+  _fails_cleanly(capsys, tmp_path / "s", "--scene moon: unknown scene",
+                 "--scene", "moon", "--preset", "tiny")
