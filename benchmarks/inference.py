@@ -37,6 +37,8 @@ def measure(workdir, runs: int, size: int | None = None) -> dict:
   from posejax import inference  # pylint: disable=g-import-not-at-top
   from posejax import predict  # pylint: disable=g-import-not-at-top
   pred = inference.load(workdir)
+  if hasattr(pred, "batch_size"):
+    pred.batch_size = 1  # it pads every call to its batch size
   s = size or predict.shard_size(pred)
   image = np.random.default_rng(0).integers(0, 256, (1, s, s, 3), np.uint8)
   t0 = time.perf_counter()

@@ -148,6 +148,8 @@ def eval_command(workdir: pathlib.Path, splits,
 
 
 def _shell(cmd) -> str:
+  """The command as a user would type it (`python`, not the venv's path)."""
+  cmd = ["python" if c == sys.executable else c for c in cmd]
   return " ".join(shlex.quote(c) for c in cmd)
 
 

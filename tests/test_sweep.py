@@ -136,5 +136,5 @@ def test_dry_run_prints_commands(stand_ins, capsys):
   tmp_path, exp = stand_ins
   assert _main(tmp_path, exp, "--dry_run") == 0
   out = capsys.readouterr().out
-  assert f"{sys.executable} -m fake_train --config" in out
+  assert "python -m fake_train --config" in out
   assert not (tmp_path / "runs" / "exp").exists()
