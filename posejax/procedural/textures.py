@@ -300,14 +300,13 @@ def foliage(rng, size: int) -> np.ndarray:
   img = shade((50, 85, 40), n, 0.5)
   pil = Image.fromarray(to_u8(img))
   d = ImageDraw.Draw(pil)
-  for _ in range(size * size // 40):
-    x, y = rng.uniform(0, size, 2)
-    r = rng.uniform(1.0, 3.5)
-    g = rng.uniform(0.5, 1.3)
-    c = (int(np.clip(60 * g + rng.normal(0, 15), 0, 255)),
-         int(np.clip(110 * g + rng.normal(0, 20), 0, 255)),
-         int(np.clip(40 * g + rng.normal(0, 10), 0, 255)))
-    d.ellipse([x - r, y - r * 0.6, x + r, y + r * 0.6], fill=c)
+  n = size * size // 40
+  xy = rng.uniform(0, size, (n, 2))
+  r = rng.uniform(1.0, 3.5, n)
+  g = rng.uniform(0.5, 1.3, (n, 1))
+  cols = np.clip(g * [60, 110, 40] + rng.normal(0, [15, 20, 10], (n, 3)), 0, 255)
+  for (x, y), rr, c in zip(xy.tolist(), r.tolist(), cols.astype(int).tolist()):
+    d.ellipse([x - rr, y - rr * 0.6, x + rr, y + rr * 0.6], fill=tuple(c))
   return to_u8(speckle(rng, np.asarray(pil, np.float32), 8))
 
 
