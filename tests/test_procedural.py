@@ -92,7 +92,7 @@ def test_walk_is_a_handheld_loop(scene, preset):
   assert np.linalg.norm(p[-1] - p[0]) < 2 * 1.4 / capture.FPS
   assert geometry.rotation_error_deg(r_wc[-1], r_wc[0]) < 2.0
   pyr = geometry.euler_from_matrix(r_wc)
-  assert np.all(np.abs(pyr[:, 0]) < 6) and np.all(np.abs(pyr[:, 2]) < 4)
+  assert np.all(np.abs(pyr[:, 0]) < 10) and np.all(np.abs(pyr[:, 2]) < 4)
   assert np.ptp(pyr[:, 0]) > 1 and np.ptp(pyr[:, 2]) > 1  # it sways
   yaw_rate = np.abs(geometry.wrap_deg(np.diff(pyr[:, 1]))) * capture.FPS
   assert yaw_rate.max() > 3 and yaw_rate.max() < 90  # turns, but smoothly

@@ -24,8 +24,8 @@ GROUND_PPM = 40.0     # 2.5 cm texels
 # Walking loops per capture preset (static: a walk needs no textures).
 LOOPS = {
     "tiny": pl.Loop((0.0, -8.5), (3.5, 1.2), (0.0, 14.0)),
-    "demo": pl.Loop((0.0, 0.0), (13.5, 9.0), (0.0, 0.0)),
-    "paper": pl.Loop((0.0, 0.0), (14.0, 9.5), (0.0, 0.0), laps=7),
+    "demo": pl.Loop((0.0, 0.0), (13.5, 9.0), (0.0, 0.0), pitch_deg=6.0),
+    "paper": pl.Loop((0.0, 0.0), (14.0, 9.5), (0.0, 0.0), laps=7, pitch_deg=6.0),
 }
 
 

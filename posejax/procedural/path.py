@@ -88,7 +88,7 @@ def walk(loop: pl.Loop, num_frames: int, fps: float, seed: int):
   for cyc, amp in ((_cycles(duration, 1 / 9.0), 12.0), (_cycles(duration, 1 / 4.0), 4.0)):
     pan += amp * np.sin(2 * np.pi * cyc * tau + rng.uniform(0, 2 * np.pi))
   # Hand shake: pitch and roll sway of a couple of degrees.
-  pitch = 0.5 + 2.0 * np.sin(2 * np.pi * _cycles(duration, 1 / 6.0) * tau + rng.uniform(0, 6)) \
+  pitch = loop.pitch_deg + 2.0 * np.sin(2 * np.pi * _cycles(duration, 1 / 6.0) * tau + rng.uniform(0, 6)) \
       + 0.6 * np.sin(phase + rng.uniform(0, 6))
   roll = 1.5 * np.sin(2 * np.pi * _cycles(duration, 1 / 5.0) * tau + rng.uniform(0, 6)) \
       + 0.5 * np.sin(phase / 2 + rng.uniform(0, 6))

@@ -27,6 +27,7 @@ class Loop:
   look_from: tuple[float, float]
   power: float = 4.0
   laps: int = 1
+  pitch_deg: float = 0.5  # mean camera pitch: tilt up where walls are tall and near
 
 
 @dataclasses.dataclass

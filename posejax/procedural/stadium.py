@@ -46,7 +46,8 @@ def _ground(seed: int) -> np.ndarray:
   w, h = int((x1 - x0) * GROUND_PPM), int((y1 - y0) * GROUND_PPM)
   xs = x0 + (np.arange(w) + 0.5) / GROUND_PPM
   ys = y1 - (np.arange(h) + 0.5) / GROUND_PPM  # row 0 is the north edge
-  X, Y = np.meshgrid(xs.astype(np.float32), ys.astype(np.float32))  # pylint: disable=invalid-name
+  # Broadcast row and column coordinates: full [h, w] grids only where needed.
+  X, Y = xs.astype(np.float32)[None, :], ys.astype(np.float32)[:, None]  # pylint: disable=invalid-name
   d = _oval_distance(X, Y)
   # One base colour and noise amplitude per texel, then one noise multiply:
   # apron slabs, asphalt beyond, rubber track, striped grass.
@@ -62,10 +63,11 @@ def _ground(seed: int) -> np.ndarray:
   track = (d >= R_IN) & (d <= R_OUT)
   base[track], amp[track] = (165, 72, 52), 0.25
   grass = d < R_IN
-  stripes = np.where(((X[grass] + 28) // 5.6).astype(int) % 2 == 0, 1.06, 0.94)
+  stripe_x = np.broadcast_to(X, (h, w))[grass]
+  stripes = np.where(((stripe_x + 28) // 5.6).astype(int) % 2 == 0, 1.06, 0.94)
   base[grass] = np.float32([62, 118, 46]) * stripes[:, None].astype(np.float32)
   amp[grass] = 0.35
-  del X, Y, joints, outer, grass, slab
+  del joints, outer, grass, slab, stripe_x
   noise = tx.fbm(rng, h, w, cells=(400, 120, 30), gains=(1, .6, .4))
   noise += 0.7 * tx.fbm(rng, h, w, cells=(8, 2), gains=(1, .7))
   noise *= amp
