@@ -12,6 +12,8 @@ testsetB (synthesized). table2.json maps each row key to {testA, testB}
 evaluate summaries.
 """
 
+import pathlib
+
 from posejax import report as table
 
 NAME = "table2"
@@ -27,6 +29,25 @@ def _results(records):
   return {r["name"]: r["eval"] for r in records if r["eval"]}
 
 
+def _cdfs(records, ctx) -> list[str]:
+  """Error CDFs of every finished row per test set, next to the table."""
+  from posejax import evaluate, figures  # pylint: disable=g-import-not-at-top,g-multiple-import
+  lines = []
+  for split in ("testA", "testB"):
+    curves = {}
+    for r in records:
+      path = pathlib.Path(r["workdir"]) / "eval" / f"{split}.csv"
+      if split in r["eval"] and path.exists():
+        f = evaluate.read_frames_csv(path)
+        curves[table.MODELS[r["name"]][0]] = (f["position_error_m"],
+                                             f["rotation_error_deg"])
+    if curves:
+      out = pathlib.Path(ctx.results_dir) / f"{NAME}_cdf_{split}.png"
+      figures.cdf_figure(out, curves, title=f"Table 2 rows on {split}")
+      lines += ["", f"![{split} error CDF]({out.name})"]
+  return lines
+
+
 def report(records, ctx):
   ok, claim = table.must_show(_results(records))
   failed = [f"{r['name']} ({r['status']})" for r in records
@@ -34,7 +55,7 @@ def report(records, ctx):
   lines = [table.table2_markdown(_results(records)), "", claim]
   if failed:
     lines += ["", "Not finished: " + ", ".join(failed)]
-  return "\n".join(lines)
+  return "\n".join(lines + _cdfs(records, ctx))
 
 
 def summarize(records, ctx):
