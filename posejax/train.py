@@ -10,9 +10,9 @@ command resumes from the latest checkpoint, the data stream included, and
 ends with the same parameters as a run that was never stopped.
 
 One jit-compiled step runs forward, backward and update; a batch of
-config.batch_size is accumulated over config.accum_steps micro-batches by a
-lax.scan inside that step (the average of the micro-batch gradients is the
-full batch's gradient, so the update is the same). The batch is sharded over
+config.batch_size is accumulated over config.accum_steps micro-batches inside
+that step (the average of the micro-batch gradients is the full batch's
+gradient, so the update is the same). The batch is sharded over
 every device (data parallel over a 1-D mesh); several hosts join through
 jax.distributed (--distributed, docs/training.md). A non-finite loss or
 gradient stops the run: the step keeps the last good state, which is saved,
@@ -115,7 +115,9 @@ def init_state(config, model, tx_factory, steps_per_epoch):
   tx, sched = tx_factory(params)
   state = {"step": jnp.zeros((), jnp.int32), "params": params,
            "model_state": {k: v for k, v in variables.items() if k != "params"},
-           "opt_state": tx.init(params),
+           # jit: eagerly, every zeros_like of a new shape is its own compile
+           # (over 100 of them for GoogLeNet, ~7 s on this CPU).
+           "opt_state": jax.jit(tx.init)(params),
            "bad_step": jnp.full((), -1, jnp.int32)}
   return state, tx, sched
 
@@ -145,18 +147,23 @@ def make_train_step(config, model, tx, sched):
     def split(x):
       return jnp.swapaxes(x.reshape((b // k, k) + x.shape[1:]), 0, 1)
 
-    def micro(carry, xs):
-      grads_sum, loss_sum = carry
-      j, imgs, ps = xs
-      (loss, aux), grads = grad_fn(state["params"], state["model_state"], imgs,
-                                   ps, jax.random.fold_in(rng, j))
-      grads_sum = jax.tree.map(jnp.add, grads_sum, grads)
-      return (grads_sum, loss_sum + loss), aux
-
-    zeros = jax.tree.map(jnp.zeros_like, state["params"])
-    (grads, loss), (parts, pos_err, rot_err) = jax.lax.scan(
-        micro, (zeros, jnp.zeros((), jnp.float32)),
-        (jnp.arange(k), split(images), split(poses)))
+    # A Python loop (k copies of the step's code), not lax.scan: on XLA's
+    # CPU backend the same step ran >10x slower as a scan (1.1-1.3 s vs
+    # 0.1 s per GoogLeNet tiny step, measured here), even unrolled.
+    grads = jax.tree.map(jnp.zeros_like, state["params"])
+    loss = jnp.zeros((), jnp.float32)
+    auxes = []
+    micro_images, micro_poses = split(images), split(poses)
+    for j in range(k):
+      (micro_loss, aux), micro_grads = grad_fn(
+          state["params"], state["model_state"], micro_images[j],
+          micro_poses[j], jax.random.fold_in(rng, j))
+      grads = jax.tree.map(jnp.add, grads, micro_grads)
+      loss = loss + micro_loss
+      auxes.append(aux)
+    parts = {name: jnp.stack([a[0][name] for a in auxes]) for name in auxes[0][0]}
+    pos_err = jnp.concatenate([a[1] for a in auxes])
+    rot_err = jnp.concatenate([a[2] for a in auxes])
     grads = jax.tree.map(lambda g: g / k, grads)
     loss = loss / k
     updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
@@ -323,7 +330,10 @@ def train(config, workdir, allow_config_change: bool = False,
   state, tx, sched = init_state(
       config, model, lambda p: optim.make(config.optim, p, steps_per_epoch),
       steps_per_epoch)
-  mesh = jax.make_mesh((len(devices),), ("data",), devices=devices)
+  # Auto axes: XLA places the collectives; Explicit (the default now) would
+  # make every op that mixes batch rows (median, sort) spell out a reshard.
+  mesh = jax.make_mesh((len(devices),), ("data",), devices=devices,
+                       axis_types=(jax.sharding.AxisType.Auto,))
   step_fn, repl, data_sharding = compile_step(config, model, tx, sched, mesh)
 
   ckpt = Checkpointer(workdir / "checkpoints", config.checkpoint_every_steps,
@@ -361,11 +371,16 @@ def train(config, workdir, allow_config_change: bool = False,
          "opt_state": state["opt_state"], "bad_step": state["bad_step"]})
     ckpt.save(step, variables, leaves, {"next_batch": int(step)}, force=force)
 
+  predictor = None
+
   def run_eval():
+    nonlocal predictor
     if not evals:
       return {}
     variables = {"params": state["params"]["model"], **state["model_state"]}
-    predictor = inference.Predictor(config, variables, mean)
+    if predictor is None:  # one predictor, so its forward compiles once
+      predictor = inference.Predictor(config, variables, mean)
+    predictor.variables = variables
     return evaluate(predictor, evals, config.eval.max_images)
 
   batches = input_pipeline.iterate(ds, start, config.data.num_threads)

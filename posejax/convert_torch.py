@@ -1,0 +1,158 @@
+"""ImageNet weights from torchvision state dicts, for config.init_from.
+
+    python -m posejax.convert_torch --model googlenet --state_dict googlenet.pth \
+        --out googlenet.npz
+
+Converts alexnet, vgg16 and googlenet (torchvision's layouts) into an npz of
+"/"-joined variable paths ("params/conv1/kernel",
+"batch_stats/conv1/bn/mean") for the models' variant="torchvision"
+(width 1). The ImageNet classifiers (classifier.6, fc, aux*.fc2) are
+dropped: the paper's new fc_new/fc_out layers start fresh. The .pth is read
+with torch.load(weights_only=True), which refuses pickled code, so an
+untrusted file cannot run anything; torch is needed only here.
+
+Layouts: conv OIHW -> HWIO, linear [out, in] -> [in, out]; the models
+flatten feature maps in torch's (C, H, W) order, so fc6 needs no permutation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import re
+import sys
+
+import numpy as np
+
+MODELS = {"alexnet": "caffenet", "vgg16": "vgg16", "googlenet": "googlenet"}
+
+_ALEXNET = {"features.0": "conv1", "features.3": "conv2", "features.6": "conv3",
+            "features.8": "conv4", "features.10": "conv5",
+            "classifier.1": "fc6", "classifier.4": "fc7"}
+_VGG_CONVS = (0, 2, 5, 7, 10, 12, 14, 17, 19, 21, 24, 26, 28)
+_VGG = {f"features.{idx}": f"conv{b}_{i}" for idx, (b, i) in zip(
+    _VGG_CONVS, [(b + 1, i + 1) for b, n in enumerate((2, 2, 3, 3, 3))
+                 for i in range(n)])}
+_VGG.update({"classifier.0": "fc6", "classifier.3": "fc7"})
+_DROPPED = re.compile(r"^(classifier\.6|fc|aux\d\.fc2)\.|num_batches_tracked$")
+
+
+class ConvertError(ValueError):
+  pass
+
+
+def _module_path(model: str, module: str) -> str:
+  if model == "alexnet":
+    table = _ALEXNET
+  elif model == "vgg16":
+    table = _VGG
+  else:
+    return re.sub(r"\.branch(\d)\.(\d)", r".branch\1_\2", module).replace(".", "/")
+  if module not in table:
+    raise ConvertError(f"{model}: unexpected module {module!r}")
+  return table[module]
+
+
+def convert(model: str, state_dict: dict) -> dict[str, np.ndarray]:
+  """torchvision state dict (name -> array) -> {variable path: array}."""
+  if model not in MODELS:
+    raise ConvertError(f"model {model!r}: use one of {', '.join(MODELS)}")
+  out = {}
+  for key, value in state_dict.items():
+    if _DROPPED.search(key):
+      continue
+    value = np.asarray(value, np.float32)
+    module, _, leaf = key.rpartition(".")
+    path = _module_path(model, module)
+    is_bn = path.endswith("/bn")
+    if leaf == "weight" and value.ndim == 4:
+      out[f"params/{path}/kernel"] = value.transpose(2, 3, 1, 0)
+    elif leaf == "weight" and value.ndim == 2:
+      out[f"params/{path}/kernel"] = value.T
+    elif leaf == "weight" and is_bn:
+      out[f"params/{path}/scale"] = value
+    elif leaf == "bias":
+      out[f"params/{path}/bias"] = value
+    elif leaf == "running_mean":
+      out[f"batch_stats/{path}/mean"] = value
+    elif leaf == "running_var":
+      out[f"batch_stats/{path}/var"] = value
+    else:
+      raise ConvertError(f"{model}: cannot convert {key!r} {value.shape}")
+  return {k: np.ascontiguousarray(v) for k, v in out.items()}
+
+
+def load_state_dict(path) -> dict[str, np.ndarray]:
+  import torch  # pylint: disable=g-import-not-at-top
+  try:
+    sd = torch.load(path, map_location="cpu", weights_only=True)
+  except Exception as e:  # torch raises many types for a bad file
+    raise ConvertError(f"{path}: not a loadable weights-only state dict "
+                       f"({type(e).__name__}: {e})") from None
+  if isinstance(sd, dict) and "state_dict" in sd:
+    sd = sd["state_dict"]
+  if not isinstance(sd, dict):
+    raise ConvertError(f"{path}: holds a {type(sd).__name__}, not a state dict")
+  return {k: v.detach().cpu().numpy() for k, v in sd.items()
+          if hasattr(v, "detach")}
+
+
+def save_npz(arrays: dict, out) -> None:
+  out = pathlib.Path(out)
+  tmp = out.with_name(out.name + ".tmp.npz")
+  np.savez(tmp, **arrays)
+  os.replace(tmp, out)
+
+
+def load_into(variables, npz_path):
+  """variables with every array the npz has replaced; (new, loaded, fresh)."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  path = pathlib.Path(npz_path)
+  if not path.exists():
+    raise FileNotFoundError(f"{path}: init_from file does not exist")
+  with np.load(path) as f:
+    arrays = {k: f[k] for k in f.files}
+  loaded, fresh = [], []
+
+  def leaf(p, x):
+    name = "/".join(str(getattr(k, "key", k)) for k in p)
+    if name not in arrays:
+      fresh.append(name)
+      return x
+    if arrays[name].shape != x.shape:
+      raise ValueError(f"{path}: {name} has shape {arrays[name].shape}, the "
+                       f"model wants {x.shape} (init_from needs width 1 and "
+                       "variant='torchvision')")
+    loaded.append(name)
+    return jnp.asarray(arrays[name], x.dtype)
+
+  new = jax.tree_util.tree_map_with_path(leaf, variables)
+  unused = sorted(set(arrays) - set(loaded))
+  if unused:
+    raise ValueError(f"{path}: {len(unused)} arrays match no model variable "
+                     f"(first: {unused[0]}); wrong model name or variant?")
+  return new, loaded, fresh
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(prog="python -m posejax.convert_torch",
+                                   description=__doc__.split("\n\n")[0])
+  parser.add_argument("--model", required=True, choices=sorted(MODELS))
+  parser.add_argument("--state_dict", required=True)
+  parser.add_argument("--out", required=True)
+  args = parser.parse_args(argv)
+  try:
+    arrays = convert(args.model, load_state_dict(args.state_dict))
+  except ConvertError as e:
+    print(f"error: {args.state_dict}: {e}", file=sys.stderr)
+    return 1
+  save_npz(arrays, args.out)
+  print(f"{args.out}: {len(arrays)} arrays for config.model.name="
+        f"{MODELS[args.model]!r}, variant='torchvision'")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
