@@ -67,8 +67,10 @@ def _ground(seed: int) -> np.ndarray:
               fill=(95, 92, 88), width=2)
   for _ in range(25):
     cx, cy = rng.uniform(0, w), rng.uniform(0, h)
-    dr.text((cx, cy), tx.random_text(rng, 2, 5), fill=(230, 220, 90) if rng.random() < .5
-            else (235, 235, 235), font=tx.font(rng.uniform(0.3, 0.7) * GROUND_PPM))
+    text = tx.random_text(rng, 2, 5)
+    paint = (230, 220, 90) if rng.random() < .5 else (235, 235, 235)
+    dr.text((cx, cy), text, fill=paint,
+            font=tx.font(rng.uniform(0.3, 0.7) * GROUND_PPM))
   return np.asarray(pil)
 
 
@@ -97,8 +99,10 @@ def build(seed: int = 0) -> pl.Place:
                    style=style, sides=(face,))
   # Fountain: basin and a column.
   b = kit.b
-  stone = b.texture(tx.to_u8(tx.stains(rng, tx.plaster(rng, 48, 512, (175, 170, 160)), 30, (2, 8))))
-  water = b.texture(tx.to_u8(tx.shade((70, 110, 130), tx.fbm(rng, 128, 128, cells=(32, 8)), 0.3)))
+  stone = tx.plaster(rng, 48, 512, (175, 170, 160))
+  stone = b.texture(tx.to_u8(tx.stains(rng, stone, 30, (2, 8))))
+  ripples = tx.fbm(rng, 128, 128, cells=(32, 8))
+  water = b.texture(tx.to_u8(tx.shade((70, 110, 130), ripples, 0.3)))
   b.prism((0.0, 0.0, 0.0), 3.2, 0.6, 12, stone, top_box=water)
   b.prism((0.0, 0.0, 0.6), 0.5, 2.4, 8, stone, top_box=stone)
   obstacles.cylinders.append((0.0, 0.0, 3.2, 0.0, 0.6))

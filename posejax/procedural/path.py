@@ -64,19 +64,23 @@ def walk(loop: pl.Loop, num_frames: int, fps: float, seed: int):
   s = length * tau + amp * (np.sin(2 * np.pi * k * tau + phi) - np.sin(phi))
   lap = s / lap_len
   along = lap % 1.0 * lap_len
-  xy = np.stack([np.interp(along, arc, pts[:, 0]), np.interp(along, arc, pts[:, 1])], -1)
+  xy = np.stack([np.interp(along, arc, pts[:, 0]),
+                 np.interp(along, arc, pts[:, 1])], -1)
   # Successive laps drift in and out by up to 12 % (distinct viewpoints).
   if loop.laps > 1:
     xy *= (1 + 0.12 * np.sin(2 * np.pi * tau))[:, None]
   xy += np.asarray(loop.center)
+  def wave(period_s, amp, phase=0.0):
+    # Whole cycles per walk, so frame N would equal frame 0.
+    return amp * np.sin(2 * np.pi * _cycles(duration, 1 / period_s) * tau + phase)
+
   # Step bob (vertical, twice per stride) and lateral sway (once per stride).
-  steps = _cycles(duration, STEP_HZ)
-  phase = 2 * np.pi * steps * tau
+  stride = 2 / STEP_HZ
   tangent = np.roll(xy, -1, axis=0) - np.roll(xy, 1, axis=0)  # the path is closed
   tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
   normal = np.stack([-tangent[:, 1], tangent[:, 0]], -1)
-  xy = xy + 0.015 * np.sin(phase / 2)[:, None] * normal
-  z = EYE_HEIGHT + 0.02 * np.sin(phase) + 0.03 * np.sin(2 * np.pi * _cycles(duration, 1 / 15) * tau)
+  xy = xy + wave(stride, 0.015)[:, None] * normal
+  z = EYE_HEIGHT + wave(stride / 2, 0.02) + wave(15.0, 0.03)
   # Heading: away from look_from, leaning a little into the walking
   # direction, plus a slow pan.
   out = xy - np.asarray(loop.look_from)
@@ -84,14 +88,13 @@ def walk(loop: pl.Loop, num_frames: int, fps: float, seed: int):
   view = out + 0.15 * tangent
   yaw = np.rad2deg(np.arctan2(-view[:, 0], view[:, 1]))  # yaw 0 looks along +y
   yaw = np.rad2deg(np.unwrap(np.deg2rad(yaw)))
-  pan = np.zeros_like(tau)
-  for cyc, amp in ((_cycles(duration, 1 / 9.0), 12.0), (_cycles(duration, 1 / 4.0), 4.0)):
-    pan += amp * np.sin(2 * np.pi * cyc * tau + rng.uniform(0, 2 * np.pi))
+  pan = wave(9.0, 12.0, rng.uniform(0, 2 * np.pi))
+  pan += wave(4.0, 4.0, rng.uniform(0, 2 * np.pi))
   # Hand shake: pitch and roll sway of a couple of degrees.
-  pitch = loop.pitch_deg + 2.0 * np.sin(2 * np.pi * _cycles(duration, 1 / 6.0) * tau + rng.uniform(0, 6)) \
-      + 0.6 * np.sin(phase + rng.uniform(0, 6))
-  roll = 1.5 * np.sin(2 * np.pi * _cycles(duration, 1 / 5.0) * tau + rng.uniform(0, 6)) \
-      + 0.5 * np.sin(phase / 2 + rng.uniform(0, 6))
+  pitch = loop.pitch_deg + wave(6.0, 2.0, rng.uniform(0, 6))
+  pitch += wave(stride / 2, 0.6, rng.uniform(0, 6))
+  roll = wave(5.0, 1.5, rng.uniform(0, 6))
+  roll += wave(stride, 0.5, rng.uniform(0, 6))
   pyr = np.stack([pitch, geometry.wrap_deg(yaw + pan), roll], -1)
   r_wc = geometry.matrix_from_euler(pyr)
   p = np.concatenate([xy, z[:, None]], -1)

@@ -47,13 +47,15 @@ def _ground(seed: int) -> np.ndarray:
   xs = x0 + (np.arange(w) + 0.5) / GROUND_PPM
   ys = y1 - (np.arange(h) + 0.5) / GROUND_PPM  # row 0 is the north edge
   # Broadcast row and column coordinates: full [h, w] grids only where needed.
-  X, Y = xs.astype(np.float32)[None, :], ys.astype(np.float32)[:, None]  # pylint: disable=invalid-name
+  X = xs.astype(np.float32)[None, :]  # pylint: disable=invalid-name
+  Y = ys.astype(np.float32)[:, None]  # pylint: disable=invalid-name
   d = _oval_distance(X, Y)
   # One base colour and noise amplitude per texel, then one noise multiply:
   # apron slabs, asphalt beyond, rubber track, striped grass.
   base = np.empty((h, w, 3), np.float32)
   amp = np.full((h, w), 0.25, np.float32)
-  slab = rng.uniform(0.85, 1.12, (int(y1 - y0) + 2, int(x1 - x0) + 2)).astype(np.float32)
+  slab = rng.uniform(0.85, 1.12, (int(y1 - y0) + 2, int(x1 - x0) + 2))
+  slab = slab.astype(np.float32)
   base[:] = np.float32([150, 148, 140])
   base *= slab[(y1 - Y).astype(int), (X - x0).astype(int)][..., None]
   joints = ((X - x0) % 1.0 < 0.06) | ((y1 - Y) % 1.0 < 0.06)
@@ -136,7 +138,8 @@ def _stand(kit: pl.Kit, y_front: float, x_half: float, steps: int, south: bool,
   length = 2 * x_half
   for i in range(steps):
     yc = y_front + sgn * (i + 0.5) * tread
-    riser = b.texture(tx.seats(rng, int(rise * ppm), int(length * ppm), ppm, seat_color))
+    riser = b.texture(tx.seats(rng, int(rise * ppm), int(length * ppm), ppm,
+                               seat_color))
     top = b.texture(tx.to_u8(tx.stains(rng, tx.plaster(
         rng, int(tread * 20), int(length * 20), (160, 158, 152)), 20, (2, 8))))
     b.box((0.0, yc, i * rise), (length, tread, rise), yaw,

@@ -231,7 +231,8 @@ def facade(rng, width_m: float, height_m: float, px_per_m: float,
   img *= 1 - 0.18 * ramp ** 3
   streak = fbm(rng, 4, w, cells=(6, 2), gains=(1, .5))[0]
   img *= 1 - 0.1 * np.clip(streak, 0, 1)[None, :, None] * (1 - ramp)
-  stains(rng, img, int(width_m * height_m / 25) + 2, (0.3 * px_per_m, 2 * px_per_m), 0.2)
+  stains(rng, img, int(width_m * height_m / 25) + 2,
+         (0.3 * px_per_m, 2 * px_per_m), 0.2)
   pil = Image.fromarray(to_u8(img))
   d = ImageDraw.Draw(pil)
   floor_h = style["floor_h"] * px_per_m
@@ -370,5 +371,6 @@ def sky(rng, kind: dict, w: int = 2048, h: int = 512) -> np.ndarray:
   far = np.asarray(kind["far"], np.float32)
   img[mask] = far * (1 + 0.1 * rng.normal(0, 1, (mask.sum(), 1)))
   below = rows[:, 0] >= hz
-  img[below] = ground * (1 + 0.08 * fbm(rng, int(below.sum()), w, cells=(64, 8))[..., None])
+  grain = fbm(rng, int(below.sum()), w, cells=(64, 8))
+  img[below] = ground * (1 + 0.08 * grain[..., None])
   return to_u8(img)
