@@ -63,9 +63,10 @@ def measure(renderer, gl_scene, cam, rows, unit, variants, warmup=5):
   acc.update(gl=0.0)
   images = np.zeros((len(poses), cam.height, cam.width, 3), np.uint8)
   coverage = []
-  t0 = time.perf_counter()
+  t0, cpu0 = time.perf_counter(), time.process_time()
   for i, (r_wc, p) in enumerate(poses):
     t = time.perf_counter()
+    dense.cull(gl_scene, cam, r_wc, p)
     rgb, depth = renderer.render(gl_scene, r_wc, p, flat=True)
     t1 = time.perf_counter()
     images[i] = shaders.shade(variants[i % len(variants)], rgb, depth, cam,
@@ -79,25 +80,29 @@ def measure(renderer, gl_scene, cam, rows, unit, variants, warmup=5):
                        [f"p{i}" for i in range(len(rows))])
     acc["io"] = time.perf_counter() - t
   total = time.perf_counter() - t0
+  # CPU seconds of all this process's threads (llvmpipe's too): less
+  # sensitive than wall time to other jobs sharing the cores.
+  cpu = time.process_time() - cpu0
   n = len(poses)
   return {"images": n, "seconds": total, "images_per_s": n / total,
           "ms_per_image": {"gl": 1e3 * acc["gl"] / n,
                            "pyrender": 1e3 * (acc["render"] - acc["gl"]) / n,
                            "shade": 1e3 * acc["shade"] / n,
                            "io": 1e3 * acc["io"] / n,
-                           "total": 1e3 * total / n},
+                           "total": 1e3 * total / n,
+                           "cpu": 1e3 * cpu / n},
           "mean_coverage": float(np.mean(coverage))}
 
 
 def table(results: dict) -> str:
   head = (f"{'model':<22} {'img/s':>7} {'gl':>6} {'pyrndr':>6} {'shade':>6} "
-          f"{'io':>6} {'total':>6}  ms/img; coverage")
+          f"{'io':>6} {'total':>6} {'cpu':>6}  ms/img; coverage")
   lines = [head]
   for name, r in results["runs"].items():
     m = r["ms_per_image"]
     lines.append(f"{name:<22} {r['images_per_s']:7.1f} {m['gl']:6.1f} "
                  f"{m['pyrender']:6.1f} {m['shade']:6.1f} {m['io']:6.1f} "
-                 f"{m['total']:6.1f}  {r['mean_coverage']:.3f}")
+                 f"{m['total']:6.1f} {m['cpu']:6.1f}  {r['mean_coverage']:.3f}")
   x = results["paper_extrapolation"]
   lines.append(f"paper preset ({x['photos']} photos) at "
                f"{x['images_per_s']:.1f} img/s: {x['minutes']:.1f} min "

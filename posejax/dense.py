@@ -634,38 +634,90 @@ class DenseModel:
       pages.append(page)
     return pages, place
 
-  def pyrender_scene(self):
-    """A pyrender.Scene holding the model as one textured mesh."""
+  def pyrender_scene(self, faces_per_cluster: int = 6000):
+    """A pyrender.Scene of the model, cut into spatial clusters for `cull`.
+
+    Faces are grouped by k-means on their centroids (one pyrender Mesh per
+    cluster, one primitive per atlas page it touches); `cull` hides the
+    clusters outside a camera's frustum, so llvmpipe never transforms
+    geometry behind the camera.
+    """
     import pyrender  # pylint: disable=g-import-not-at-top
+    from scipy.spatial import cKDTree  # pylint: disable=g-import-not-at-top
     pages, place = self.atlas()
-    groups = [([], [], []) for _ in pages]
-    offsets = [0] * len(pages)
+    uv = np.zeros_like(self.uv)
+    face_page = np.zeros(self.num_faces, np.int32)
+    faces = np.zeros_like(self.faces)
     for i, (page, u0, v0, du, dv) in enumerate(place):
       f0, f1 = self.face_start[i], self.face_start[i + 1]
       v_0, v_1 = self.vert_start[i], self.vert_start[i + 1]
-      if f1 == f0:
-        continue
-      pos, uv, faces = groups[page]
-      pos.append(self.vertices[v_0:v_1])
-      uv.append(self.uv[v_0:v_1] * [du, dv] + [u0, v0])
-      faces.append(self.faces[f0:f1] + offsets[page])
-      offsets[page] += v_1 - v_0
-    prims = []
-    for page, (pos, uv, faces) in zip(pages, groups):
-      if not faces:
-        continue
-      tex = pyrender.Texture(source=page, source_channels="RGB")
-      mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=tex,
-                                               metallicFactor=0.0,
-                                               doubleSided=False)
-      prims.append(pyrender.Primitive(
-          positions=np.concatenate(pos), texcoord_0=np.concatenate(uv),
-          indices=np.concatenate(faces), material=mat))
-    if not prims:
+      uv[v_0:v_1] = self.uv[v_0:v_1] * [du, dv] + [u0, v0]
+      faces[f0:f1] = self.faces[f0:f1] + v_0
+      face_page[f0:f1] = page
+    if not len(faces):
       raise DenseError(f"{self.root}: the dense model has no faces")
+    centre = self.vertices[faces].mean(1)
+    k = int(np.clip(len(faces) // faces_per_cluster, 1, 24))
+    rng = np.random.default_rng(0)
+    means = centre[rng.choice(len(centre), k, replace=False)]
+    for _ in range(8):
+      label = cKDTree(means).query(centre)[1]
+      for c in range(k):
+        if (label == c).any():
+          means[c] = centre[label == c].mean(0)
+    textures = [pyrender.Texture(source=p, source_channels="RGB")
+                for p in pages]
+    materials = [pyrender.MetallicRoughnessMaterial(
+        baseColorTexture=t, metallicFactor=0.0, doubleSided=False)
+                 for t in textures]
     scene = pyrender.Scene(ambient_light=(1.0, 1.0, 1.0))
-    scene.add(pyrender.Mesh(prims))
+    clusters = []
+    for c in range(k):
+      prims, corners = [], []
+      for page in range(len(pages)):
+        sel = faces[(label == c) & (face_page == page)]
+        if not len(sel):
+          continue
+        # Only vertices a face uses: llvmpipe transforms every vertex sent.
+        used, local = np.unique(sel, return_inverse=True)
+        prims.append(pyrender.Primitive(
+            positions=self.vertices[used], texcoord_0=uv[used],
+            indices=local.reshape(-1, 3).astype(np.int32),
+            material=materials[page]))
+        corners.append(self.vertices[used])
+      if prims:
+        pts = np.concatenate(corners)
+        lo, hi = pts.min(0), pts.max(0)
+        box = np.array([[x, y, z] for x in (lo[0], hi[0])
+                        for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        mesh = pyrender.Mesh(prims)
+        scene.add(mesh)
+        clusters.append((mesh, box))
+    scene.posejax_clusters = clusters
     return scene
+
+
+def cull(scene, cam: Pinhole, r_wc, p) -> int:
+  """Hides the clusters of a DenseModel scene outside the camera's frustum.
+
+  Returns how many stay visible. A no-op on other scenes. Conservative: a
+  box is hidden only when all 8 corners are beyond one frustum plane.
+  """
+  clusters = getattr(scene, "posejax_clusters", None)
+  if not clusters:
+    return -1
+  r_wc, p = np.asarray(r_wc), np.asarray(p)
+  boxes = np.stack([b for _, b in clusters])  # [K, 8, 3]
+  x = (boxes - p) @ r_wc  # camera coordinates
+  z = x[..., 2]
+  lo_u, hi_u = -cam.cx / cam.fx, (cam.width - cam.cx) / cam.fx
+  lo_v, hi_v = -cam.cy / cam.fy, (cam.height - cam.cy) / cam.fy
+  outside = ((z <= 0).all(1)
+             | (x[..., 0] < lo_u * z).all(1) | (x[..., 0] > hi_u * z).all(1)
+             | (x[..., 1] < lo_v * z).all(1) | (x[..., 1] > hi_v * z).all(1))
+  for (mesh, _), out in zip(clusters, outside):
+    mesh.is_visible = not out
+  return int((~outside).sum())
 
 
 def dense_dir(scene_dir) -> pathlib.Path:

@@ -82,6 +82,10 @@ def geometry_masks(scene: synthesize.Scene, split: str, names, cam):
                                        source.get("lighting", "noon"), cam,
                                        r_wc, p)
     masks[n] = depth[0] > 0
+  # pyrender's EGL teardown terminates the display every context shares, so
+  # the true-scene renderer is closed before ours come and go.
+  from posejax.procedural import capture  # pylint: disable=g-import-not-at-top
+  capture.close_renderer()
   return masks, "true scene surface (render_views at the true pose)"
 
 
@@ -117,6 +121,7 @@ def evaluate(scene_dir, split: str = "testA", preset: str = "demo",
                             disable=not progress, mininterval=2):
         img = real[real_by_name[name]]["image"]
         r_wc, p = geometry.pose_from_label(row)
+        dense.cull(gl_scene, cam, r_wc, p)
         rgb, depth = renderer.render(gl_scene, r_wc, p, flat=True)
         geo = masks[name]
         drawn = (depth > 0) & geo
@@ -183,6 +188,7 @@ def variants_figure(scene_dir, preset, path, variants=shaders.ALL,
       cost = (np.linalg.norm(p_s - p_r, axis=1) / scene.unit
               + geometry.rotation_error_deg(r_s, r_r[None]) / 30.0)
       j = int(np.argmin(cost))
+      dense.cull(gl_scene, scene.cam, r_s[j], p_s[j])
       rgb, depth = renderer.render(gl_scene, r_s[j], p_s[j], flat=True)
       cells = [_label(real[int(k)]["image"], "nearest real")]
       for v in variants:

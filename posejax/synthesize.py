@@ -111,6 +111,7 @@ def photo_rng(seed: int, split: str, index: int) -> np.random.Generator:
 
 def render_photo(renderer, gl_scene, cam, label_row, variant, rng, unit):
   r_wc, p = geometry.pose_from_label(np.asarray(label_row, np.float64))
+  dense.cull(gl_scene, cam, r_wc, p)
   rgb, depth = renderer.render(gl_scene, r_wc, p, flat=True)
   return shaders.shade(variant, rgb, depth, cam, r_wc, rng, unit), depth
 
@@ -231,6 +232,7 @@ def render_poses(scene_dir, csv_path, out_dir, preset: str,
     for i, (name, row) in enumerate(tqdm(list(zip(names, rows)), unit="img",
                                          disable=not progress)):
       r_wc, p = geometry.pose_from_label(row)
+      dense.cull(gl_scene, scene.cam, r_wc, p)
       rgb, depth = renderer.render(gl_scene, r_wc, p, flat=True)
       coverage[name] = float((depth > 0).mean())
       if variant is not None:

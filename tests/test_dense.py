@@ -175,11 +175,33 @@ def test_dense_model_renders_like_the_scene_at_held_out_poses(room):
     for i in range(len(real)):
       item = real[i]
       r_wc, p = geometry.pose_from_label(item["pose"].astype(np.float64))
+      dense.cull(gl, cam, r_wc, p)
       rgb, depth = r.render(gl, r_wc, p, flat=True)
       covered = depth > 0
       assert covered.mean() > 0.85  # tiny: 64 px depth maps, 16 frames
       err = np.abs(rgb.astype(float) - item["image"])[covered].mean()
       assert err < 30, f"mean abs colour error {err:.1f} at {item['name']}"
+
+
+def test_frustum_culling_never_changes_a_photo(room):
+  model = dense.load(room)
+  gl = model.pyrender_scene(faces_per_cluster=500)
+  assert len(gl.posejax_clusters) > 2
+  cam = Pinhole.from_dict(json.loads((room / "scene.json").read_text())[
+      "shard_camera"])
+  r_wc, p = geometry.pose_from_label(
+      shards.ShardedSplit(room / "shards", "testA").all_poses()
+      .astype(np.float64))
+  with Renderer(cam) as r:
+    for rr, pp in zip(r_wc, p):
+      visible = dense.cull(gl, cam, rr, pp)
+      culled = r.render(gl, rr, pp, flat=True)
+      for mesh, _ in gl.posejax_clusters:
+        mesh.is_visible = True
+      full = r.render(gl, rr, pp, flat=True)
+      assert 0 < visible < len(gl.posejax_clusters)
+      np.testing.assert_array_equal(culled[0], full[0])
+      np.testing.assert_array_equal(culled[1], full[1])
 
 
 def test_dense_points_lie_on_the_room_walls(room):
