@@ -168,7 +168,7 @@ def make_train_step(config, model, tx, sched):
     loss = loss / k
     updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
     params = optax.apply_updates(state["params"], updates)
-    grad_norm = optax.global_norm(grads)
+    grad_norm = optax.tree.norm(grads)
     finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
     # Sticky: after the first bad step nothing changes any more, so what the
     # host finds (at its next check) is exactly the last good state.

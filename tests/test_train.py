@@ -86,6 +86,7 @@ def scene(tmp_path_factory):
   return make_scene(tmp_path_factory.mktemp("scene"))
 
 
+@pytest.mark.slow
 def test_tiny_googlepose_cli_writes_metrics_and_config(scene, tmp_path):
   work = tmp_path / "run"
   t = time.time()
@@ -119,3 +120,152 @@ def test_missing_synth_dir_is_a_clear_error(scene, tmp_path):
                  "synth_name=nosuch", "--workdir", str(tmp_path / "w")])
   assert r.returncode != 0
   assert "error:" in r.stderr and "nosuch" in r.stderr, r.stderr
+
+
+def _params(workdir, step=None):
+  from posejax.checkpointing import Checkpointer  # pylint: disable=g-import-not-at-top
+  ckpt = Checkpointer(pathlib.Path(workdir) / "checkpoints", read_only=True)
+  try:
+    return ckpt.restore_variables(step)
+  finally:
+    ckpt.close()
+
+
+def _complete(workdir, step):
+  # orbax renames a finished step's temporary dir to its final name.
+  return (pathlib.Path(workdir) / "checkpoints" / str(step) /
+          "_CHECKPOINT_METADATA").exists()
+
+
+@pytest.mark.slow
+def test_sigkill_and_resume_ends_bitwise_equal(scene, tmp_path):
+  import jax  # pylint: disable=g-import-not-at-top
+  spec = f"configs/caffepose.py:preset=tiny,scene_dir={scene}"
+  extra = ["--config.total_steps=40", "--config.checkpoint_every_steps=10",
+           "--config.data.photometric=0.2", "--config.model.dropout=true",
+           "--no_progress"]
+  ref = tmp_path / "ref"
+  r = run_train(["--config", spec, "--workdir", str(ref), *extra])
+  assert r.returncode == 0, r.stderr[-3000:]
+
+  work = tmp_path / "killed"
+  env = dict(os.environ, XLA_FLAGS=FAST_XLA)
+  proc = subprocess.Popen([sys.executable, "-m", "posejax.train", "--config",
+                           spec, "--workdir", str(work), *extra], cwd=REPO,
+                          env=env, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.PIPE)
+  deadline = time.time() + 300
+  while not _complete(work, 20) and time.time() < deadline:
+    if proc.poll() is not None:
+      pytest.fail(f"run ended before it could be killed: "
+                  f"{proc.stderr.read().decode()[-2000:]}")
+    time.sleep(0.05)
+  proc.send_signal(signal.SIGKILL)
+  proc.wait()
+  assert not _complete(work, 40), "killed too late to test anything"
+  r = run_train(["--config", spec, "--workdir", str(work), *extra])
+  assert r.returncode == 0, r.stderr[-3000:]
+  assert "resuming" in r.stderr
+  a, step_a = _params(ref)
+  b, step_b = _params(work)
+  assert step_a == step_b == 40
+  for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+    np.testing.assert_array_equal(x, y)
+  steps = [json.loads(l)["step"] for l in
+           (work / "metrics.jsonl").read_text().splitlines()]
+  assert steps == sorted(set(steps)), "resume duplicated metrics lines"
+
+
+@pytest.mark.slow
+def test_nan_stops_with_message_and_keeps_last_good(scene, tmp_path):
+  work = tmp_path / "nan"
+  r = run_train(["--config", f"configs/caffepose.py:preset=tiny,scene_dir={scene}",
+                 "--workdir", str(work), "--config.optim.name=sgd",
+                 "--config.optim.base_lr=1e12", "--config.total_steps=30",
+                 "--no_progress"])
+  assert r.returncode == 1, r.stderr[-2000:]
+  assert "non-finite" in r.stderr
+  import jax  # pylint: disable=g-import-not-at-top
+  variables, step = _params(work)
+  assert step < 30
+  assert all(np.isfinite(x).all() for x in jax.tree.leaves(variables))
+
+
+def _state_and_step(config, mesh_devices):
+  import jax  # pylint: disable=g-import-not-at-top
+  from posejax import losses, models, optim, train  # pylint: disable=g-import-not-at-top
+  model = models.build(config.model, losses.target_kind(config.loss))
+  state, tx, sched = train.init_state(
+      config, model, lambda p: optim.make(config.optim, p, 10), 10)
+  mesh = jax.make_mesh((len(mesh_devices),), ("data",), devices=mesh_devices,
+                       axis_types=(jax.sharding.AxisType.Auto,))
+  step, repl, data = train.compile_step(config, model, tx, sched, mesh)
+  return jax.device_put(state, repl), step, data
+
+
+def _batch(n, crop, seed=0):
+  rng = np.random.default_rng(seed)
+  rows = random_rows(n, rng)
+  return {"image": rng.normal(0, 50, (n, crop, crop, 3)).astype(np.float32),
+          "pose": rows.astype(np.float32)}
+
+
+def test_micro_batches_give_the_full_batch_update():
+  import jax  # pylint: disable=g-import-not-at-top
+  from posejax import configlib  # pylint: disable=g-import-not-at-top
+  out = {}
+  for k in (1, 4):
+    config = configlib.load("configs/caffepose.py:preset=tiny",
+                            [("accum_steps", str(k)), ("optim.name", "sgd"),
+                             ("optim.base_lr", "1e-4"), ("batch_size", "8")])
+    state, step, _ = _state_and_step(config, jax.devices()[:1])
+    batch = _batch(8, config.data.crop)
+    rng = jax.random.key_data(jax.random.key(0))
+    state, metrics = step(state, batch, rng)
+    state, metrics = step(state, batch, rng)  # momentum carries over too
+    out[k] = (jax.device_get(state["params"]), float(metrics["train/loss"]))
+  (p1, l1), (p4, l4) = out[1], out[4]
+  assert l1 == pytest.approx(l4, rel=1e-5)
+  s0, _, _ = _state_and_step(config, jax.devices()[:1])
+  p0 = jax.device_get(s0["params"])
+  for a, b, c in zip(jax.tree.leaves(p1), jax.tree.leaves(p4),
+                     jax.tree.leaves(p0)):
+    d1, d4 = a - c, b - c  # the two steps' total update per tensor
+    scale = float(np.abs(d1).max())
+    assert scale > 0, "a tensor did not move: the test would prove nothing"
+    # fp32 sums in another order: equal to ~1e-4 of the update's size.
+    assert float(np.abs(d1 - d4).max()) <= 1e-3 * scale + 1e-8
+
+
+_TWO_DEVICES = r"""
+import json, sys, jax, numpy as np
+sys.path.insert(0, "tests")
+import test_train as t
+from posejax import configlib
+config = configlib.load("configs/googlepose.py:preset=tiny",
+                        [("optim.name", "sgd"), ("optim.base_lr", "1e-5")])
+batch = t._batch(8, config.data.crop)
+rng = jax.random.key_data(jax.random.key(0))
+out = {}
+for n in (1, 2):
+  state, step, data = t._state_and_step(config, jax.devices()[:n])
+  sharded = {k: jax.device_put(v, data) for k, v in batch.items()}
+  state, m = step(state, sharded, rng)
+  leaves = jax.tree.leaves(jax.device_get(state["params"]))
+  out[n] = {"loss": float(m["train/loss"]), "ndev": len(sharded["image"].sharding.device_set),
+            "p": [float(np.asarray(x).ravel()[0]) for x in leaves[:20]]}
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.slow
+def test_two_host_devices_give_the_same_loss_as_one():
+  env = dict(os.environ,
+             XLA_FLAGS=f"{FAST_XLA} --xla_force_host_platform_device_count=2")
+  r = subprocess.run([sys.executable, "-c", _TWO_DEVICES], cwd=REPO, env=env,
+                     capture_output=True, text=True, timeout=600)
+  assert r.returncode == 0, r.stderr[-3000:]
+  out = json.loads(r.stdout.strip().splitlines()[-1])
+  assert out["2"]["ndev"] == 2 and out["1"]["ndev"] == 1
+  assert out["2"]["loss"] == pytest.approx(out["1"]["loss"], rel=1e-5)
+  np.testing.assert_allclose(out["2"]["p"], out["1"]["p"], rtol=1e-4, atol=1e-7)
