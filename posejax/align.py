@@ -105,42 +105,36 @@ def from_true_poses(sfm_r_wc, sfm_centres, true_r_wc, true_centres,
   return Alignment(s, rot, t, method, metric, info)
 
 
-def _fit_ground(points, up, scale_hint, rng, iters=500):
-  """RANSAC plane among points, normal within 25 deg of `up`.
+def _fit_ground(points, up, camera_level, camera_sway, scale_hint):
+  """The ground: the densest horizontal layer of points below the cameras.
 
-  Returns (unit normal pointing up, offset d with n.x = d, inlier count) or
-  None. The plane with the most support wins; a wall cannot, because its
-  normal is horizontal.
+  Gravity comes from the cameras (`up`); the ground only gives the height.
+  A free RANSAC plane was tried first: on the stadium the field has few
+  SIFT points and a sloped stand won (17 deg off with a 25 deg window, 10
+  deg with 10), while the cameras' mean up was 0.4 deg from the truth
+  (measured, docs/scenes.md). Walls spread over all heights and make no
+  peak; the ground is the largest flat surface.
+
+  Returns (offset d with up.x = d, number of points in the layer, tilt in
+  degrees of a plane refitted to that layer, for the record) or None.
   """
-  if len(points) < 30:
+  h = points @ up
+  below = h[h < camera_level - 3 * camera_sway - 1e-3 * scale_hint]
+  if len(below) < 30:
     return None
-  thr = 0.01 * scale_hint
-  best = None
-  cos_max = np.cos(np.deg2rad(25.0))
-  for _ in range(iters):
-    a, b, c = points[rng.choice(len(points), 3, replace=False)]
-    n = np.cross(b - a, c - a)
-    norm = np.linalg.norm(n)
-    if norm < 1e-12:
-      continue
-    n = n / norm
-    if n @ up < 0:
-      n = -n
-    if n @ up < cos_max:
-      continue
-    d = n @ a
-    count = int(np.sum(np.abs(points @ n - d) < thr))
-    if best is None or count > best[2]:
-      best = (n, d, count)
-  if best is None or best[2] < max(20, 0.05 * len(points)):
+  width = 0.01 * scale_hint
+  bins = np.arange(below.min(), below.max() + 2 * width, width)
+  counts, edges = np.histogram(below, bins)
+  counts = np.convolve(counts, [1, 1, 1], "same")  # a layer may straddle bins
+  k = int(np.argmax(counts))
+  centre = 0.5 * (edges[k] + edges[k + 1])
+  layer = np.abs(h - centre) < 1.5 * width
+  if layer.sum() < max(20, 0.03 * len(below)):
     return None
-  # Least-squares refit on the inliers.
-  n, d, _ = best
-  inl = points[np.abs(points @ n - d) < thr]
-  mu = inl.mean(0)
-  n = np.linalg.svd(inl - mu)[2][-1]
-  n = n if n @ up > 0 else -n
-  return n, float(n @ mu), len(inl)
+  pts = points[layer]
+  n = np.linalg.svd(pts - pts.mean(0))[2][-1]
+  tilt = float(np.rad2deg(np.arccos(min(1.0, abs(n @ up)))))
+  return float(np.median(h[layer])), int(layer.sum()), tilt
 
 
 def _rotation_to_z(up, forward):
@@ -176,21 +170,17 @@ def from_gravity(r_wc, centres, points, camera_height: float | None = None,
   cam_up /= np.linalg.norm(cam_up)
   spread = np.median(np.linalg.norm(points - np.median(points, 0), axis=1)) \
       if len(points) else 1.0
-  rng = np.random.default_rng(seed)
-  below = points[(points - centres.mean(0)) @ cam_up < 0]
-  plane = _fit_ground(below, cam_up, spread, rng)
+  level = float(np.median(centres @ cam_up))
+  sway = float(np.std(centres @ cam_up))
+  ground = _fit_ground(points, cam_up, level, sway, spread)
   info = {"camera_up_sfm": cam_up.tolist()}
   up = cam_up
   height = None
-  if plane is not None:
-    n, d, count = plane
-    up = n
-    height = float(np.median(centres @ n - d))
-    info.update({
-        "ground_normal_sfm": n.tolist(), "ground_inliers": count,
-        "ground_vs_camera_up_deg": float(np.rad2deg(np.arccos(
-            np.clip(n @ cam_up, -1, 1)))),
-        "camera_height_sfm": height})
+  if ground is not None:
+    d, count, tilt = ground
+    height = level - d
+    info.update({"ground_points": count, "ground_layer_tilt_deg": tilt,
+                 "camera_height_sfm": height})
   rot = _rotation_to_z(up, r_wc[0][:, 2])
   if scale is not None:
     s, metric, how = float(scale), True, "scale given (--scale)"
@@ -206,5 +196,5 @@ def from_gravity(r_wc, centres, points, camera_height: float | None = None,
   info["scale_from"] = how
   if height is not None:
     info["ground_z"] = float(s * (d - up @ centres.mean(0)))
-  method = "gravity_ground_plane" if plane is not None else "gravity_camera_up"
+  method = "gravity_camera_up" + ("+ground" if ground is not None else "")
   return Alignment(s, rot, t, method, metric, info)

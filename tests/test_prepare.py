@@ -46,7 +46,7 @@ def test_gravity_alignment_recovers_up_and_metric_scale():
   r_wc, p, pts = _walk()
   r_s, p_s, pts_s = _to_sfm(r_wc, p, pts)
   a = align.from_gravity(r_s, p_s, pts_s, camera_height=1.6)
-  assert a.metric and a.method == "gravity_ground_plane"
+  assert a.metric and a.method == "gravity_camera_up+ground"
   r_w, p_w = a.apply(r_s, p_s)
   # Up is recovered: heights above the ground and pitch/roll match the truth
   # (yaw is free, so compare z and the tilt of each camera).
