@@ -5,8 +5,9 @@ stereo, so this module builds one itself (docs/synthesis.md):
 
 1. plane-sweep stereo per train frame against its best-overlapping
    neighbours: zero-mean NCC over a small window, the best half of the
-   neighbours per pixel (robust to occlusion), winner-take-all over
-   inverse-depth planes with a parabolic sub-plane refinement;
+   neighbours that see the pixel (robust to occlusion), winner-take-all
+   over fronto-parallel and ground-parallel planes with a parabolic
+   sub-plane refinement;
 2. geometric consistency: a depth survives where it reprojects through
    enough neighbours' depth maps and back to the same pixel;
 3. a mesh per frame from its filtered depth grid, textured with the frame
@@ -14,7 +15,9 @@ stereo, so this module builds one itself (docs/synthesis.md):
    union stays near the face budget; plus a fused coloured point cloud.
 
 Texturing with the frames keeps photographic detail while the geometry stays
-coarse enough to rasterize at >= 40 images/s on a 2-core llvmpipe. The heavy
+coarse enough to rasterize at >= 40 images/s on a 2-core llvmpipe (with
+`pyrender_scene`'s spatial clusters and `cull`, which hides the clusters
+outside the view). The heavy
 steps (sweep, consistency) are jitted JAX, so they run unchanged on a GPU.
 
 `python -m posejax.dense --scene_dir D [--preset demo]` writes
@@ -56,6 +59,7 @@ class DenseConfig:
   min_consistent: int = 1     # of which this many must agree
   reproj_px: float = 2.0      # consistency: reprojection error (pixels)
   rel_depth: float = 0.02     # consistency: relative depth difference
+  max_jump: float = 0.05      # mesh: relative depth jump per grid stride
   fill_px: int = 4            # fill holes up to this radius before meshing
   max_faces: int = 120_000    # mesh budget (the stride grows to fit)
   texture_short: int = 512    # texture short side (pixels)
@@ -66,6 +70,7 @@ PRESETS = {
     "tiny": DenseConfig(long_side=64, num_depths=24, ground_planes=12,
                         num_sources=3,
                         check_views=4, max_faces=20_000, texture_short=128,
+                        max_jump=0.15,
                         fill_px=3, max_points=50_000),
     "demo": DenseConfig(),
     "paper": DenseConfig(long_side=320, num_depths=128, ground_planes=64,
@@ -105,9 +110,77 @@ def scene_pinhole(scene_dir: pathlib.Path) -> Pinhole:
     raise DenseError(f"{path}: no usable 'pinhole' entry ({e})") from None
 
 
+def _distort(model: str, params, x, y):
+  """COLMAP camera models: normalized pinhole coords -> distorted ones."""
+  if model in ("PINHOLE", "SIMPLE_PINHOLE"):
+    return x, y
+  r2 = x * x + y * y
+  if model == "SIMPLE_RADIAL":
+    radial = params[3] * r2
+    return x * (1 + radial), y * (1 + radial)
+  if model == "RADIAL":
+    radial = params[3] * r2 + params[4] * r2 * r2
+    return x * (1 + radial), y * (1 + radial)
+  if model == "OPENCV":
+    k1, k2, p1, p2 = params[4:8]
+    radial = k1 * r2 + k2 * r2 * r2
+    return (x * (1 + radial) + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+            y * (1 + radial) + 2 * p2 * x * y + p1 * (r2 + 2 * y * y))
+  raise DenseError(f"camera model {model!r} is not supported for "
+                   "undistortion (PINHOLE, SIMPLE_PINHOLE, SIMPLE_RADIAL, "
+                   "RADIAL, OPENCV are)")
+
+
+def undistort_map(camera: dict, pinhole: Pinhole) -> np.ndarray | None:
+  """Source pixel (x, y) [H, W, 2] in the stored frame per pinhole pixel.
+
+  scene.json's frames/ keep the camera's distortion while `pinhole` is the
+  undistorted camera that labels, shards and renders use; the textures and
+  stereo must be on that pinhole too. None when nothing needs resampling.
+  """
+  model, params = camera.get("model", "PINHOLE"), list(camera.get("params",
+                                                                  []))
+  same = (int(camera.get("width", pinhole.width)) == pinhole.width and
+          int(camera.get("height", pinhole.height)) == pinhole.height)
+  if model in ("PINHOLE", "SIMPLE_PINHOLE") and same:
+    return None
+  if model == "SIMPLE_PINHOLE" or model in ("SIMPLE_RADIAL", "RADIAL"):
+    fx = fy = params[0]
+    cx, cy = params[1], params[2]
+  else:
+    fx, fy, cx, cy = params[:4]
+  v, u = np.mgrid[0:pinhole.height, 0:pinhole.width] + 0.5
+  x = (u - pinhole.cx) / pinhole.fx
+  y = (v - pinhole.cy) / pinhole.fy
+  xd, yd = _distort(model, params, x, y)
+  return np.stack([xd * fx + cx, yd * fy + cy], -1).astype(np.float32)
+
+
+def read_frame(path: pathlib.Path, remap: np.ndarray | None) -> np.ndarray:
+  """A stored frame resampled onto the scene's pinhole camera (bilinear)."""
+  from scipy import ndimage  # pylint: disable=g-import-not-at-top
+  img = np.asarray(Image.open(path).convert("RGB"))
+  if remap is None:
+    return img
+  coords = [remap[..., 1] - 0.5, remap[..., 0] - 0.5]
+  out = np.stack([ndimage.map_coordinates(img[..., c].astype(np.float32),
+                                          coords, order=1, mode="nearest")
+                  for c in range(3)], -1)
+  return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def frame_remap(scene_dir) -> np.ndarray | None:
+  scene = json.loads((pathlib.Path(scene_dir) / "scene.json").read_text())
+  camera = scene.get("camera")
+  if not camera:
+    return None
+  return undistort_map(camera, Pinhole.from_dict(scene["pinhole"]))
+
+
 def load_views(scene_dir, long_side: int) -> Views:
   scene_dir = pathlib.Path(scene_dir)
   cam = scene_pinhole(scene_dir)
+  remap = frame_remap(scene_dir)
   names, rows = labels.read(scene_dir / "labels" / "train.csv")
   if len(names) < 2:
     raise DenseError(f"{scene_dir}/labels/train.csv: {len(names)} frames; "
@@ -119,12 +192,13 @@ def load_views(scene_dir, long_side: int) -> Views:
     path = scene_dir / "frames" / f"{name}.jpg"
     if not path.exists():
       raise DenseError(f"{path}: frame listed in labels/train.csv is missing")
-    im = Image.open(path).convert("RGB")
-    if im.size != (cam.width, cam.height):
-      raise DenseError(f"{path}: {im.size[0]}x{im.size[1]}, but scene.json's "
-                       f"pinhole is {cam.width}x{cam.height}")
-    small = np.asarray(im.resize((work.width, work.height),
-                                 Image.Resampling.BOX))
+    arr = read_frame(path, remap)
+    if arr.shape[:2] != (cam.height, cam.width):
+      raise DenseError(f"{path}: {arr.shape[1]}x{arr.shape[0]}, but "
+                       f"scene.json's pinhole is {cam.width}x{cam.height} "
+                       "and its camera entry does not map one to the other")
+    small = np.asarray(Image.fromarray(arr).resize((work.width, work.height),
+                                                   Image.Resampling.BOX))
     rgb.append(small)
     grey.append(small.astype(np.float32) @ [0.299, 0.587, 0.114] / 255.0)
     paths.append(path)
@@ -541,7 +615,9 @@ def mesh_views(views: Views, depths, keep, cfg: DenseConfig):
   stride = 1
   while _count_faces(keep, stride) > cfg.max_faces and stride < 16:
     stride += 1
-  max_jump = 0.1 + 0.05 * stride
+  # Noisier (coarser) depth maps need more slack; too much slack lets
+  # triangles bridge occlusion edges and streak across the photo.
+  max_jump = cfg.max_jump * stride
   meshes = [grid_mesh(depths[i], keep[i], views.cam, views.r_wc[i],
                       views.p[i], stride, max_jump)
             for i in range(len(views.names))]
@@ -771,8 +847,9 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
   if tmp.exists():
     shutil.rmtree(tmp)
   (tmp / "textures").mkdir(parents=True)
+  remap = frame_remap(scene_dir)
   for name, path in zip(views.names, views.frame_paths):
-    im = Image.open(path).convert("RGB")
+    im = Image.fromarray(read_frame(path, remap))
     s = cfg.texture_short / min(im.size)
     if s < 1:
       im = im.resize((round(im.width * s), round(im.height * s)),
