@@ -199,7 +199,8 @@ def prepare(args) -> dict:
       frames = video.extract_video(video_path, frames_dir, args.fps,
                                    args.max_size)
     elif args.video:
-      source = {"kind": "video", "path": str(pathlib.Path(args.video).resolve())}
+      source = {"kind": "video",
+                "path": str(pathlib.Path(args.video).resolve())}
       frames = video.extract_video(args.video, frames_dir, args.fps,
                                    args.max_size)
     else:
@@ -222,14 +223,15 @@ def prepare(args) -> dict:
     split = video.split_names(frames.names, args.test_every)
     sd.write_json(tmp / "split.json", split)
     sift_size, sift_features = SIFT[args.preset]
+    # auto: a video is a sequence, an image folder may not be.
+    ordered = args.matching == "sequential" or (
+        args.matching == "auto" and not args.images)
     opts = sfm.Options(
         max_image_size=args.sift_size or sift_size,
         max_num_features=args.max_features or sift_features,
-        overlap=args.overlap,
-        ordered=args.matching != "exhaustive" and not (
-            args.images and args.matching == "auto"),
-        exhaustive_max=10**9 if args.matching == "exhaustive" else (
-            0 if args.matching == "sequential" else 60),
+        overlap=args.overlap, ordered=ordered,
+        exhaustive_max=(0 if args.matching == "sequential" else
+                        sfm.Options.exhaustive_max),
         fix_intrinsics=fixed, seed=args.seed)
     t0 = time.perf_counter()
     try:

@@ -36,7 +36,7 @@ class Options:
   max_num_features: int = 4096
   overlap: int = 8             # sequential neighbours matched per frame
   loop_every: int = 10         # keyframe stride for loop-closure matching
-  exhaustive_max: int = 60     # match all pairs up to this many train frames
+  exhaustive_max: int = 30     # match all pairs up to this many train frames
   ordered: bool = True         # frames are a video sequence (names in order)
   fix_intrinsics: bool = False  # given intrinsics are exact (procedural)
   min_registered: float = 0.5  # fail below this fraction of train frames
@@ -198,11 +198,13 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
       "testA_dropped": dropped,
       "unregistered": [n for n in train if n not in reg],
       "points_xyz": xyz, "points_rgb": rgb, "points_error": err,
-      "camera": {"model": cam.model_name, "params": [float(v) for v in cam.params],
+      "camera": {"model": cam.model_name,
+                 "params": [float(v) for v in cam.params],
                  "width": cam.width, "height": cam.height},
       "num_models": len(models),
       "num_pairs": len(pairs),
-      "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+      "mean_reprojection_error_px":
+          float(rec.compute_mean_reprojection_error()),
       "mean_track_length": float(rec.compute_mean_track_length()),
       "timings_s": timings,
       "pycolmap": pycolmap.__version__,
@@ -292,7 +294,7 @@ def _pin(w, h, fx, fy, cx, cy) -> dict:
           "cx": float(cx), "cy": float(cy)}
 
 
-def undistort(image: np.ndarray, undistort_map: np.ndarray | None) -> np.ndarray:
+def undistort(image: np.ndarray, undistort_map) -> np.ndarray:
   """Resamples a frame onto the pinhole camera (bilinear); no pycolmap."""
   if undistort_map is None:
     return image

@@ -24,13 +24,14 @@ def _walk(n=40, seed=0):
   rng = np.random.default_rng(seed)
   t = np.linspace(0, 2 * np.pi, n, endpoint=False)
   p = np.stack([10 * np.cos(t), 6 * np.sin(t), np.full(n, 1.6)], -1)
-  pyr = np.stack([rng.normal(-5, 3, n), np.rad2deg(t) + 90 + rng.normal(0, 10, n),
-                  rng.normal(0, 3, n)], -1)
+  yaw = np.rad2deg(t) + 90 + rng.normal(0, 10, n)
+  pyr = np.stack([rng.normal(-5, 3, n), yaw, rng.normal(0, 3, n)], -1)
   r_wc = geometry.matrix_from_euler(pyr)
   ground = np.concatenate([rng.uniform(-15, 15, (400, 2)),
                            rng.normal(0, 0.005, (400, 1))], 1)
   walls = np.concatenate([rng.uniform(-15, 15, (300, 1)),
-                          np.full((300, 1), 12.0), rng.uniform(0, 8, (300, 1))], 1)
+                          np.full((300, 1), 12.0),
+                          rng.uniform(0, 8, (300, 1))], 1)
   return r_wc, p, np.concatenate([ground, walls])
 
 
@@ -43,14 +44,16 @@ def _to_sfm(r_wc, p, pts, seed=1):
 
 
 def test_gravity_alignment_recovers_up_and_metric_scale():
-  r_wc, p, pts = _walk()
+  # Gravity is a mean of 200 swaying cameras: ~0.2 deg, i.e. a few cm of
+  # height across the 20 m loop.
+  r_wc, p, pts = _walk(n=200)
   r_s, p_s, pts_s = _to_sfm(r_wc, p, pts)
   a = align.from_gravity(r_s, p_s, pts_s, camera_height=1.6)
   assert a.metric and a.method == "gravity_camera_up+ground"
   r_w, p_w = a.apply(r_s, p_s)
   # Up is recovered: heights above the ground and pitch/roll match the truth
   # (yaw is free, so compare z and the tilt of each camera).
-  np.testing.assert_allclose(p_w[:, 2] - a.info["ground_z"], 1.6, atol=0.02)
+  np.testing.assert_allclose(p_w[:, 2] - a.info["ground_z"], 1.6, atol=0.05)
   tilt_true = np.rad2deg(np.arccos(np.clip(-r_wc[:, 2, 1], -1, 1)))
   tilt_got = np.rad2deg(np.arccos(np.clip(-r_w[:, 2, 1], -1, 1)))
   np.testing.assert_allclose(tilt_got, tilt_true, atol=0.5)
@@ -103,7 +106,6 @@ def test_video_pairs_have_overlap_and_loop_closure():
   pairs = set(sfm.pairs_for(split["train"], split["testA"], names, opts))
   train = split["train"]
   assert all((train[i], train[i + 1]) in pairs for i in range(len(train) - 1))
-  assert (train[0], train[-1]) not in pairs or True
   assert (train[0], train[80]) in pairs  # keyframes: loop closure
   for t in split["testA"]:
     partners = {b for a, b in pairs if a == t}
@@ -162,7 +164,8 @@ def test_cli_not_a_video(tmp_path, capsys):
 
 def test_cli_zero_frames(tmp_path, capsys):
   write_video(tmp_path / "empty.mp4", 0)
-  _fails_cleanly(capsys, tmp_path / "s", "empty.mp4: has no video stream (zero frames)",
+  _fails_cleanly(capsys, tmp_path / "s",
+                 "empty.mp4: has no video stream (zero frames)",
                  "--video", str(tmp_path / "empty.mp4"))
 
 

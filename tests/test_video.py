@@ -81,7 +81,8 @@ def test_image_folder(tmp_path):
   (src / "readme.txt").write_text("not an image")
   frames = video.extract_folder(src, tmp_path / "f")
   assert frames.names == ["im1", "im2", "im3"]
-  assert video.load_frame(tmp_path / "f", "im2").mean() == pytest.approx(80, abs=2)
+  im2 = video.load_frame(tmp_path / "f", "im2")
+  assert im2.mean() == pytest.approx(80, abs=2)
   Image.fromarray(np.zeros((31, 40, 3), np.uint8)).save(src / "im4.png")
   with pytest.raises(video.InputError, match="im4.png: size 40x31 differs"):
     video.extract_folder(src, tmp_path / "g")
