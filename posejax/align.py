@@ -1,12 +1,13 @@
 """The SfM -> world similarity: z up (gravity), metres where a scale is known.
 
 Two ways to find it, as in the paper's pipeline:
-- `from_true_centres`: Umeyama on camera centres against known positions
-  (procedural scenes, imported transforms.json / COLMAP models) -- the
-  paper's differential-GPS analogue; the world frame is then theirs.
+- `from_true_poses` (used) / `from_true_centres` (Umeyama, kept for
+  comparison): against known poses (procedural scenes, imported
+  transforms.json / COLMAP models) -- the paper's differential-GPS
+  analogue; the world frame is then theirs.
 - `from_gravity`: a hand-held camera's image-up axes average to world up
-  over a walk; a ground plane fitted to the points below the cameras
-  sharpens that, and the cameras' height above it sets the scale from
+  over a walk; the densest horizontal layer of points below the cameras is
+  the ground, and the cameras' height above it sets the scale from
   `camera_height`. Yaw is free: the first mapped camera looks along +y.
   The origin is the centroid of the mapping cameras (DESIGN.md).
 """
@@ -186,7 +187,7 @@ def from_gravity(r_wc, centres, points, camera_height: float | None = None,
     s, metric, how = float(scale), True, "scale given (--scale)"
   elif camera_height is not None:
     if height is None or height <= 0:
-      raise AlignError("no ground plane found under the cameras, so "
+      raise AlignError("no ground layer found under the cameras, so "
                        "--camera_height cannot set the scale; pass --scale")
     s, metric = camera_height / height, True
     how = f"camera height {camera_height} m above the fitted ground"

@@ -6,7 +6,7 @@
 
 Frames -> split (every --test_every-th frame is testA) -> SfM on the train
 frames -> register testA -> align (true poses by Sim(3), else gravity and
-ground plane) -> labels, points.ply, real-frame shards, scene.json. The
+ground height) -> labels, points.ply, real-frame shards, scene.json. The
 directory appears only when everything succeeded (scene_dir.staging).
 """
 
