@@ -8,7 +8,9 @@ from scratch, as epochs to reach a given testA error.
 The target scene (default: a `courtyard` directory beside the stadium one)
 is prepared and synthesized here when missing. The source model is the
 stadium GoogLePose of experiments/table2.py (trained here first when its
-workdir has no checkpoint). Both courtyard runs log testA medians per
+workdir has no checkpoint); its variables are exported to an npz that the
+trainer's `init_from` loads, every layer included (the courtyard run
+fine-tunes all of it, as the paper's transfer does). Both courtyard runs log testA medians per
 evaluation step in metrics.jsonl; the table gives, for error levels set by
 the from-scratch run's final median (x2, x1.5, x1.1), the first epoch at
 which each run's testA median position is at or below it.
@@ -51,10 +53,29 @@ def get_sweep(ctx):
     if rec["status"] != "ok":
       raise sweep.SweepError(f"{source}: training the stadium source model "
                              f"failed ({rec['status']})")
+  init = export_init(source, pathlib.Path(ctx.workdir_root) / NAME /
+                     "stadium_init.npz")
   spec = table.config_spec("googlepose", ctx.preset, target)
   return [{"name": "from_scratch", "config": spec, "eval": ["testA"]},
           {"name": "from_stadium", "config": spec, "eval": ["testA"],
-           "overrides": {"init_from": str(source)}}]
+           "overrides": {"init_from": str(init)}}]
+
+
+def export_init(workdir: pathlib.Path, out: pathlib.Path) -> pathlib.Path:
+  """A trained run's variables as the npz that the trainer's init_from takes
+  (posejax.convert_torch.load_into: '/'-joined variable paths)."""
+  if out.exists():
+    return out
+  import jax  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from posejax import convert_torch, inference  # pylint: disable=g-import-not-at-top,g-multiple-import
+  variables = inference.load(workdir).variables
+  flat = jax.tree_util.tree_flatten_with_path(variables)[0]
+  arrays = {"/".join(str(getattr(k, "key", k)) for k in path): np.asarray(x)
+            for path, x in flat}
+  out.parent.mkdir(parents=True, exist_ok=True)
+  convert_torch.save_npz(arrays, out)
+  return out
 
 
 def epochs_to_reach(records, level: float, key="testA/median_position_m"):
