@@ -138,3 +138,27 @@ def test_dry_run_prints_commands(stand_ins, capsys):
   out = capsys.readouterr().out
   assert "python -m fake_train --config" in out
   assert not (tmp_path / "runs" / "exp").exists()
+
+
+def test_scaling_prefixes_are_whole_shards_without_copies(tmp_path):
+  import numpy as np
+  from posejax import shards
+  exp = sweep.load_experiment("experiments/scaling.py")
+  src = tmp_path / "scene" / "synth" / "tiny"
+  poses = np.zeros((10, 10), np.float32)
+  poses[:, 3] = 1
+  for i in range(3):  # 3 shards of 10 photos, distinguishable by pose x
+    shards.write_shard(src, "train", i, np.full((10, 4, 4, 3), i, np.uint8),
+                       poses + np.array([i] + [0] * 9), [f"p{i}_{j}" for j in range(10)])
+  shards.write_manifest(src, {"train": 3}, {"image_size": 4})
+  name, n = exp.make_prefix(src, 25)
+  assert (name, n) == ("scale_20", 20)
+  prefix = shards.ShardedSplit(src.parent / name, "train", verify=True)
+  assert len(prefix) == 20 and prefix[19]["name"] == "p1_9"
+  assert (src.parent / name / "train" / "00000.images.npy").is_symlink()
+  ctx = sweep.Context(preset="tiny", scene_dir=str(tmp_path / "scene"),
+                      extra={"sizes": "5,20,100"})
+  points = exp.get_sweep(ctx)
+  assert [p["name"] for p in points] == ["n=10", "n=20", "n=30"]
+  assert points[-1]["overrides"] == {"synth_name": "tiny"}
+  assert points[0]["eval"] == ["testA", "synth/tiny:testB"]
