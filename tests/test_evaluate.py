@@ -222,3 +222,23 @@ def test_tiny_demo_end_to_end(tmp_path):
   assert res.returncode == 0, res.stderr[-3000:]
   names, rows = labels.read(csv_out)
   assert names == [f.name for f in frames] and np.all(np.isfinite(rows))
+  # The experiments that need a real scene but no training: testA re-lit
+  # by the procedural place, and structure-based localization.
+  from posejax import sweep
+  scene = out / "scene"
+  specs = sweep.load_experiment("experiments/robustness.py").build_test_sets(
+      scene)
+  noon = shards.ShardedSplit(scene / "robustness" / "noon", "testA")
+  real = shards.ShardedSplit(scene / "shards", "testA")
+  assert noon.all_names() == real.all_names()
+  # The true pose re-rendered at the capture's own lighting is the frame.
+  diff = np.abs(noon[0]["image"].astype(int) - real[0]["image"]).mean()
+  assert diff < 12, diff
+  assert len(specs) == 3
+  ctx = sweep.Context(preset="tiny", scene_dir=str(scene),
+                      results_dir=str(tmp_path / "results"))
+  text, data = sweep.load_experiment("experiments/structure_based.py").run(ctx)
+  assert data["accuracy"]["count"] >= 1, text
+  assert data["accuracy"]["median_position_m"] < 1.0, text
+  assert [m["points"] for m in data["maps"]] == sorted(
+      m["points"] for m in data["maps"])
