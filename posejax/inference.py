@@ -35,19 +35,24 @@ def rows_from_prediction(pred: np.ndarray, kind: str) -> np.ndarray:
 class Predictor:
   """Callable: uint8 images [N, S, S, 3] -> float64 label rows [N, 10]."""
 
-  def __init__(self, config, variables, mean, step: int | None = None):
+  def __init__(self, config, variables, stats: dict, step: int | None = None):
+    """stats: the workdir's mean.json ({"mean", "target_mean", "target_std"})."""
     self.config = config
     self.step = step
     self.kind = losses.target_kind(config.loss)
     self.model = models.build(config.model, self.kind)
     self.variables = variables
-    self.mean = np.asarray(mean, np.float32)
+    self.mean = np.asarray(stats["mean"], np.float32)
     self.std = np.asarray(tuple(config.data.std), np.float32)
     self.batch_size = int(config.eval.batch_size)
     self.num_params = int(sum(np.size(x) for x in
                               jax.tree.leaves(variables["params"])))
-    self._apply = jax.jit(
-        lambda v, x: self.model.apply(v, x, train=False)[0])
+    shift, scale = (None, None)
+    if config.model.normalize_targets:
+      shift = np.asarray(stats["target_mean"], np.float32)
+      scale = np.asarray(stats["target_std"], np.float32)
+    self._apply = jax.jit(lambda v, x: models.scale_outputs(
+        *self.model.apply(v, x, train=False), shift, scale)[0])
 
   def predict_raw(self, images) -> np.ndarray:
     """The model's own output ([N, 6] or [N, 7]) for uint8 images."""
@@ -82,10 +87,10 @@ def load(workdir, step: int | None = None) -> Predictor:
       raise FileNotFoundError(f"{workdir / name} does not exist: not a "
                               "posejax.train workdir")
   config = configlib.from_json_file(workdir / "config.json")
-  mean = json.loads((workdir / "mean.json").read_text())["mean"]
+  stats = json.loads((workdir / "mean.json").read_text())
   ckpt = Checkpointer(workdir / "checkpoints", read_only=True)
   try:
     variables, step = ckpt.restore_variables(step)
   finally:
     ckpt.close()
-  return Predictor(config, variables, mean, step)
+  return Predictor(config, variables, stats, step)

@@ -105,16 +105,31 @@ def channel_mean(splits, max_images: int = 2000) -> list[float]:
   return (total / count).tolist()
 
 
-def load_or_compute_mean(workdir: pathlib.Path, sources) -> list[float]:
-  """The run's mean: read from workdir/mean.json, or computed and stored."""
+def target_stats(splits, kind: str, floor: float = 1e-2):
+  """Mean and std of the regression targets over the train labels.
+
+  The std is floored so a dimension that never varies (a camera carried at
+  one height) does not blow up the standardized target.
+  """
+  from posejax import losses  # pylint: disable=g-import-not-at-top
+  t = np.concatenate([losses.targets(s.all_poses().astype(np.float64), kind)
+                      for s in splits])
+  return t.mean(0).tolist(), np.maximum(t.std(0), floor).tolist()
+
+
+def load_or_compute_stats(workdir: pathlib.Path, sources, kind: str) -> dict:
+  """The run's statistics, from workdir/mean.json or computed and stored:
+  {"mean": per-channel image mean, "target_mean", "target_std"}."""
   path = pathlib.Path(workdir) / "mean.json"
   if path.exists():
-    return json.loads(path.read_text())["mean"]
-  mean = channel_mean(list(sources.values()))
-  shards.write_json_atomic(path, {"mean": mean,
-                                  "sources": {k: str(v.root) for k, v in
-                                              sources.items()}})
-  return mean
+    return json.loads(path.read_text())
+  splits = list(sources.values())
+  t_mean, t_std = target_stats(splits, kind)
+  stats = {"mean": channel_mean(splits), "target_mean": t_mean,
+           "target_std": t_std, "target": kind,
+           "sources": {k: str(v.root) for k, v in sources.items()}}
+  shards.write_json_atomic(path, stats)
+  return stats
 
 
 def center_crop(images: np.ndarray, crop: int) -> np.ndarray:

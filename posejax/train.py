@@ -56,7 +56,9 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
   c.init_from = ""  # npz from posejax.convert_torch
   c.model = dict(name=model, width={"tiny": 0.125, "demo": 0.25,
                                      "paper": 1.0}[preset],
-                 head_dim=2048, dropout=preset == "paper", variant="caffe")
+                 head_dim=2048, dropout=preset == "paper", variant="caffe",
+                 # Off in the paper preset: the paper regresses raw units.
+                 normalize_targets=preset != "paper")
   c.loss = dict(name="euclidean", kind="squared", w=(1.0,) * 6,
                 wrap_angles=True, beta=500.0, learn_weights=False,
                 init_s_x=0.0, init_s_q=-3.0, aux_weights={})
@@ -84,6 +86,10 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
     c.optim.weight_decay = 0.0
     c.optim.lr_mults = ()
     c.optim.decay_epochs = 0.0
+    # From scratch, unit-scale inputs keep He-initialized activations O(1)
+    # (0-255 inputs made the first outputs ~20 std off); Caffe's ImageNet
+    # models expect plain mean subtraction, which the paper preset keeps.
+    c.data.std = (58.395, 57.12, 57.375)
     c.total_epochs = 0.0
     c.total_steps = {"tiny": 30, "demo": 600}[preset]
   return c
@@ -122,14 +128,24 @@ def init_state(config, model, tx_factory, steps_per_epoch):
   return state, tx, sched
 
 
-def make_train_step(config, model, tx, sched):
+def target_scaling(config, stats):
+  """(shift, scale) arrays for models.scale_outputs, or (None, None)."""
+  if not config.model.normalize_targets:
+    return None, None
+  return (jnp.asarray(stats["target_mean"], jnp.float32),
+          jnp.asarray(stats["target_std"], jnp.float32))
+
+
+def make_train_step(config, model, tx, sched, stats=None):
   kind = losses.target_kind(config.loss)
   k = config.accum_steps
+  shift, scale = target_scaling(config, stats)
 
   def loss_fn(params, model_state, images, poses, rng):
     variables = {"params": params["model"], **model_state}
     pose, extras = model.apply(variables, images, train=True,
                                rngs={"dropout": rng})
+    pose, extras = models.scale_outputs(pose, extras, shift, scale)
     loss, parts = losses.total_loss(pose, extras, poses, config.loss,
                                     params["loss"])
     pos_err, rot_err = losses.pose_errors(pose, poses, kind)
@@ -197,10 +213,10 @@ def make_train_step(config, model, tx, sched):
   return step_fn
 
 
-def compile_step(config, model, tx, sched, mesh):
+def compile_step(config, model, tx, sched, mesh, stats=None):
   repl = NamedSharding(mesh, P())
   data = NamedSharding(mesh, P("data"))
-  step = jax.jit(make_train_step(config, model, tx, sched),
+  step = jax.jit(make_train_step(config, model, tx, sched, stats),
                  in_shardings=(repl, data, repl), out_shardings=(repl, repl))
   return step, repl, data
 
@@ -323,10 +339,12 @@ def train(config, workdir, allow_config_change: bool = False,
   evals = input_pipeline.eval_sources(config)
   num_train = sum(len(s) for s in sources.values())
   steps_per_epoch, total_steps = _steps(config, num_train)
-  mean = input_pipeline.load_or_compute_mean(workdir, sources)
+  kind = losses.target_kind(config.loss)
+  stats = input_pipeline.load_or_compute_stats(workdir, sources, kind)
+  mean = stats["mean"]
   ds = input_pipeline.train_dataset(config, sources, mean, pi, pc)
 
-  model = models.build(config.model, losses.target_kind(config.loss))
+  model = models.build(config.model, kind)
   state, tx, sched = init_state(
       config, model, lambda p: optim.make(config.optim, p, steps_per_epoch),
       steps_per_epoch)
@@ -334,7 +352,8 @@ def train(config, workdir, allow_config_change: bool = False,
   # make every op that mixes batch rows (median, sort) spell out a reshard.
   mesh = jax.make_mesh((len(devices),), ("data",), devices=devices,
                        axis_types=(jax.sharding.AxisType.Auto,))
-  step_fn, repl, data_sharding = compile_step(config, model, tx, sched, mesh)
+  step_fn, repl, data_sharding = compile_step(config, model, tx, sched, mesh,
+                                              stats)
 
   ckpt = Checkpointer(workdir / "checkpoints", config.checkpoint_every_steps,
                       config.keep_checkpoints)
@@ -379,7 +398,7 @@ def train(config, workdir, allow_config_change: bool = False,
       return {}
     variables = {"params": state["params"]["model"], **state["model_state"]}
     if predictor is None:  # one predictor, so its forward compiles once
-      predictor = inference.Predictor(config, variables, mean)
+      predictor = inference.Predictor(config, variables, stats)
     predictor.variables = variables
     return evaluate(predictor, evals, config.eval.max_images)
 

@@ -191,15 +191,19 @@ def test_nan_stops_with_message_and_keeps_last_good(scene, tmp_path):
   assert all(np.isfinite(x).all() for x in jax.tree.leaves(variables))
 
 
-def _state_and_step(config, mesh_devices):
+def _state_and_step(config, mesh_devices, stats=None):
   import jax  # pylint: disable=g-import-not-at-top
   from posejax import losses, models, optim, train  # pylint: disable=g-import-not-at-top
   model = models.build(config.model, losses.target_kind(config.loss))
   state, tx, sched = train.init_state(
-      config, model, lambda p: optim.make(config.optim, p, 10), 10)
+      config, model, lambda p: optim.make(config.optim, p, 1), 1)
   mesh = jax.make_mesh((len(mesh_devices),), ("data",), devices=mesh_devices,
                        axis_types=(jax.sharding.AxisType.Auto,))
-  step, repl, data = train.compile_step(config, model, tx, sched, mesh)
+  if stats is None:
+    config.unlock()
+    config.model.normalize_targets = False
+    config.lock()
+  step, repl, data = train.compile_step(config, model, tx, sched, mesh, stats)
   return jax.device_put(state, repl), step, data
 
 

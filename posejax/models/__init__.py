@@ -32,3 +32,18 @@ def build(model_config: ml_collections.ConfigDict, target: str):
   return cls(num_outputs=TARGET_WIDTH[target], width=model_config.width,
              head_dim=model_config.head_dim, dropout=model_config.dropout,
              variant=model_config.variant)
+
+
+def scale_outputs(pose, extras, shift, scale):
+  """Maps every head's output from standardized units to metres / degrees.
+
+  With config.model.normalize_targets the heads regress (P - mean) / std of
+  the train labels, so a freshly initialized head (outputs ~0) starts at the
+  mean pose and every target dimension has unit scale; without it a head
+  must grow weights to reach yaw = 180 by steps of the learning rate.
+  """
+  if shift is None:
+    return pose, extras
+  out = {k: (v * scale + shift if k != "pre_logits" else v)
+         for k, v in extras.items()}
+  return pose * scale + shift, out

@@ -1,0 +1,83 @@
+"""The input pipeline: a seeded, resumable stream with the paper's
+preprocessing, real/synth mixing and per-process sharding."""
+
+from __future__ import annotations
+
+import sys
+import pathlib
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+import test_train as tt  # pylint: disable=wrong-import-position
+
+from posejax import configlib, input_pipeline  # pylint: disable=wrong-import-position
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+  return tt.make_scene(tmp_path_factory.mktemp("scene"), n_train=24)
+
+
+def _config(scene, **overrides):
+  c = configlib.load(f"configs/googlepose.py:preset=tiny,scene_dir={scene}",
+                     [(k, str(v)) for k, v in overrides.items()])
+  return c
+
+
+def test_stream_is_a_function_of_seed_and_index(scene):
+  c = _config(scene, **{"data.real_fraction": 0.5})
+  sources = input_pipeline.train_sources(c)
+  ds = input_pipeline.train_dataset(c, sources, [100.0, 110.0, 120.0])
+  it = input_pipeline.iterate(ds, 0, 2)
+  first = [next(it) for _ in range(6)]
+  resumed = input_pipeline.iterate(ds, 3, 1)
+  for b in range(3, 6):
+    again = next(resumed)
+    np.testing.assert_array_equal(again["image"], first[b]["image"])
+    np.testing.assert_array_equal(again["pose"], first[b]["pose"])
+  assert first[0]["image"].shape == (8, c.data.crop, c.data.crop, 3)
+  other = input_pipeline.train_dataset(_config(scene, seed=1, **{
+      "data.real_fraction": 0.5}), sources, [100.0, 110.0, 120.0])
+  assert not np.array_equal(other[0]["pose"], first[0]["pose"])
+
+
+def test_every_epoch_visits_each_image_once(scene):
+  c = _config(scene, **{"data.real_fraction": 1.0})
+  sources = input_pipeline.train_sources(c)
+  assert list(sources) == ["real"]
+  ds = input_pipeline.train_dataset(c, sources, [0.0, 0.0, 0.0])
+  poses = np.concatenate([ds[b]["pose"] for b in range(3)])  # 24 = 3 x 8
+  truth = sources["real"].all_poses()
+  assert sorted(map(tuple, poses.round(5))) == sorted(map(tuple, truth.round(5)))
+
+
+def test_mixing_ratio_and_process_shards(scene):
+  c = _config(scene, **{"data.real_fraction": 0.25})
+  sources = input_pipeline.train_sources(c)
+  real = {tuple(r) for r in sources["real"].all_poses().round(5)}
+  ds = input_pipeline.train_dataset(c, sources, [0.0, 0.0, 0.0])
+  poses = np.concatenate([ds[b]["pose"] for b in range(16)])
+  frac = np.mean([tuple(p) in real for p in poses.round(5)])
+  assert frac == pytest.approx(0.25, abs=0.05)
+  halves = [input_pipeline.train_dataset(c, sources, [0.0] * 3, i, 2)[0]["pose"]
+            for i in (0, 1)]
+  assert halves[0].shape[0] == 4
+  assert not np.array_equal(halves[0], halves[1])
+
+
+def test_center_crop_and_mean_subtraction():
+  img = np.arange(6 * 6 * 3, dtype=np.uint8).reshape(6, 6, 3)
+  crop = input_pipeline.center_crop(img, 4)
+  np.testing.assert_array_equal(crop, img[1:5, 1:5])
+  x = input_pipeline.normalize(crop, [1.0, 2.0, 3.0], (2.0, 2.0, 2.0))
+  np.testing.assert_allclose(x[0, 0], (crop[0, 0] - [1, 2, 3]) / 2)
+  with pytest.raises(input_pipeline.DataError, match="larger"):
+    input_pipeline.center_crop(img, 8)
+
+
+def test_missing_shards_name_the_file(tmp_path):
+  c = _config(tmp_path)
+  with pytest.raises(input_pipeline.DataError, match="manifest.json"):
+    input_pipeline.train_sources(c)

@@ -1,0 +1,120 @@
+"""The four models: their shapes, Caffe's layers, and that each can fit
+32 training images to the precision the paper's method needs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import jax
+import jax.numpy as jnp
+
+from posejax import configlib, geometry, inference, input_pipeline, losses
+from posejax.models import get_model_cls, layers
+
+torch = pytest.importorskip("torch")
+
+
+@pytest.mark.parametrize("name,extras", [
+    ("caffenet", set()), ("googlenet", {"aux1", "aux2"}),
+    ("vgg16", {"aux1"}), ("posenet", {"aux1", "aux2"})])
+def test_models_return_pose_and_named_aux_heads(name, extras):
+  model = get_model_cls(name)(width=0.125)
+  variables = layers.init_params(model, (1, 56, 56, 3), 0)
+  pose, out = model.apply(variables, jnp.ones((2, 56, 56, 3)))
+  assert pose.shape == (2, 7 if name == "posenet" else 6)
+  assert set(out) == extras | {"pre_logits"}
+  for k in extras:
+    assert out[k].shape == pose.shape
+
+
+def test_caffenet_has_caffes_layers():
+  """Grouped conv2/4/5 and 227 -> 6x6 conv5 maps, as BVLC's deploy.prototxt."""
+  model = get_model_cls("caffenet")()
+  shapes = jax.eval_shape(lambda: model.init(jax.random.key(0),
+                                             jnp.zeros((1, 227, 227, 3))))
+  p = shapes["params"]
+  assert p["conv1"]["kernel"].shape == (11, 11, 3, 96)
+  assert p["conv2"]["kernel"].shape == (5, 5, 48, 256)  # 2 groups
+  assert p["conv4"]["kernel"].shape == (3, 3, 192, 384)
+  assert p["fc6"]["kernel"].shape == (6 * 6 * 256, 4096)
+  n = sum(np.prod(x.shape) for x in jax.tree.leaves(p))
+  # CaffeNet's 60,965,224 minus fc8 (4,097,000) plus fc_new (4096*2048 +
+  # 2048) and fc_out (2048*6 + 6).
+  assert n == 60_965_224 - 4_097_000 + 4096 * 2048 + 2048 + 2048 * 6 + 6
+
+
+def test_lrn_matches_torch():
+  x = np.random.default_rng(0).normal(0, 30, (2, 7, 7, 16)).astype(np.float32)
+  ref = torch.nn.LocalResponseNorm(5, alpha=1e-4, beta=0.75, k=1.0)(
+      torch.from_numpy(x.transpose(0, 3, 1, 2))).numpy().transpose(0, 2, 3, 1)
+  np.testing.assert_allclose(np.asarray(layers.lrn(jnp.asarray(x))), ref,
+                             rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("size,window,stride,pad", [
+    (54, 3, 2, 0), (13, 3, 2, 0), (14, 3, 2, 0), (7, 2, 2, 0), (9, 3, 1, 1)])
+def test_ceil_mode_pool_matches_torch(size, window, stride, pad):
+  x = np.random.default_rng(1).normal(size=(1, size, size, 4)).astype(np.float32)
+  ref = torch.nn.MaxPool2d(window, stride, pad, ceil_mode=True)(
+      torch.from_numpy(x.transpose(0, 3, 1, 2))).numpy().transpose(0, 2, 3, 1)
+  out = np.asarray(layers.max_pool(jnp.asarray(x), window, stride, pad))
+  assert out.shape == ref.shape
+  np.testing.assert_array_equal(out, ref)
+
+
+# ------------------------------------------------------------------ fitting
+
+
+def _fit(config_name: str, steps: int, n: int = 32, size: int = 32):
+  """Trains on n images (full batch) and returns their errors in eval mode."""
+  import sys, pathlib  # pylint: disable=g-import-not-at-top,multiple-imports
+  sys.path.insert(0, str(pathlib.Path(__file__).parent))
+  import test_train as tt  # pylint: disable=g-import-not-at-top
+  rng = np.random.default_rng(5)
+  rows = tt.random_rows(n, rng)
+  images = tt.pose_images(rows, size, rng)
+  config = configlib.load(
+      f"configs/{config_name}.py:preset=tiny",
+      [("batch_size", str(n)), ("data.crop", str(size)),
+       ("optim.base_lr", "3e-4"), ("optim.decay_epochs", str(steps * 0.6)),
+       ("optim.decay_factor", "0.1")] + (
+           # Metres and degrees share one loss; w (the paper's per-dimension
+           # weight) asks for 0.05 m as firmly as for 0.5 deg.
+           [("loss.w", "(10.0, 10.0, 10.0, 1.0, 1.0, 1.0)")]
+           if config_name != "posenet" else
+           # beta = 500 prices 0.5 deg like 2 m; 10 makes it ~0.05 m.
+           [("loss.beta", "10.0")]))
+  mean = images.reshape(-1, 3).mean(0)
+  t = losses.targets(rows, losses.target_kind(config.loss))
+  stats = {"mean": mean.tolist(), "target_mean": t.mean(0).tolist(),
+           "target_std": np.maximum(t.std(0), 1e-2).tolist()}
+  state, step, data = tt._state_and_step(config, jax.devices()[:1], stats)
+  batch = {"image": input_pipeline.normalize(images, mean, config.data.std),
+           "pose": rows.astype(np.float32)}
+  batch = {k: jax.device_put(v, data) for k, v in batch.items()}
+  key = jax.random.key_data(jax.random.key(0))
+  for i in range(steps):
+    state, metrics = step(state, batch, key)
+    if i % 100 == 0 or i == steps - 1:  # shown by pytest on failure
+      print(i, {k: float(v) for k, v in metrics.items()
+                if "median" in k or k == "train/loss"})
+  variables = {"params": state["params"]["model"], **state["model_state"]}
+  predicted = inference.Predictor(config, jax.device_get(variables), stats)(images)
+  r_p, p_p = geometry.pose_from_label(predicted)
+  r_t, p_t = geometry.pose_from_label(rows)
+  return (geometry.position_error_m(p_p, p_t),
+          geometry.rotation_error_deg(r_p, r_t))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("config_name", ["caffepose", "googlepose", "vggpose",
+                                         "posenet"])
+def test_each_model_fits_32_images(config_name):
+  # CaffeNet's stride-4 conv1 and three 3/2 pools need >= 64 pixels.
+  pos, rot = _fit(config_name, steps=500,
+                  size=64 if config_name == "caffepose" else 32)
+  # Median training error, the statistic the paper reports (the worst of
+  # the 32 images lags: caffepose reached 0.056 m / 1.8 deg max in 500 steps).
+  assert np.median(pos) < 0.05, f"median position error {np.median(pos):.3f} m"
+  assert np.median(rot) < 0.5, f"median rotation error {np.median(rot):.3f} deg"
