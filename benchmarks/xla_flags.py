@@ -50,7 +50,7 @@ def run_set(name: str, flags: str, args, extra) -> dict:
            args.model, "--image_size", str(args.image_size), "--batch",
            str(args.batch), "--accum", str(args.accum), "--steps",
            str(args.steps), "--repeats", str(args.repeats),
-           "--xla_flags", flags, "--json", str(out)] + extra
+           f"--xla_flags={flags}", "--json", str(out)] + extra
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     row = {"set": name, "xla_flags": flags, "rc": proc.returncode}
     if proc.returncode == 0 and out.exists():
