@@ -59,7 +59,8 @@ class DenseConfig:
   min_consistent: int = 1     # of which this many must agree
   reproj_px: float = 2.0      # consistency: reprojection error (pixels)
   rel_depth: float = 0.02     # consistency: relative depth difference
-  max_jump: float = 0.05      # mesh: relative depth jump per grid stride
+  jump_base: float = 0.1      # mesh: relative depth jump allowed, plus
+  jump_per_stride: float = 0.05  # this much per grid stride
   fill_px: int = 4            # fill holes up to this radius before meshing
   max_faces: int = 120_000    # mesh budget (the stride grows to fit)
   texture_short: int = 512    # texture short side (pixels)
@@ -70,7 +71,6 @@ PRESETS = {
     "tiny": DenseConfig(long_side=64, num_depths=24, ground_planes=12,
                         num_sources=3,
                         check_views=4, max_faces=20_000, texture_short=128,
-                        max_jump=0.15,
                         fill_px=3, max_points=50_000),
     "demo": DenseConfig(),
     "paper": DenseConfig(long_side=320, num_depths=128, ground_planes=64,
@@ -615,9 +615,10 @@ def mesh_views(views: Views, depths, keep, cfg: DenseConfig):
   stride = 1
   while _count_faces(keep, stride) > cfg.max_faces and stride < 16:
     stride += 1
-  # Noisier (coarser) depth maps need more slack; too much slack lets
-  # triangles bridge occlusion edges and streak across the photo.
-  max_jump = cfg.max_jump * stride
+  # Slanted ground seen at a grazing angle needs slack (stadium coverage
+  # 0.84 -> 0.91); too much lets triangles bridge occlusion edges (fox:
+  # 2.4 dB lower PSNR). docs/synthesis.md has both measurements.
+  max_jump = cfg.jump_base + cfg.jump_per_stride * stride
   meshes = [grid_mesh(depths[i], keep[i], views.cam, views.r_wc[i],
                       views.p[i], stride, max_jump)
             for i in range(len(views.names))]
