@@ -68,6 +68,9 @@ def gl_camera_pose(r_wc, p) -> np.ndarray:
   return pose
 
 
+_LIVE: set = set()  # open Renderers, see Renderer.close
+
+
 class Renderer:
   """An offscreen pyrender renderer for one camera size.
 
@@ -87,6 +90,7 @@ class Renderer:
                                           point_size=point_size)
     self._node = None
     self._scene = None
+    _LIVE.add(self)
 
   def render(self, scene, r_wc, p, flat: bool = False,
              bg_color=(0, 0, 0, 0)) -> tuple[np.ndarray, np.ndarray]:
@@ -109,9 +113,27 @@ class Renderer:
     return np.ascontiguousarray(color[..., :3]), depth
 
   def close(self) -> None:
+    if self._gl is None:
+      return
     if self._scene is not None and self._node is not None:
       self._scene.remove_node(self._node)
-    self._gl.delete()
+    _LIVE.discard(self)
+    platform = getattr(self._gl, "_platform", None)
+    if _LIVE and hasattr(platform, "_egl_display"):
+      # EGL hands every renderer the same display, and pyrender's delete()
+      # ends with eglTerminate(display), which kills the contexts of all
+      # other live renderers (seen here: EGL_BAD_DISPLAY in the next one).
+      # So while others live, free only this renderer's context.
+      from OpenGL.EGL import eglDestroyContext  # pylint: disable=g-import-not-at-top
+      platform.make_current()
+      self._gl._renderer.delete()  # pylint: disable=protected-access
+      platform.make_uncurrent()
+      eglDestroyContext(platform._egl_display, platform._egl_context)  # pylint: disable=protected-access
+      # With both handles gone, pyrender's finalizers have nothing to end.
+      platform._egl_context = platform._egl_display = None  # pylint: disable=protected-access
+    else:
+      self._gl.delete()
+    self._gl = None
 
   def __enter__(self):
     return self

@@ -104,3 +104,24 @@ def test_renderer_matches_opencv_projection():
   np.testing.assert_allclose([xs.mean() + 0.5, ys.mean() + 0.5], uv[0],
                              atol=0.5)
   np.testing.assert_allclose(depth[depth > 0].min(), z[0] - 0.05, atol=0.02)
+
+
+def test_closing_one_renderer_leaves_the_others_working():
+  import pyrender  # pylint: disable=g-import-not-at-top
+  import trimesh  # pylint: disable=g-import-not-at-top
+  cam = render.Pinhole(32, 24, 30.0, 30.0, 16.0, 12.0)
+  def scene():
+    s = pyrender.Scene(ambient_light=np.ones(3))
+    s.add(pyrender.Mesh.from_trimesh(trimesh.creation.box(extents=(4, 4, 4))))
+    return s
+  first, second = render.Renderer(cam), render.Renderer(cam)
+  pose = (np.eye(3), np.array([0.0, 0.0, -5.0]))
+  first.render(scene(), *pose)
+  first.close()
+  _, depth = second.render(scene(), *pose)
+  assert (depth > 0).mean() > 0.9
+  second.close()
+  third = render.Renderer(cam)  # the display comes back after the last close
+  _, depth = third.render(scene(), *pose)
+  assert (depth > 0).mean() > 0.9
+  third.close()
