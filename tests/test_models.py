@@ -66,7 +66,8 @@ def test_ceil_mode_pool_matches_torch(size, window, stride, pad):
 # ------------------------------------------------------------------ fitting
 
 
-def _fit(config_name: str, steps: int, n: int = 32, size: int = 32):
+def _fit(config_name: str, steps: int, n: int = 32, size: int = 32,
+         lr: float = 3e-4):
   """Trains on n images (full batch) and returns their errors in eval mode."""
   import sys, pathlib  # pylint: disable=g-import-not-at-top,multiple-imports
   sys.path.insert(0, str(pathlib.Path(__file__).parent))
@@ -77,7 +78,7 @@ def _fit(config_name: str, steps: int, n: int = 32, size: int = 32):
   config = configlib.load(
       f"configs/{config_name}.py:preset=tiny",
       [("batch_size", str(n)), ("data.crop", str(size)),
-       ("optim.base_lr", "3e-4"), ("optim.decay_epochs", str(steps * 0.6)),
+       ("optim.base_lr", str(lr)), ("optim.decay_epochs", str(steps * 0.6)),
        ("optim.decay_factor", "0.1")] + (
            # Metres and degrees share one loss; w (the paper's per-dimension
            # weight) asks for 0.05 m as firmly as for 0.5 deg.
@@ -112,8 +113,10 @@ def _fit(config_name: str, steps: int, n: int = 32, size: int = 32):
                                          "posenet"])
 def test_each_model_fits_32_images(config_name):
   # CaffeNet's stride-4 conv1 and three 3/2 pools need >= 64 pixels.
+  # Adam rates that converged here (CaffeNet diverged at 2e-3).
+  lr = {"caffepose": 3e-4, "vggpose": 3e-4}.get(config_name, 1e-3)
   pos, rot = _fit(config_name, steps=500,
-                  size=64 if config_name == "caffepose" else 32)
+                  size=64 if config_name == "caffepose" else 32, lr=lr)
   # Median training error, the statistic the paper reports (the worst of
   # the 32 images lags: caffepose reached 0.056 m / 1.8 deg max in 500 steps).
   assert np.median(pos) < 0.05, f"median position error {np.median(pos):.3f} m"
