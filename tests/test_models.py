@@ -114,7 +114,7 @@ def _fit(config_name: str, steps: int, n: int = 32, size: int = 32,
 def test_each_model_fits_32_images(config_name):
   # CaffeNet's stride-4 conv1 and three 3/2 pools need >= 64 pixels.
   # Adam rates that converged here (CaffeNet diverged at 2e-3).
-  lr = {"caffepose": 3e-4, "vggpose": 3e-4}.get(config_name, 1e-3)
+  lr = 3e-4 if config_name == "caffepose" else 1e-3
   pos, rot = _fit(config_name, steps=500,
                   size=64 if config_name == "caffepose" else 32, lr=lr)
   # Median training error, the statistic the paper reports (the worst of
