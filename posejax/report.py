@@ -83,10 +83,10 @@ def must_show(results: dict) -> tuple[bool | None, str]:
   pos = b["median_position_m"] / max(a["median_position_m"], 1e-9)
   rot = b["median_rotation_deg"] / max(a["median_rotation_deg"], 1e-9)
   ok = pos >= 2.0 and rot >= 3.0
-  return ok, (f"GoogLePose† vs PoseNet* on testA: median position "
-              f"{pos:.2f}x better (goal >= 2x), median rotation {rot:.2f}x "
-              f"better (goal >= 3x): {'met' if ok else 'NOT met'} "
-              "(the paper: 3.0x and 8.3x)")
+  return ok, (f"GoogLePose† vs PoseNet* on testA, PoseNet*'s median error "
+              f"over GoogLePose†'s: position {pos:.2f}x (goal >= 2x), "
+              f"rotation {rot:.2f}x (goal >= 3x): "
+              f"{'met' if ok else 'NOT met'} (the paper: 3.0x and 8.3x)")
 
 
 def relative(path, start) -> str:
