@@ -91,7 +91,9 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
     # models expect plain mean subtraction, which the paper preset keeps.
     c.data.std = (58.395, 57.12, 57.375)
     c.total_epochs = 0.0
-    c.total_steps = {"tiny": 30, "demo": 600}[preset]
+    # demo: GoogLeNet at width 0.25, crop 112 trains at ~45 img/s on 2 cores
+    # (benchmarks.train_step), so 300 x 32 images is ~3.5 min per model.
+    c.total_steps = {"tiny": 30, "demo": 300}[preset]
   return c
 
 
