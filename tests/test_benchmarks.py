@@ -1,0 +1,72 @@
+"""The benchmark CLIs run at a tiny size and write the JSON they document.
+
+Timings are not checked (they are measurements, and this machine is
+shared); what is checked is that a later change can still be compared
+against the recorded numbers: the commands run and keep their keys.
+"""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from benchmarks import train_step
+
+
+def test_train_step_jax_side_writes_documented_json(tmp_path):
+  out = tmp_path / "step.json"
+  rc = train_step.main(["--model", "caffenet", "--image_size", "64",
+                        "--batch", "4", "--accum", "2", "--width", "0.125",
+                        "--steps", "1", "--repeats", "2", "--warmup", "1",
+                        "--skip_torch", "--json", str(out)])
+  assert rc == 0
+  data = json.loads(out.read_text())
+  assert data["batch"] == 4 and data["accum"] == 2
+  assert data["posejax_img_per_s"] > 0
+  assert len(data["posejax_step_s"]) == 2
+  # FLOPs come from XLA's cost analysis of the compiled step: a real count.
+  assert data["flops_per_step"] > 1e6
+  assert data["posejax_gflops"] > 0
+  assert data["cpu"]["cores"] >= 1
+  assert "ratio" not in data  # no torch side, no ratio to report
+
+
+def test_train_step_both_sides_give_a_ratio(tmp_path):
+  """torch and JAX in one run; the ratio is the ratio of their medians."""
+  pytest.importorskip("torch")
+  out = tmp_path / "step.json"
+  rc = train_step.main(["--model", "caffenet", "--image_size", "64",
+                        "--batch", "2", "--steps", "1", "--repeats", "1",
+                        "--warmup", "0", "--json", str(out)])
+  assert rc == 0
+  data = json.loads(out.read_text())
+  for key in ("posejax_img_per_s", "pytorch_img_per_s", "ratio"):
+    assert data[key] > 0, key
+  assert data["ratio"] == pytest.approx(
+      data["posejax_img_per_s"] / data["pytorch_img_per_s"])
+  assert all(v is not None for v in (data["posejax_last_loss"],
+                                     data["pytorch_last_loss"]))
+
+
+def test_train_step_rejects_a_batch_accum_cannot_split(capsys):
+  with pytest.raises(SystemExit) as e:
+    train_step.main(["--batch", "10", "--accum", "3"])
+  assert e.value.code != 0
+  assert "not a multiple of --accum" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_xla_flag_sweep_reports_a_rejected_flag_as_failed(tmp_path):
+  out = tmp_path / "sweep.json"
+  proc = subprocess.run(
+      [sys.executable, "-m", "benchmarks.xla_flags", "--model", "caffenet",
+       "--image_size", "64", "--batch", "2", "--steps", "1", "--repeats", "1",
+       "--sets", "baseline", "--set", "bogus=--xla_cpu_no_such_flag=true",
+       "--width", "0.125", "--skip_torch", "--json", str(out)],
+      capture_output=True, text=True, check=False)
+  assert proc.returncode == 0, proc.stderr
+  rows = {r["set"]: r for r in json.loads(out.read_text())["rows"]}
+  assert rows["baseline"]["rc"] == 0
+  assert rows["baseline"]["posejax_img_per_s"] > 0
+  assert rows["bogus"]["rc"] != 0 and rows["bogus"]["error"]
