@@ -74,6 +74,11 @@ def make_scene(root: pathlib.Path, n_train=32, n_test=16, size=64,
   return root
 
 
+def rows_last_median(work, key):
+  rows = [json.loads(l) for l in (work / "metrics.jsonl").read_text().splitlines()]
+  return [r for r in rows if key in r][-1][key]
+
+
 def run_train(args, env_extra=None, timeout=600):
   env = dict(os.environ, XLA_FLAGS=FAST_XLA, **(env_extra or {}))
   return subprocess.run([sys.executable, "-m", "posejax.train", *args],
@@ -105,6 +110,19 @@ def test_tiny_googlepose_cli_writes_metrics_and_config(scene, tmp_path):
     assert key in rows[-1], sorted(rows[-1])
   assert all(np.isfinite(v) for r in rows for v in r.values())
   assert list((work / "tb").iterdir()), "no TensorBoard events"
+  # The workdir loads back as a predictor that reproduces the logged eval.
+  from posejax import inference  # pylint: disable=g-import-not-at-top
+  predictor = inference.load(work)
+  assert predictor.step == 30 and predictor.num_params > 0
+  assert predictor.config.model.name == "googlenet"
+  split = shards.ShardedSplit(scene / "shards", "testA")
+  images = np.stack([split[i]["image"] for i in range(len(split))])
+  rows = predictor(images)
+  assert rows.shape == (len(split), 10)
+  np.testing.assert_allclose(np.linalg.norm(rows[:, 3:7], axis=1), 1, atol=1e-6)
+  pos = geometry.position_error_m(rows[:, :3], split.all_poses()[:, :3])
+  assert float(np.median(pos)) == pytest.approx(
+      rows_last_median(work, "testA/median_position_m"), rel=1e-4)
 
 
 def test_misspelt_override_fails_with_suggestion(scene, tmp_path):
