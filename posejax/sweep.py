@@ -8,7 +8,7 @@ An experiment file defines `get_sweep(ctx)`, returning run points built with
 
     {"name": "w_rot=0.3",                       # the run's workdir name
      "config": "configs/googlepose.py:preset=demo,scene_dir=...",
-     "overrides": {"loss.w_rot": 0.3},          # --config.loss.w_rot=0.3
+     "overrides": {"loss.w": (1, 1, 1, 0.3, 0.3, 0.3)},  # --config.loss.w=...
      "eval": ["testA", "testB"]}                # splits to score
 
 Each point trains in its own `python -m posejax.train` subprocess (log in
