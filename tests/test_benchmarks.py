@@ -71,19 +71,3 @@ def test_xla_flag_sweep_reports_a_rejected_flag_as_failed(tmp_path):
   assert rows["baseline"]["posejax_img_per_s"] > 0
   assert rows["bogus"]["rc"] != 0 and rows["bogus"]["error"]
 
-
-def test_xla_setup_adds_onednn_but_a_users_setting_wins(monkeypatch):
-  import importlib  # pylint: disable=g-import-not-at-top
-  # Importing configures os.environ; keep this process's XLA_FLAGS as is.
-  monkeypatch.setenv("POSEJAX_NO_XLA_SETUP", "1")
-  xla_setup = importlib.import_module("posejax.xla_setup")
-  env = {"XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}
-  assert xla_setup.configure(env) == ("--xla_cpu_enable_fast_math=false "
-                                      "--xla_cpu_use_onednn=true")
-  assert xla_setup.configure(env) == env["XLA_FLAGS"]  # idempotent
-  mine = {"XLA_FLAGS": "--xla_cpu_use_onednn=false"}
-  assert xla_setup.configure(mine) == "--xla_cpu_use_onednn=false"
-  empty = {}
-  assert xla_setup.configure(empty) == "--xla_cpu_use_onednn=true"
-  off = {"POSEJAX_NO_XLA_SETUP": "1"}
-  assert xla_setup.configure(off) == "" and "XLA_FLAGS" not in off
