@@ -7,8 +7,10 @@ name); GoogLePose-dagger mixes in the real train frames: real_fraction=0.5
 Command:
   python -m posejax.train --config configs/googlepose.py:preset=demo,scene_dir=data/x \
       --workdir runs/googlepose
-Result: see docs/training.md (tiny preset on the test scene: runs in CI; the
-demo/paper results are filled in by the runs that produced them).
+Result (GoogLePose-dagger, real_fraction=0.5, make demo on the stadium demo
+scene, 2-core CPU, 2026-12-14; 163 s): testA median 8.63 m / 28.61 deg,
+testB 11.84 m / 54.06 deg -- under-trained at these CPU sizes, see
+docs/evaluation.md. The tiny preset runs in CI.
 """
 
 from posejax import configlib, train

@@ -7,7 +7,9 @@ learn_weights=true swaps beta for Kendall 2017's learned weighting.
 Command:
   python -m posejax.train --config configs/posenet.py:preset=demo,scene_dir=data/x \
       --workdir runs/posenet
-Result: see docs/training.md.
+Result (make demo, stadium demo scene, 2-core CPU, 2026-12-14; 216 s):
+  testA median 4.06 m / 3.41 deg, testB 10.81 m / 92.05 deg. More in
+  docs/training.md and docs/evaluation.md.
 """
 
 from posejax import configlib, train
