@@ -14,22 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
 import time
 
 import numpy as np
 
-
-def _machine() -> str:
-  try:
-    for line in open("/proc/cpuinfo"):
-      if line.startswith("model name"):
-        return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
-  except OSError:
-    pass
-  return f"{os.cpu_count()} cores"
+from posejax import report
 
 
 def measure(workdir, runs: int, size: int | None = None) -> dict:
@@ -76,7 +67,7 @@ def main(argv=None) -> int:
             file=sys.stderr)
       return 2
     rows.append(measure(w, args.runs, args.image_size))
-  print(f"machine: {_machine()}")
+  print(f"machine: {report.machine_description()}")
   print(f"{'model':<12} {'workdir':<36} {'size':>5} {'p50 ms':>8} "
         f"{'p99 ms':>8} {'params':>11} {'MB':>7}")
   for r in rows:
@@ -99,7 +90,7 @@ def main(argv=None) -> int:
           "structure-based column)")
   if args.json:
     pathlib.Path(args.json).write_text(json.dumps(
-        {"machine": _machine(), "models": rows,
+        {"machine": report.machine_description(), "models": rows,
          "structure_based": structure and structure.get("maps"),
          "structure_sift_ms": structure and structure.get("sift_ms")},
         indent=2))

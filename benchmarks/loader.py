@@ -17,22 +17,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
 import time
 
 import numpy as np
 
-
-def _machine() -> str:
-  try:
-    for line in open("/proc/cpuinfo"):
-      if line.startswith("model name"):
-        return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
-  except OSError:
-    pass
-  return f"{os.cpu_count()} cores"
+from posejax import report
 
 
 def make_data(root: pathlib.Path, size: int, n_synth: int, n_real: int):
@@ -109,7 +100,7 @@ def main(argv=None) -> int:
       rows.append({"data": mix, "threads": threads, "img_per_s": rate,
                    "ratio_to_train_step": rate / step_rate if step_rate
                    else None})
-  print(f"machine: {_machine()}; shards {args.shard_size}px, crop "
+  print(f"machine: {report.machine_description()}; shards {args.shard_size}px, crop "
         f"{args.crop}, batch {args.batch}")
   print(f"{'data':<18} {'threads':>7} {'img/s':>9} {'x train step':>13}")
   for r in rows:
@@ -122,7 +113,7 @@ def main(argv=None) -> int:
           f"({args.train_step_json}); goal: loader >= 10x")
   if args.json:
     pathlib.Path(args.json).write_text(json.dumps(
-        {"machine": _machine(), "shard_size": args.shard_size,
+        {"machine": report.machine_description(), "shard_size": args.shard_size,
          "crop": args.crop, "batch": args.batch,
          "train_step_img_per_s": step_rate, "rows": rows}, indent=2))
   return 0

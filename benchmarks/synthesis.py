@@ -23,7 +23,6 @@ paper preset uses the measured images/s.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pathlib
 import platform

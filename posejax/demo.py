@@ -17,7 +17,6 @@ import argparse
 import json
 import os
 import pathlib
-import platform
 import subprocess
 import sys
 import time
@@ -27,16 +26,6 @@ from posejax import shards
 from posejax import sweep
 
 DEFAULT_MODELS = ("posenet_star", "googlepose_dagger")
-
-
-def _cpu() -> str:
-  try:
-    for line in open("/proc/cpuinfo"):
-      if line.startswith("model name"):
-        return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
-  except OSError:
-    pass
-  return f"{platform.processor() or platform.machine()} ({os.cpu_count()} cores)"
 
 
 class Demo:
@@ -60,7 +49,7 @@ class Demo:
     else:
       self.timings[stage] = {"seconds": seconds, "status": status}
     shards.write_json_atomic(self.timings_path, {
-        "stages": self.timings, "machine": _cpu(),
+        "stages": self.timings, "machine": report.machine_description(),
         "total_s_this_invocation": time.time() - self.t_start})
 
   def command(self, stage: str, cmd: list[str], done: bool) -> None:
@@ -181,7 +170,7 @@ def write_report(out, scene_dir, results, records, demo, figs, args) -> str:
     scene = json.loads((scene_dir / "scene.json").read_text())
   lines = [
       "# posejax demo: stadium, preset " + args.preset, "",
-      f"Command: `{args.command}` on {_cpu()}, "
+      f"Command: `{args.command}` on {report.machine_description()}, "
       f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
       "", "## Table 2 (median errors)", "",
       report.table2_markdown(results), "", claim, "",

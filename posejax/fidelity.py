@@ -22,7 +22,6 @@ variant beside the nearest real frame).
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import sys
 

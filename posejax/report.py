@@ -7,7 +7,21 @@ it, so the main job and the experiment cannot drift apart.
 
 from __future__ import annotations
 
+import os
 import pathlib
+import platform
+
+def machine_description() -> str:
+  """The CPU a number was measured on, e.g. 'Intel(R) Xeon(R) ... (2 cores)'."""
+  try:
+    with open("/proc/cpuinfo") as f:
+      for line in f:
+        if line.startswith("model name"):
+          return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
+  except OSError:
+    pass
+  return f"{platform.processor() or platform.machine()} ({os.cpu_count()} cores)"
+
 
 # Row key -> (label, config file, extra config args).
 MODELS = {

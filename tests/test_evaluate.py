@@ -7,7 +7,6 @@ slow test at the end trains a real tiny model with posejax.train.
 """
 
 import json
-import pathlib
 import subprocess
 import sys
 

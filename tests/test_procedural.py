@@ -2,7 +2,6 @@
 robustness experiment rely on (docs/procedural.md)."""
 
 import json
-import pathlib
 import subprocess
 import sys
 

@@ -1,6 +1,5 @@
 """Shards, labels and the shared resize/crop: the contracts between stages."""
 
-import json
 
 import numpy as np
 import pytest

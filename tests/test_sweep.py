@@ -7,7 +7,6 @@ tests/test_evaluate.py covers the real trainer end to end.
 
 import json
 import os
-import sys
 import textwrap
 
 import pytest
