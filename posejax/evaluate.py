@@ -203,15 +203,11 @@ def main(argv=None) -> int:
                       help="also time this many batch-1 calls (p50, p99)")
   args = parser.parse_args(argv)
   workdir = pathlib.Path(args.workdir)
-  if not (workdir / "config.json").exists():
-    print(f"error: {workdir}: no config.json; not a training workdir",
-          file=sys.stderr)
-    return 2
   from posejax import inference  # pylint: disable=g-import-not-at-top
   try:
-    predictor = inference.load(workdir, step=args.step)
-  except Exception as e:  # pylint: disable=broad-except
-    print(f"error: {workdir}: cannot load a trained model: {e}", file=sys.stderr)
+    predictor = inference.load_workdir(workdir, step=args.step)
+  except inference.WorkdirError as e:
+    print(f"error: {e}", file=sys.stderr)
     return 2
   for spec in args.split or ["testA"]:
     try:

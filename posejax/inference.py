@@ -94,3 +94,18 @@ def load(workdir, step: int | None = None) -> Predictor:
   finally:
     ckpt.close()
   return Predictor(config, variables, stats, step)
+
+
+class WorkdirError(ValueError):
+  """A workdir the CLIs cannot predict from; the message names it."""
+
+
+def load_workdir(workdir, step: int | None = None) -> Predictor:
+  """load() for the CLIs: every failure is a WorkdirError naming the workdir."""
+  workdir = pathlib.Path(workdir)
+  if not (workdir / "config.json").exists():
+    raise WorkdirError(f"{workdir}: no config.json; not a training workdir")
+  try:
+    return load(workdir, step=step)
+  except Exception as e:  # pylint: disable=broad-except
+    raise WorkdirError(f"{workdir}: cannot load a trained model: {e}") from e

@@ -29,9 +29,7 @@ class Model(nn.Module):
 
   @nn.compact
   def __call__(self, x, train: bool = False):
-    if self.variant not in ("caffe", "torchvision"):
-      raise ValueError(f"caffenet variant {self.variant!r}: use caffe or "
-                       "torchvision")
+    layers.check_variant("caffenet", self.variant)
     caffe = self.variant == "caffe"
     drop = 0.5 if self.dropout else 0.0
     for i, (c, k, s, p, g) in enumerate(_CAFFE if caffe else _TORCHVISION):

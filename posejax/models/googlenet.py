@@ -104,9 +104,7 @@ class Model(nn.Module):
 
   @nn.compact
   def __call__(self, x, train: bool = False):
-    if self.variant not in ("caffe", "torchvision"):
-      raise ValueError(f"googlenet variant {self.variant!r}: use caffe or "
-                       "torchvision")
+    layers.check_variant("googlenet", self.variant)
     bn = self.variant == "torchvision"
     w = self.width
     head_dim = layers.scaled(self.head_dim, w)

@@ -142,3 +142,12 @@ def init_params(model: nn.Module, input_shape, seed: int):
     return jnp.asarray(value.astype(spec.dtype))
 
   return jax.tree_util.tree_map_with_path(leaf, shapes)
+
+
+VARIANTS = ("caffe", "torchvision")
+
+
+def check_variant(family: str, variant: str) -> None:
+  """Every family has Caffe's layout and torchvision's (for its weights)."""
+  if variant not in VARIANTS:
+    raise ValueError(f"{family} variant {variant!r}: use caffe or torchvision")

@@ -29,9 +29,7 @@ class Model(nn.Module):
 
   @nn.compact
   def __call__(self, x, train: bool = False):
-    if self.variant not in ("caffe", "torchvision"):
-      raise ValueError(f"vgg variant {self.variant!r}: use caffe or "
-                       "torchvision")
+    layers.check_variant("vgg", self.variant)
     drop = 0.5 if self.dropout else 0.0
     head_dim = layers.scaled(self.head_dim, self.width)
     extras = {}
