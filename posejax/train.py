@@ -138,6 +138,27 @@ def target_scaling(config, stats):
           jnp.asarray(stats["target_std"], jnp.float32))
 
 
+def global_norm(tree) -> jax.Array:
+  """sqrt(sum of squares) over every leaf, summed 32 at a time.
+
+  Why not optax.tree.norm: XLA's CPU backend rewrites a sum over a long axis
+  into reduce-window (windows of 32) + reduce, and its reduce-window loops
+  are slow (a large part of VGG16's step at 224 px, 138M parameters). Sums
+  over an axis of at most 32 are left alone, so each leaf is folded 32 at a
+  time (docs/performance.md).
+  """
+  return jnp.sqrt(sum(_fold_sum(jnp.square(x)) for x in jax.tree.leaves(tree)))
+
+
+def _fold_sum(x: jax.Array) -> jax.Array:
+  x = x.ravel()
+  while x.size > 32:
+    if x.size % 32:
+      x = jnp.pad(x, (0, -x.size % 32))
+    x = x.reshape(-1, 32).sum(-1)
+  return x.sum()
+
+
 def make_train_step(config, model, tx, sched, stats=None):
   kind = losses.target_kind(config.loss)
   k = config.accum_steps
@@ -186,7 +207,7 @@ def make_train_step(config, model, tx, sched, stats=None):
     loss = loss / k
     updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
     params = optax.apply_updates(state["params"], updates)
-    grad_norm = optax.tree.norm(grads)
+    grad_norm = global_norm(grads)
     finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
     # Sticky: after the first bad step nothing changes any more, so what the
     # host finds (at its next check) is exactly the last good state.

@@ -63,6 +63,38 @@ def test_ceil_mode_pool_matches_torch(size, window, stride, pad):
   np.testing.assert_array_equal(out, ref)
 
 
+@pytest.mark.parametrize("size,window,stride,ceil", [
+    (16, 2, 2, False), (15, 2, 2, False), (15, 3, 2, True), (13, 3, 2, False)])
+def test_strided_pool_gradient_matches_reduce_window(size, window, stride,
+                                                     ceil):
+  """The strided-slice pool (the fast path) gives reduce_window's forward and,
+  through the ReLU that precedes every pool in the models, its gradient."""
+  import flax.linen as nn  # pylint: disable=g-import-not-at-top
+  rng = np.random.default_rng(2)
+  x = jnp.asarray(rng.normal(size=(2, size, size, 3)), jnp.float32)
+  kernel = jnp.asarray(rng.normal(size=(3, 3, 3, 8)), jnp.float32)
+  pads = ((layers._ceil_pads(size, window, stride, 0),) * 2 if ceil  # pylint: disable=protected-access
+          else ((0, 0), (0, 0)))
+
+  def loss(kernel, pool):
+    y = jax.nn.relu(jax.lax.conv_general_dilated(
+        x, kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")))
+    y = pool(y)
+    return jnp.sum(y * jnp.cos(jnp.arange(y.size).reshape(y.shape))), y
+
+  fast = lambda y: layers.max_pool(y, window, stride, ceil=ceil)
+  ref = lambda y: nn.max_pool(y, (window, window), (stride, stride), pads)
+  (_, y_fast), g_fast = jax.value_and_grad(loss, has_aux=True)(kernel, fast)
+  (_, y_ref), g_ref = jax.value_and_grad(loss, has_aux=True)(kernel, ref)
+  np.testing.assert_array_equal(np.asarray(y_fast), np.asarray(y_ref))
+  np.testing.assert_allclose(np.asarray(g_fast), np.asarray(g_ref),
+                             rtol=1e-5, atol=1e-5)
+  torch_out = torch.nn.MaxPool2d(window, stride, ceil_mode=ceil)(
+      torch.from_numpy(np.asarray(x).transpose(0, 3, 1, 2))).numpy()
+  np.testing.assert_array_equal(
+      np.asarray(fast(x)), torch_out.transpose(0, 2, 3, 1))
+
+
 # ------------------------------------------------------------------ fitting
 
 
@@ -121,3 +153,39 @@ def test_each_model_fits_32_images(config_name):
   # the 32 images lags: caffepose reached 0.056 m / 1.8 deg max in 500 steps).
   assert np.median(pos) < 0.05, f"median position error {np.median(pos):.3f} m"
   assert np.median(rot) < 0.5, f"median rotation error {np.median(rot):.3f} deg"
+
+
+@pytest.mark.parametrize("shape", [(2, 7, 9, 5), (3, 32, 32, 4), (1, 1, 1, 3)])
+def test_conv_bias_gradient_is_the_sum_over_rows(shape):
+  """layers.Conv's bias gradient (sum_rows, padded folds of 32) equals a
+  float64 sum of the incoming gradient, for row counts that are and are not
+  multiples of 32."""
+  rng = np.random.default_rng(3)
+  g = rng.normal(size=shape).astype(np.float32)
+  np.testing.assert_allclose(np.asarray(layers.sum_rows(jnp.asarray(g))),
+                             g.astype(np.float64).sum((0, 1, 2)),
+                             rtol=1e-5, atol=1e-5)
+  y = jnp.zeros(shape, jnp.float32)
+  _, vjp = jax.vjp(layers.add_bias, y, jnp.zeros(shape[-1], jnp.float32))
+  dy, db = vjp(jnp.asarray(g))
+  np.testing.assert_array_equal(np.asarray(dy), g)
+  np.testing.assert_allclose(np.asarray(db), g.astype(np.float64).sum((0, 1, 2)),
+                             rtol=1e-5, atol=1e-5)
+
+
+def test_conv_module_matches_flax_conv():
+  """Same parameter tree and forward as nn.Conv (grouped, strided, padded)."""
+  import flax.linen as nn  # pylint: disable=g-import-not-at-top
+  x = jnp.asarray(np.random.default_rng(4).normal(size=(2, 11, 11, 6)),
+                  jnp.float32)
+  kw = dict(features=4, kernel_size=(3, 3), strides=(2, 2),
+            padding=((1, 1), (1, 1)), feature_group_count=2)
+  ours = layers.Conv(**kw)
+  params = ours.init(jax.random.key(0), x)
+  params = jax.tree.map(lambda p: p + 0.1, params)  # a non-zero bias
+  ref = nn.Conv(**kw)
+  assert (jax.tree.map(jnp.shape, params) ==
+          jax.tree.map(jnp.shape, ref.init(jax.random.key(0), x)))
+  np.testing.assert_allclose(np.asarray(ours.apply(params, x)),
+                             np.asarray(ref.apply(params, x)),
+                             rtol=1e-5, atol=1e-5)

@@ -291,3 +291,17 @@ def test_two_host_devices_give_the_same_loss_as_one():
   assert out["2"]["ndev"] == 2 and out["1"]["ndev"] == 1
   assert out["2"]["loss"] == pytest.approx(out["1"]["loss"], rel=1e-5)
   np.testing.assert_allclose(out["2"]["p"], out["1"]["p"], rtol=1e-4, atol=1e-7)
+
+
+def test_global_norm_matches_optax():
+  """train.global_norm (folded sums, for XLA CPU's speed) is optax's norm."""
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import optax  # pylint: disable=g-import-not-at-top
+  from posejax import train  # pylint: disable=g-import-not-at-top
+  rng = np.random.default_rng(0)
+  tree = {"a": jnp.asarray(rng.normal(size=(33, 65)), jnp.float32),
+          "b": [jnp.asarray(rng.normal(size=(7,)), jnp.float32),
+                jnp.asarray(rng.normal(size=(2, 3, 32, 4)), jnp.float32)],
+          "c": jnp.asarray(3.0, jnp.float32)}
+  np.testing.assert_allclose(float(train.global_norm(tree)),
+                             float(optax.tree.norm(tree)), rtol=1e-6)

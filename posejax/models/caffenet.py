@@ -33,9 +33,9 @@ class Model(nn.Module):
     caffe = self.variant == "caffe"
     drop = 0.5 if self.dropout else 0.0
     for i, (c, k, s, p, g) in enumerate(_CAFFE if caffe else _TORCHVISION):
-      x = nn.Conv(layers.scaled(c, self.width, g), (k, k), (s, s),
-                  padding=((p, p), (p, p)), feature_group_count=g,
-                  kernel_init=layers.conv_init, name=f"conv{i + 1}")(x)
+      x = layers.Conv(layers.scaled(c, self.width, g), (k, k), (s, s),
+                      padding=((p, p), (p, p)), feature_group_count=g,
+                      kernel_init=layers.conv_init, name=f"conv{i + 1}")(x)
       x = nn.relu(x)
       if i in (0, 1, 4):
         x = layers.max_pool(x, 3, 2, ceil=caffe)

@@ -43,10 +43,10 @@ class ConvBlock(nn.Module):
   @nn.compact
   def __call__(self, x):
     p = self.kernel // 2
-    x = nn.Conv(self.features, (self.kernel, self.kernel),
-                (self.stride, self.stride), padding=((p, p), (p, p)),
-                use_bias=not self.bn, kernel_init=layers.conv_init,
-                name="conv")(x)
+    x = layers.Conv(self.features, (self.kernel, self.kernel),
+                    (self.stride, self.stride), padding=((p, p), (p, p)),
+                    use_bias=not self.bn, kernel_init=layers.conv_init,
+                    name="conv")(x)
     if self.bn:
       x = nn.BatchNorm(use_running_average=True, epsilon=1e-3, name="bn")(x)
     return nn.relu(x)

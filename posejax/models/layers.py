@@ -59,7 +59,39 @@ def max_pool(x, window: int, stride: int, pad: int = 0, ceil: bool = True):
             _ceil_pads(x.shape[2], window, stride, pad))
   else:
     pads = ((pad, pad), (pad, pad))
-  return nn.max_pool(x, (window, window), (stride, stride), padding=pads)
+  if stride == 1:
+    return nn.max_pool(x, (window, window), (stride, stride), padding=pads)
+  return _strided_max_pool(x, window, stride, pads)
+
+
+def _strided_max_pool(x, window: int, stride: int, pads):
+  """nn.max_pool's forward as a maximum over window*window strided slices.
+
+  Why: XLA's CPU backend lowers reduce_window's gradient (select_and_scatter)
+  to a slow generic loop: it was 2-3 s of a 10 s VGG16 step at 224 px, and
+  this form's gradient (selects and pads) runs 3.6-7.8x faster for strided
+  pools (docs/performance.md). Ties split the gradient between the tied
+  inputs where select_and_scatter gives it to one; after a ReLU the only ties
+  are zeros, whose gradient the ReLU drops, so the parameters' gradients are
+  the same. For stride 1 (GoogLeNet's 3x3/1 branch pool) the slices were
+  slower, so max_pool keeps reduce_window there.
+  """
+  (top, bottom), (left, right) = pads
+  if top or bottom or left or right:
+    x = jnp.pad(x, ((0, 0), (top, bottom), (left, right), (0, 0)),
+                constant_values=-jnp.inf)
+  n, h, w, c = x.shape
+  out_h = (h - window) // stride + 1
+  out_w = (w - window) // stride + 1
+  out = None
+  for i in range(window):
+    for j in range(window):
+      tap = jax.lax.slice(
+          x, (0, i, j, 0),
+          (n, i + stride * (out_h - 1) + 1, j + stride * (out_w - 1) + 1, c),
+          (1, stride, stride, 1))
+      out = tap if out is None else jnp.maximum(out, tap)
+  return out
 
 
 def avg_pool(x, window: int, stride: int):
@@ -92,6 +124,70 @@ def flatten_chw(x):
   permuting them (and keeps one flatten order for every variant).
   """
   return jnp.transpose(x, (0, 3, 1, 2)).reshape(x.shape[0], -1)
+
+
+def sum_rows(x: jax.Array) -> jax.Array:
+  """Sum over every axis but the last, folding 32 rows at a time.
+
+  Why: XLA's CPU backend turns a sum over many rows (a conv bias's gradient:
+  N*H*W rows) into reduce-window + reduce, and both loops are slow; a sum
+  over an axis of 32 is left alone and vectorizes. Measured on
+  [16, 224, 224, 64]: 38 ms against jnp.sum's 247 ms, and closer to a
+  float64 sum (docs/performance.md).
+  """
+  x = x.reshape(-1, x.shape[-1])
+  while x.shape[0] > 32:
+    if x.shape[0] % 32:
+      x = jnp.pad(x, ((0, -x.shape[0] % 32), (0, 0)))
+    x = x.reshape(-1, 32, x.shape[-1]).sum(1)
+  return x.sum(0)
+
+
+@jax.custom_vjp
+def add_bias(y: jax.Array, bias: jax.Array) -> jax.Array:
+  """y + bias over the last axis, with the bias gradient from sum_rows."""
+  return y + bias
+
+
+def _add_bias_fwd(y, bias):
+  return y + bias, jnp.zeros((0,), bias.dtype)
+
+
+def _add_bias_bwd(bias_like, g):
+  return g, sum_rows(g).astype(bias_like.dtype)
+
+
+add_bias.defvjp(_add_bias_fwd, _add_bias_bwd)
+
+
+class Conv(nn.Module):
+  """nn.Conv's parameters (HWIO `kernel`, `bias`) and forward, NHWC.
+
+  Its own module only so the bias add is add_bias: the same parameter tree
+  as nn.Conv (checkpoints and posejax.convert_torch are unchanged).
+  """
+  features: int
+  kernel_size: Sequence[int]
+  strides: Sequence[int] = (1, 1)
+  padding: Sequence[tuple[int, int]] = ((0, 0), (0, 0))
+  feature_group_count: int = 1
+  use_bias: bool = True
+  kernel_init: nn.initializers.Initializer = conv_init
+
+  @nn.compact
+  def __call__(self, x):
+    in_features = x.shape[-1] // self.feature_group_count
+    kernel = self.param("kernel", self.kernel_init,
+                        (*self.kernel_size, in_features, self.features))
+    y = jax.lax.conv_general_dilated(
+        x, kernel.astype(x.dtype), tuple(self.strides),
+        [tuple(p) for p in self.padding],
+        dimension_numbers=("NHWC", "HWIO", "NHWC"),
+        feature_group_count=self.feature_group_count)
+    if self.use_bias:
+      bias = self.param("bias", nn.initializers.zeros, (self.features,))
+      y = add_bias(y, bias.astype(y.dtype))
+    return y
 
 
 class PoseHead(nn.Module):

@@ -35,9 +35,9 @@ class Model(nn.Module):
     extras = {}
     for b, block in enumerate(BLOCKS):
       for i, c in enumerate(block):
-        x = nn.Conv(layers.scaled(c, self.width), (3, 3),
-                    padding=((1, 1), (1, 1)), kernel_init=layers.conv_init,
-                    name=f"conv{b + 1}_{i + 1}")(x)
+        x = layers.Conv(layers.scaled(c, self.width), (3, 3),
+                        padding=((1, 1), (1, 1)), kernel_init=layers.conv_init,
+                        name=f"conv{b + 1}_{i + 1}")(x)
         x = nn.relu(x)
       x = layers.max_pool(x, 2, 2, ceil=False)
       if b == 3:
