@@ -48,7 +48,8 @@ class Predictor:
     self.num_params = int(sum(np.size(x) for x in
                               jax.tree.leaves(variables["params"])))
     shift, scale = (None, None)
-    if config.model.normalize_targets:
+    # Workdirs written before the option existed regressed raw units.
+    if config.model.get("normalize_targets", False):
       shift = np.asarray(stats["target_mean"], np.float32)
       scale = np.asarray(stats["target_std"], np.float32)
     self._apply = jax.jit(lambda v, x: models.scale_outputs(
