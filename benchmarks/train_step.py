@@ -87,6 +87,8 @@ def jax_step(args):
   module = importlib.util.module_from_spec(spec)
   spec.loader.exec_module(module)
   config = module.get_config("preset=paper")
+  if args.xla_flags is None:  # the config's own flags, as posejax.train adds
+    train.add_xla_flags(config.get("xla_flags", ""))
   config.model.variant = "torchvision"
   config.model.width = args.width
   config.data.crop = args.image_size
@@ -263,7 +265,8 @@ def parse_args(argv):
   p.add_argument("--width", type=float, default=1.0,
                  help="channel width multiplier (tests; JAX side only)")
   p.add_argument("--xla_flags", default=None,
-                 help="XLA_FLAGS for this run (set before jax starts)")
+                 help="XLA_FLAGS for this run (set before jax starts); "
+                 "default: the config's xla_flags, as posejax.train runs")
   p.add_argument("--donate", action="store_true",
                  help="jit with donate_argnums=(0,) (state buffers reused)")
   p.add_argument("--channels_last", action="store_true",

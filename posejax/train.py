@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import pathlib
 import sys
 import time
@@ -54,6 +55,9 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
   c.synth_name = synth_name
   c.seed = 0
   c.init_from = ""  # npz from posejax.convert_torch
+  # Added to XLA_FLAGS before jax starts: per-model CPU tuning, measured in
+  # docs/performance.md (configs/vggpose.py sets one).
+  c.xla_flags = ""
   c.model = dict(name=model, width={"tiny": 0.125, "demo": 0.25,
                                      "paper": 1.0}[preset],
                  head_dim=2048, dropout=preset == "paper", variant="caffe",
@@ -493,6 +497,19 @@ def train(config, workdir, allow_config_change: bool = False,
 # ---------------------------------------------------------------- the CLI
 
 
+def add_xla_flags(flags: str) -> None:
+  """Appends `flags` to XLA_FLAGS; XLA reads it once, when jax first runs."""
+  if not flags:
+    return
+  from jax._src import xla_bridge  # pylint: disable=g-import-not-at-top
+  if xla_bridge.backends_are_initialized():
+    raise TrainError(f"xla_flags {flags!r}: jax has already started, so XLA "
+                     "would ignore them; set XLA_FLAGS before running")
+  current = os.environ.get("XLA_FLAGS", "")
+  new = [f for f in flags.split() if f not in current.split()]
+  os.environ["XLA_FLAGS"] = " ".join(current.split() + new)
+
+
 def main(argv=None) -> int:
   argv = list(sys.argv[1:] if argv is None else argv)
   try:
@@ -520,6 +537,7 @@ def main(argv=None) -> int:
   except configlib.ConfigError as e:
     print(f"error: {spec.partition(':')[0]}: {e}", file=sys.stderr)
     return 2
+  add_xla_flags(config.get("xla_flags", ""))
   if args.distributed:
     jax.distributed.initialize()
   try:

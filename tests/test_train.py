@@ -305,3 +305,22 @@ def test_global_norm_matches_optax():
           "c": jnp.asarray(3.0, jnp.float32)}
   np.testing.assert_allclose(float(train.global_norm(tree)),
                              float(optax.tree.norm(tree)), rtol=1e-6)
+
+
+def test_config_xla_flags_reach_xla_before_jax_starts():
+  """train.add_xla_flags appends once (XLA accepts it when jax starts) and
+  refuses once jax has started, when XLA would silently ignore it."""
+  flag = "--xla_cpu_experimental_ynn_fusion_type=dot"
+  code = ("import os, jax; from posejax import train\n"
+          f"train.add_xla_flags({flag!r}); train.add_xla_flags({flag!r})\n"
+          "print(os.environ['XLA_FLAGS']); print(float(jax.numpy.ones(2).sum()))")
+  env = dict(os.environ, XLA_FLAGS="--xla_cpu_use_onednn=false")
+  out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                       capture_output=True, text=True).stdout.split("\n")
+  assert out[0] == f"--xla_cpu_use_onednn=false {flag}"
+  assert out[1] == "2.0"
+  import jax  # pylint: disable=g-import-not-at-top
+  from posejax import train  # pylint: disable=g-import-not-at-top
+  jax.numpy.ones(1).block_until_ready()
+  with pytest.raises(train.TrainError, match="already started"):
+    train.add_xla_flags(flag)
