@@ -90,7 +90,7 @@ def test_strided_pool_gradient_matches_reduce_window(size, window, stride,
   np.testing.assert_allclose(np.asarray(g_fast), np.asarray(g_ref),
                              rtol=1e-5, atol=1e-5)
   torch_out = torch.nn.MaxPool2d(window, stride, ceil_mode=ceil)(
-      torch.from_numpy(np.asarray(x).transpose(0, 3, 1, 2))).numpy()
+      torch.from_numpy(np.array(x).transpose(0, 3, 1, 2))).numpy()
   np.testing.assert_array_equal(
       np.asarray(fast(x)), torch_out.transpose(0, 2, 3, 1))
 
