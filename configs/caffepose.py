@@ -3,7 +3,9 @@
 Command:
   python -m posejax.train --config configs/caffepose.py:preset=demo,scene_dir=data/x \
       --workdir runs/caffepose
-Result: see docs/training.md.
+Result (demo preset, stadium demo scene, 2-core CPU, 2026-12-14,
+experiments/results/table2.md): testA median 11.10 m / 44.46 deg, testB
+11.82 m / 38.72 deg (under-trained: docs/evaluation.md).
 """
 
 from posejax import configlib, train

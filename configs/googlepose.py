@@ -7,10 +7,13 @@ name); GoogLePose-dagger mixes in the real train frames: real_fraction=0.5
 Command:
   python -m posejax.train --config configs/googlepose.py:preset=demo,scene_dir=data/x \
       --workdir runs/googlepose
-Result (GoogLePose-dagger, real_fraction=0.5, make demo on the stadium demo
-scene, 2-core CPU, 2026-12-14; 163 s): testA median 8.63 m / 28.61 deg,
-testB 11.84 m / 54.06 deg -- under-trained at these CPU sizes, see
-docs/evaluation.md. The tiny preset runs in CI.
+Result (demo preset, stadium demo scene, 2-core CPU, 2026-12-14,
+experiments/results/table2.md): GoogLePose testA median 11.01 m / 133.23
+deg, testB 12.04 m / 115.99 deg; GoogLePose-dagger testA 11.22 m / 18.54
+deg, testB 12.00 m / 41.34 deg (make demo runs of it: 8.63 m / 28.61 deg
+and 10.89 m / 71.45 deg). Under-trained at these CPU sizes, at the level of
+the mean pose; 1,200 steps gave 6.45 m / 7.17 deg (docs/evaluation.md).
+The tiny preset runs in CI.
 """
 
 from posejax import configlib, train

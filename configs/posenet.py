@@ -7,9 +7,11 @@ learn_weights=true swaps beta for Kendall 2017's learned weighting.
 Command:
   python -m posejax.train --config configs/posenet.py:preset=demo,scene_dir=data/x \
       --workdir runs/posenet
-Result (make demo, stadium demo scene, 2-core CPU, 2026-12-14; 216 s):
-  testA median 4.06 m / 3.41 deg, testB 10.81 m / 92.05 deg. More in
-  docs/training.md and docs/evaluation.md.
+Result (demo preset, stadium demo scene, 2-core CPU, 2026-12-14):
+  testA median 4.06 m / 3.41 deg, testB 10.81 m / 92.05 deg
+  (experiments/results/table2.md); make demo from a fresh clone at 3c0e96d,
+  93 s: 3.00 m / 1.37 deg, 11.67 m / 93.52 deg. More in docs/training.md
+  and docs/evaluation.md.
 """
 
 from posejax import configlib, train

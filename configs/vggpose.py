@@ -3,7 +3,9 @@
 Command:
   python -m posejax.train --config configs/vggpose.py:preset=demo,scene_dir=data/x \
       --workdir runs/vggpose
-Result: see docs/training.md.
+Result (demo preset, stadium demo scene, 2-core CPU, 2026-12-14,
+experiments/results/table2.md): testA median 11.40 m / 25.49 deg, testB
+12.15 m / 30.63 deg (under-trained: docs/evaluation.md).
 """
 
 from posejax import configlib, train
