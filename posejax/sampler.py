@@ -47,6 +47,10 @@ class SamplerConfig:
   orientations: int = 36          # random mode: per node
   pitch_range_deg: float = 15.0   # random mode: +- about the median pitch
   roll_range_deg: float = 5.0     # random mode: +-
+  # Yaws squeezed into +- this of the nearest train camera's yaw: 180 keeps
+  # the paper's all-round sphere; less spends the photos on the headings a
+  # capture's queries come from (docs/evaluation.md measures 45 at demo).
+  yaw_window_deg: float = 180.0
 
 
 PRESETS = {
@@ -89,6 +93,16 @@ def orientations_random(cfg: SamplerConfig, pitch0: float, n: int,
   yaw = geometry.wrap_deg(rng.uniform(-180.0, 180.0, n))
   roll = rng.uniform(-cfg.roll_range_deg, cfg.roll_range_deg, n)
   return np.stack([np.clip(pitch, -90, 90), yaw, roll], -1)
+
+
+def yaw_near_walk(yaw: np.ndarray, positions: np.ndarray,
+                  train_p: np.ndarray, train_yaw: np.ndarray,
+                  window_deg: float) -> np.ndarray:
+  """Maps yaws in (-180, 180] linearly onto the nearest train camera's yaw
+  +- window_deg, so the sphere's yaw steps stay distinct, only closer."""
+  _, nearest = cKDTree(train_p).query(positions, k=1)
+  offset = geometry.wrap_deg(yaw) * (window_deg / 180.0)
+  return geometry.wrap_deg(train_yaw[nearest] + offset)
 
 
 def per_node(cfg: SamplerConfig) -> int:
@@ -156,7 +170,8 @@ def sample(train_labels: np.ndarray, cfg: SamplerConfig, seed: int,
   unit = metre(train_p, metric)
   margin, clearance = cfg.margin_m * unit, cfg.clearance_m * unit
   offsets = np.asarray(cfg.height_offsets_m) * unit
-  pitch0 = float(np.median(geometry.euler_from_matrix(r_wc)[:, 0]))
+  train_euler = geometry.euler_from_matrix(r_wc)
+  pitch0, train_yaw = float(np.median(train_euler[:, 0])), train_euler[:, 1]
   # The footprint area: count the cells of a fine raster within the margin.
   fine = margin / 4.0
   area = len(grid_nodes(train_p, fine, margin, np.zeros(1))) * fine ** 2
@@ -193,6 +208,9 @@ def sample(train_labels: np.ndarray, cfg: SamplerConfig, seed: int,
         pyr[:, 1] = geometry.wrap_deg(pyr[:, 1] - frac + step / 4
                                       + frac / 2)
     p = nodes[node_idx]
+    if cfg.yaw_window_deg < 180.0:
+      pyr[:, 1] = yaw_near_walk(pyr[:, 1], p, train_p, train_yaw,
+                                cfg.yaw_window_deg)
     rows = geometry.label_from_pose(geometry.matrix_from_euler(pyr), p)
     names = [f"{split}_{i:07d}" for i in range(count)]
     out[split] = Poses(names, rows, nodes, float(spacing))

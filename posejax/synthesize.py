@@ -117,10 +117,12 @@ def render_photo(renderer, gl_scene, cam, label_row, variant, rng, unit):
 
 
 def plan(scene: Scene, preset: str, name: str, variants, seed: int,
-         shard_images: int):
+         shard_images: int, yaw_window_deg: float | None = None):
   """The run's config (compared on resume) and its poses per split."""
   model = dense.ensure(scene.root, preset)
   scfg = sampler.PRESETS[preset]
+  if yaw_window_deg is not None:
+    scfg = dataclasses.replace(scfg, yaw_window_deg=float(yaw_window_deg))
   poses = sampler.sample(scene.train_labels, scfg, seed, model.points,
                          metric=scene.metric)
   config = {
@@ -138,7 +140,8 @@ def plan(scene: Scene, preset: str, name: str, variants, seed: int,
 
 def run(scene_dir, preset: str, name: str | None = None, variants=None,
         seed: int = 0, shard: int = 0, num_shards: int = 1,
-        shard_images: int | None = None, progress: bool = True) -> dict:
+        shard_images: int | None = None, progress: bool = True,
+        yaw_window_deg: float | None = None) -> dict:
   """Synthesizes this process's shards; returns a summary."""
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
   scene = load_scene(scene_dir)
@@ -149,7 +152,8 @@ def run(scene_dir, preset: str, name: str | None = None, variants=None,
                      f"{num_shards})")
   shard_images = shard_images or SHARD_IMAGES[preset]
   out = scene.root / "synth" / name
-  config, poses = plan(scene, preset, name, variants, seed, shard_images)
+  config, poses = plan(scene, preset, name, variants, seed, shard_images,
+                       yaw_window_deg)
   cfg_path = out / "config.json"
   if cfg_path.exists():
     old = json.loads(cfg_path.read_text())
@@ -260,6 +264,10 @@ def main(argv=None) -> int:
   parser.add_argument("--variants", help="comma list from " + ",".join(
       shaders.ALL) + " (default: all, cycled over the photos)")
   parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument("--yaw_window", type=float, default=None,
+                      help="yaws within +- this many degrees of the nearest "
+                      "train camera's (default: the preset's, 180 = all "
+                      "round as the paper)")
   parser.add_argument("--shard", type=int, default=0)
   parser.add_argument("--num_shards", type=int, default=1)
   parser.add_argument("--shard_images", type=int,
@@ -290,7 +298,8 @@ def main(argv=None) -> int:
       return 0
     summary = run(args.scene_dir, preset, args.name,
                   args.variants.split(",") if args.variants else None,
-                  args.seed, args.shard, args.num_shards, args.shard_images)
+                  args.seed, args.shard, args.num_shards, args.shard_images,
+                  yaw_window_deg=args.yaw_window)
   except (SynthError, dense.DenseError, labels.LabelsError,
           shaders.ShaderError, sampler.SamplerError, shards.ShardError) as e:
     print(f"error: {e}", file=sys.stderr)

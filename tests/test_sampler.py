@@ -106,3 +106,29 @@ def test_everything_blocked_is_a_clear_error():
                              np.linspace(0, 3, 8)), -1).reshape(-1, 3)
   with pytest.raises(sampler.SamplerError, match="blocked"):
     sampler.sample(walk_labels(), CFG, 0, points=pts)
+
+
+def test_yaw_window_keeps_yaws_near_the_walked_headings():
+  """yaw_window_deg=45 squeezes the sphere's 12 yaws into +-45 deg of the
+  nearest train camera's heading (a curving walk, so headings vary), and
+  testB's random yaws too; 180 (the default) leaves the sphere all round."""
+  n = 60
+  t = np.linspace(0, np.pi, n)
+  p = np.stack([10 * np.cos(t), 10 * np.sin(t), np.full(n, 1.6)], -1)
+  heading = geometry.wrap_deg(np.degrees(t))  # turns half a circle
+  pyr = np.stack([np.zeros(n), heading, np.zeros(n)], -1)
+  labels = geometry.label_from_pose(geometry.matrix_from_euler(pyr), p)
+  narrow = sampler.sample(labels, dataclasses.replace(CFG, yaw_window_deg=45.0),
+                          seed=0)
+  for split in ("train", "testB"):
+    r_wc, pos = geometry.pose_from_label(narrow[split].labels)
+    yaw = geometry.euler_from_matrix(r_wc)[:, 1]
+    _, nearest = cKDTree(p).query(pos, k=1)
+    off = np.abs(geometry.wrap_deg(yaw - heading[nearest]))
+    assert off.max() <= 45.0 + 1e-6, split
+    if split == "train":  # still 12 distinct yaw steps, 7.5 deg apart
+      assert len(np.unique(np.round(off, 3))) >= 6
+  wide = sampler.sample(labels, CFG, seed=0)["train"]
+  yaw = geometry.euler_from_matrix(geometry.pose_from_label(wide.labels)[0])[:, 1]
+  _, nearest = cKDTree(p).query(geometry.pose_from_label(wide.labels)[1], k=1)
+  assert np.abs(geometry.wrap_deg(yaw - heading[nearest])).max() > 150.0
