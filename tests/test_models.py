@@ -73,8 +73,8 @@ def test_strided_pool_gradient_matches_reduce_window(size, window, stride,
   rng = np.random.default_rng(2)
   x = jnp.asarray(rng.normal(size=(2, size, size, 3)), jnp.float32)
   kernel = jnp.asarray(rng.normal(size=(3, 3, 3, 8)), jnp.float32)
-  pads = ((layers._ceil_pads(size, window, stride, 0),) * 2 if ceil  # pylint: disable=protected-access
-          else ((0, 0), (0, 0)))
+  ceil_pads = layers._ceil_pads(size, window, stride, 0)  # pylint: disable=protected-access
+  pads = (ceil_pads,) * 2 if ceil else ((0, 0), (0, 0))
 
   def loss(kernel, pool):
     y = jax.nn.relu(jax.lax.conv_general_dilated(
@@ -169,7 +169,8 @@ def test_conv_bias_gradient_is_the_sum_over_rows(shape):
   _, vjp = jax.vjp(layers.add_bias, y, jnp.zeros(shape[-1], jnp.float32))
   dy, db = vjp(jnp.asarray(g))
   np.testing.assert_array_equal(np.asarray(dy), g)
-  np.testing.assert_allclose(np.asarray(db), g.astype(np.float64).sum((0, 1, 2)),
+  np.testing.assert_allclose(np.asarray(db),
+                             g.astype(np.float64).sum((0, 1, 2)),
                              rtol=1e-5, atol=1e-5)
 
 

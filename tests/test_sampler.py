@@ -128,7 +128,8 @@ def test_yaw_window_keeps_yaws_near_the_walked_headings():
     assert off.max() <= 45.0 + 1e-6, split
     if split == "train":  # still 12 distinct yaw steps, 7.5 deg apart
       assert len(np.unique(np.round(off, 3))) >= 6
-  wide = sampler.sample(labels, CFG, seed=0)["train"]
-  yaw = geometry.euler_from_matrix(geometry.pose_from_label(wide.labels)[0])[:, 1]
-  _, nearest = cKDTree(p).query(geometry.pose_from_label(wide.labels)[1], k=1)
+  r_wc, pos = geometry.pose_from_label(
+      sampler.sample(labels, CFG, seed=0)["train"].labels)
+  yaw = geometry.euler_from_matrix(r_wc)[:, 1]
+  _, nearest = cKDTree(p).query(pos, k=1)
   assert np.abs(geometry.wrap_deg(yaw - heading[nearest])).max() > 150.0

@@ -313,7 +313,8 @@ def test_config_xla_flags_reach_xla_before_jax_starts():
   flag = "--xla_cpu_experimental_ynn_fusion_type=dot"
   code = ("import os, jax; from posejax import train\n"
           f"train.add_xla_flags({flag!r}); train.add_xla_flags({flag!r})\n"
-          "print(os.environ['XLA_FLAGS']); print(float(jax.numpy.ones(2).sum()))")
+          "print(os.environ['XLA_FLAGS'])\n"
+          "print(float(jax.numpy.ones(2).sum()))")
   env = dict(os.environ, XLA_FLAGS="--xla_cpu_use_onednn=false")
   out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
                        capture_output=True, text=True).stdout.split("\n")
