@@ -21,7 +21,18 @@ def _pose_head(in_dim: int, head_dim: int, outputs: int) -> nn.Sequential:
                        nn.Linear(head_dim, outputs))
 
 
-class AlexNet(nn.Module):
+class _FeaturesClassifier(nn.Module):
+  """torchvision's features -> avgpool -> classifier[:6] -> classifier[6]."""
+
+  def pre_logits(self, x):
+    x = torch.flatten(self.avgpool(self.features(x)), 1)
+    return self.classifier[:6](x)
+
+  def forward(self, x):
+    return self.classifier[6](self.pre_logits(x))
+
+
+class AlexNet(_FeaturesClassifier):
 
   def __init__(self, num_classes=1000, pose_head=None):
     super().__init__()
@@ -40,15 +51,8 @@ class AlexNet(nn.Module):
         nn.Dropout(0.5), nn.Linear(256 * 36, 4096), nn.ReLU(inplace=True),
         nn.Dropout(0.5), nn.Linear(4096, 4096), nn.ReLU(inplace=True), last)
 
-  def pre_logits(self, x):
-    x = torch.flatten(self.avgpool(self.features(x)), 1)
-    return self.classifier[:6](x)
 
-  def forward(self, x):
-    return self.classifier[6](self.pre_logits(x))
-
-
-class VGG16(nn.Module):
+class VGG16(_FeaturesClassifier):
   CFG = (64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M",
          512, 512, 512, "M")
 
@@ -68,13 +72,6 @@ class VGG16(nn.Module):
     self.classifier = nn.Sequential(
         nn.Linear(512 * 49, 4096), nn.ReLU(True), nn.Dropout(0.5),
         nn.Linear(4096, 4096), nn.ReLU(True), nn.Dropout(0.5), last)
-
-  def pre_logits(self, x):
-    x = torch.flatten(self.avgpool(self.features(x)), 1)
-    return self.classifier[:6](x)
-
-  def forward(self, x):
-    return self.classifier[6](self.pre_logits(x))
 
 
 class BasicConv2d(nn.Module):

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
-from posejax import geometry, labels
+from posejax import geometry, labels, sfm
 from posejax.render import Pinhole
 
 FORMAT = "posejax-dense/1"
@@ -158,15 +158,7 @@ def undistort_map(camera: dict, pinhole: Pinhole) -> np.ndarray | None:
 
 def read_frame(path: pathlib.Path, remap: np.ndarray | None) -> np.ndarray:
   """A stored frame resampled onto the scene's pinhole camera (bilinear)."""
-  from scipy import ndimage  # pylint: disable=g-import-not-at-top
-  img = np.asarray(Image.open(path).convert("RGB"))
-  if remap is None:
-    return img
-  coords = [remap[..., 1] - 0.5, remap[..., 0] - 0.5]
-  out = np.stack([ndimage.map_coordinates(img[..., c].astype(np.float32),
-                                          coords, order=1, mode="nearest")
-                  for c in range(3)], -1)
-  return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+  return sfm.undistort(np.asarray(Image.open(path).convert("RGB")), remap)
 
 
 def frame_remap(scene_dir) -> np.ndarray | None:

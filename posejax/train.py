@@ -143,24 +143,16 @@ def target_scaling(config, stats):
 
 
 def global_norm(tree) -> jax.Array:
-  """sqrt(sum of squares) over every leaf, summed 32 at a time.
+  """sqrt(sum of squares) over every leaf, each summed by layers.sum_rows.
 
   Why not optax.tree.norm: XLA's CPU backend rewrites a sum over a long axis
-  into reduce-window (windows of 32) + reduce, and its reduce-window loops
-  are slow (a large part of VGG16's step at 224 px, 138M parameters). Sums
-  over an axis of at most 32 are left alone, so each leaf is folded 32 at a
-  time (docs/performance.md).
+  into reduce-window + reduce loops, and inside the step it fuses the
+  gradients' producers into them; with this form VGG16's 224 px step took
+  10.4 s against 11.4 s (alone, on one array, optax's norm is faster:
+  docs/performance.md).
   """
-  return jnp.sqrt(sum(_fold_sum(jnp.square(x)) for x in jax.tree.leaves(tree)))
-
-
-def _fold_sum(x: jax.Array) -> jax.Array:
-  x = x.ravel()
-  while x.size > 32:
-    if x.size % 32:
-      x = jnp.pad(x, (0, -x.size % 32))
-    x = x.reshape(-1, 32).sum(-1)
-  return x.sum()
+  return jnp.sqrt(sum(layers.sum_rows(jnp.square(x).reshape(-1, 1))[0]
+                      for x in jax.tree.leaves(tree)))
 
 
 def make_train_step(config, model, tx, sched, stats=None):
