@@ -63,18 +63,20 @@ def test_ceil_mode_pool_matches_torch(size, window, stride, pad):
   np.testing.assert_array_equal(out, ref)
 
 
-@pytest.mark.parametrize("size,window,stride,ceil", [
-    (16, 2, 2, False), (15, 2, 2, False), (15, 3, 2, True), (13, 3, 2, False)])
-def test_strided_pool_gradient_matches_reduce_window(size, window, stride,
-                                                     ceil):
-  """The strided-slice pool (the fast path) gives reduce_window's forward and,
-  through the ReLU that precedes every pool in the models, its gradient."""
+@pytest.mark.parametrize("size,window,stride,ceil,pad", [
+    (16, 2, 2, False, 0), (15, 2, 2, False, 0), (15, 3, 2, True, 0),
+    (13, 3, 2, False, 0), (9, 3, 1, True, 1), (14, 3, 2, True, 0)])
+def test_pool_gradient_matches_reduce_window(size, window, stride, ceil, pad):
+  """layers.max_pool (strided slices, custom gradient) gives reduce_window's
+  forward and gradient, ties included: the ReLU before every pool in the
+  models makes zeros tie, and select_and_scatter gives a tie's gradient to
+  the window's first maximum, as layers.max_pool does."""
   import flax.linen as nn  # pylint: disable=g-import-not-at-top
   rng = np.random.default_rng(2)
   x = jnp.asarray(rng.normal(size=(2, size, size, 3)), jnp.float32)
   kernel = jnp.asarray(rng.normal(size=(3, 3, 3, 8)), jnp.float32)
-  ceil_pads = layers._ceil_pads(size, window, stride, 0)  # pylint: disable=protected-access
-  pads = (ceil_pads,) * 2 if ceil else ((0, 0), (0, 0))
+  ceil_pads = layers._ceil_pads(size, window, stride, pad)  # pylint: disable=protected-access
+  pads = (ceil_pads,) * 2 if ceil else ((pad, pad), (pad, pad))
 
   def loss(kernel, pool):
     y = jax.nn.relu(jax.lax.conv_general_dilated(
@@ -82,14 +84,20 @@ def test_strided_pool_gradient_matches_reduce_window(size, window, stride,
     y = pool(y)
     return jnp.sum(y * jnp.cos(jnp.arange(y.size).reshape(y.shape))), y
 
-  fast = lambda y: layers.max_pool(y, window, stride, ceil=ceil)
+  fast = lambda y: layers.max_pool(y, window, stride, pad, ceil=ceil)
   ref = lambda y: nn.max_pool(y, (window, window), (stride, stride), pads)
   (_, y_fast), g_fast = jax.value_and_grad(loss, has_aux=True)(kernel, fast)
   (_, y_ref), g_ref = jax.value_and_grad(loss, has_aux=True)(kernel, ref)
   np.testing.assert_array_equal(np.asarray(y_fast), np.asarray(y_ref))
   np.testing.assert_allclose(np.asarray(g_fast), np.asarray(g_ref),
                              rtol=1e-5, atol=1e-5)
-  torch_out = torch.nn.MaxPool2d(window, stride, ceil_mode=ceil)(
+  # The input's own gradient, ties and all, against select_and_scatter's.
+  dx = lambda pool: jax.grad(lambda v: jnp.sum(
+      pool(jax.nn.relu(v)) * jnp.sin(jnp.arange(pool(v).size).reshape(
+          pool(v).shape))))(x)
+  np.testing.assert_allclose(np.asarray(dx(fast)), np.asarray(dx(ref)),
+                             rtol=1e-6, atol=1e-6)
+  torch_out = torch.nn.MaxPool2d(window, stride, pad, ceil_mode=ceil)(
       torch.from_numpy(np.array(x).transpose(0, 3, 1, 2))).numpy()
   np.testing.assert_array_equal(
       np.asarray(fast(x)), torch_out.transpose(0, 2, 3, 1))
@@ -190,3 +198,51 @@ def test_conv_module_matches_flax_conv():
   np.testing.assert_allclose(np.asarray(ours.apply(params, x)),
                              np.asarray(ref.apply(params, x)),
                              rtol=1e-5, atol=1e-5)
+
+
+def test_folded_frozen_batchnorm_matches_flax_batchnorm():
+  """Conv(out_affine=FrozenBatchNorm) = nn.Conv then nn.BatchNorm at its
+  running statistics: same variables, same output, same gradients for the
+  kernel, BN scale and BN bias (the fold moves the affine into the kernel)."""
+  import flax.linen as nn  # pylint: disable=g-import-not-at-top
+
+  class Folded(nn.Module):
+    @nn.compact
+    def __call__(self, x):
+      affine = layers.FrozenBatchNorm(epsilon=1e-3, name="bn")(5)
+      return layers.Conv(5, (3, 3), padding=((1, 1), (1, 1)), use_bias=False,
+                         name="conv")(x, out_affine=affine)
+
+  class Reference(nn.Module):
+    @nn.compact
+    def __call__(self, x):
+      x = nn.Conv(5, (3, 3), padding=((1, 1), (1, 1)), use_bias=False,
+                  name="conv")(x)
+      return nn.BatchNorm(use_running_average=True, epsilon=1e-3,
+                          name="bn")(x)
+
+  rng = np.random.default_rng(5)
+  x = jnp.asarray(rng.normal(size=(2, 9, 9, 3)), jnp.float32)
+  variables = Folded().init(jax.random.key(0), x)
+  ref_vars = Reference().init(jax.random.key(0), x)
+  assert jax.tree.map(jnp.shape, variables) == jax.tree.map(jnp.shape,
+                                                            ref_vars)
+  # Statistics and affine away from the identity, so a wrong fold shows.
+  variables = jax.tree.map(
+      lambda v: jnp.asarray(rng.uniform(0.5, 1.5, v.shape), v.dtype),
+      variables)
+
+  def loss(params, module):
+    y = module.apply({**variables, "params": params}, x)
+    return jnp.sum(jnp.sin(y))
+
+  for module in (Folded(), Reference()):
+    np.testing.assert_allclose(
+        np.asarray(module.apply(variables, x)),
+        np.asarray(Reference().apply(variables, x)), rtol=1e-5, atol=1e-5)
+  ours = jax.grad(loss)(variables["params"], Folded())
+  ref = jax.grad(loss)(variables["params"], Reference())
+  for path in (("conv", "kernel"), ("bn", "scale"), ("bn", "bias")):
+    np.testing.assert_allclose(np.asarray(ours[path[0]][path[1]]),
+                               np.asarray(ref[path[0]][path[1]]),
+                               rtol=1e-4, atol=1e-5, err_msg="/".join(path))

@@ -43,12 +43,13 @@ class ConvBlock(nn.Module):
   @nn.compact
   def __call__(self, x):
     p = self.kernel // 2
+    affine = None
+    if self.bn:
+      affine = layers.FrozenBatchNorm(epsilon=1e-3, name="bn")(self.features)
     x = layers.Conv(self.features, (self.kernel, self.kernel),
                     (self.stride, self.stride), padding=((p, p), (p, p)),
                     use_bias=not self.bn, kernel_init=layers.conv_init,
-                    name="conv")(x)
-    if self.bn:
-      x = nn.BatchNorm(use_running_average=True, epsilon=1e-3, name="bn")(x)
+                    name="conv")(x, out_affine=affine)
     return nn.relu(x)
 
 

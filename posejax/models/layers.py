@@ -6,6 +6,7 @@ Layouts are NHWC; converters (posejax.convert_torch) handle torch's NCHW.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Sequence
 
@@ -59,39 +60,82 @@ def max_pool(x, window: int, stride: int, pad: int = 0, ceil: bool = True):
             _ceil_pads(x.shape[2], window, stride, pad))
   else:
     pads = ((pad, pad), (pad, pad))
-  if stride == 1:
-    return nn.max_pool(x, (window, window), (stride, stride), padding=pads)
-  return _strided_max_pool(x, window, stride, pads)
-
-
-def _strided_max_pool(x, window: int, stride: int, pads):
-  """nn.max_pool's forward as a maximum over window*window strided slices.
-
-  Why: XLA's CPU backend lowers reduce_window's gradient (select_and_scatter)
-  to a slow generic loop: it was 2-3 s of a 10 s VGG16 step at 224 px, and
-  this form's gradient (selects and pads) runs 3.6-7.8x faster for strided
-  pools (docs/performance.md). Ties split the gradient between the tied
-  inputs where select_and_scatter gives it to one; after a ReLU the only ties
-  are zeros, whose gradient the ReLU drops, so the parameters' gradients are
-  the same. For stride 1 (GoogLeNet's 3x3/1 branch pool) the slices were
-  slower, so max_pool keeps reduce_window there.
-  """
   (top, bottom), (left, right) = pads
   if top or bottom or left or right:
     x = jnp.pad(x, ((0, 0), (top, bottom), (left, right), (0, 0)),
                 constant_values=-jnp.inf)
-  n, h, w, c = x.shape
-  out_h = (h - window) // stride + 1
-  out_w = (w - window) // stride + 1
-  out = None
+  return _max_pool_valid(x, window, stride)
+
+
+def _pool_taps(x, window: int, stride: int, out_hw):
+  """(i, j, x[:, i::stride, j::stride]) for each window offset, output-sized."""
+  n, _, _, c = x.shape
+  out_h, out_w = out_hw
   for i in range(window):
     for j in range(window):
-      tap = jax.lax.slice(
+      yield i, j, jax.lax.slice(
           x, (0, i, j, 0),
           (n, i + stride * (out_h - 1) + 1, j + stride * (out_w - 1) + 1, c),
           (1, stride, stride, 1))
-      out = tap if out is None else jnp.maximum(out, tap)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2))
+def _max_pool_valid(x, window: int, stride: int):
+  """Unpadded max pooling: a maximum over window*window strided slices.
+
+  Why not nn.max_pool: XLA's CPU backend lowers reduce_window's gradient
+  (select_and_scatter) to a slow generic loop, 2-3 s of a 10 s VGG16 step
+  at 224 px. Autodiff through the slices' maximum was faster but wrote one
+  input-sized padded array per window offset (nine for a 3x3 pool) and XLA
+  fused them into the next reduction. The gradient here is written once:
+  each offset's share (the gradient where that offset holds the window's
+  first maximum, select_and_scatter's and torch's tie rule) is output-sized,
+  the shares are summed per stride phase, and the phases interleaved. Fwd +
+  bwd, 3x3/2 on [16, 112, 112, 64]: 38 ms against reduce_window's 195
+  (docs/performance.md).
+  """
+  n, h, w, c = x.shape
+  out_hw = ((h - window) // stride + 1, (w - window) // stride + 1)
+  out = None
+  for _, _, tap in _pool_taps(x, window, stride, out_hw):
+    out = tap if out is None else jnp.maximum(out, tap)
   return out
+
+
+def _max_pool_fwd(x, window, stride):
+  out = _max_pool_valid(x, window, stride)
+  return out, (x, out)
+
+
+def _max_pool_bwd(window, stride, residuals, g):
+  x, out = residuals
+  n, h, w, c = x.shape
+  out_h, out_w = out.shape[1:3]
+  # Input row stride * q + r (phase r) gets offset i = r + stride * t's
+  # share from output row q - t: a shift of t rows within the phase.
+  rows, cols = -(-h // stride), -(-w // stride)
+  zero = jnp.zeros((), g.dtype)
+  phases, taken = {}, None
+  for i, j, tap in _pool_taps(x, window, stride, (out_h, out_w)):
+    hit = tap == out
+    if taken is not None:
+      hit = hit & ~taken
+    taken = hit if taken is None else taken | hit
+    t, u = i // stride, j // stride
+    share = jax.lax.pad(jnp.where(hit, g, zero), zero,
+                        ((0, 0, 0), (t, rows - out_h - t, 0),
+                         (u, cols - out_w - u, 0), (0, 0, 0)))
+    key = (i % stride, j % stride)
+    phases[key] = share if key not in phases else phases[key] + share
+  empty = jnp.zeros((n, rows, cols, c), g.dtype)
+  grad = jnp.stack([
+      jnp.stack([phases.get((r, s), empty) for s in range(stride)], axis=3)
+      for r in range(stride)], axis=2)
+  grad = grad.reshape(n, rows * stride, cols * stride, c)
+  return (grad[:, :h, :w, :],)
+
+
+_max_pool_valid.defvjp(_max_pool_fwd, _max_pool_bwd)
 
 
 def avg_pool(x, window: int, stride: int):
@@ -175,10 +219,20 @@ class Conv(nn.Module):
   kernel_init: nn.initializers.Initializer = conv_init
 
   @nn.compact
-  def __call__(self, x):
+  def __call__(self, x, out_affine=None):
+    """conv(x) [+ bias]; with out_affine=(scale, shift), conv(x) * scale + shift.
+
+    The per-output-channel affine is folded into the kernel (kernel * scale)
+    and the shift added with add_bias, so a frozen BatchNorm after the conv
+    costs no pass over the activations, and its parameters' gradients come
+    from weight-sized products and one sum_rows instead of two reductions
+    over N*H*W (XLA:CPU's slowest ops in GoogLeNet's step).
+    """
     in_features = x.shape[-1] // self.feature_group_count
     kernel = self.param("kernel", self.kernel_init,
                         (*self.kernel_size, in_features, self.features))
+    if out_affine is not None:
+      kernel = kernel * out_affine[0]
     y = jax.lax.conv_general_dilated(
         x, kernel.astype(x.dtype), tuple(self.strides),
         [tuple(p) for p in self.padding],
@@ -187,7 +241,29 @@ class Conv(nn.Module):
     if self.use_bias:
       bias = self.param("bias", nn.initializers.zeros, (self.features,))
       y = add_bias(y, bias.astype(y.dtype))
+    if out_affine is not None:
+      y = add_bias(y, out_affine[1].astype(y.dtype))
     return y
+
+
+class FrozenBatchNorm(nn.Module):
+  """BatchNorm at its running statistics, as a per-channel (scale, shift).
+
+  The same variables as nn.BatchNorm (params scale/bias, batch_stats
+  mean/var), so checkpoints and torchvision weights load unchanged; it
+  returns the affine for Conv(out_affine=...) to fold rather than applying
+  it: y = (x - mean) / sqrt(var + eps) * scale + bias = x * s + (bias - mean * s).
+  """
+  epsilon: float = 1e-5
+
+  @nn.compact
+  def __call__(self, features: int):
+    gamma = self.param("scale", nn.initializers.ones, (features,))
+    beta = self.param("bias", nn.initializers.zeros, (features,))
+    mean = self.variable("batch_stats", "mean", jnp.zeros, (features,)).value
+    var = self.variable("batch_stats", "var", jnp.ones, (features,)).value
+    s = gamma * jax.lax.rsqrt(var + self.epsilon)
+    return s, beta - mean * s
 
 
 class PoseHead(nn.Module):
