@@ -103,17 +103,17 @@ def main(argv=None) -> int:
   p.add_argument("--dump_hlo", type=pathlib.Path, default=None)
   p.add_argument("--json", type=pathlib.Path, default=None)
   args = p.parse_args(argv)
-  flags = args.xla_flags
-  if args.dump_hlo:
-    extra = f"--xla_dump_to={args.dump_hlo} --xla_dump_hlo_as_text"
-    flags = f"{flags or ''} {extra}".strip()
-  if flags is not None:
-    os.environ["XLA_FLAGS"] = flags
+  if args.xla_flags is not None:
+    os.environ["XLA_FLAGS"] = args.xla_flags
+  if args.dump_hlo:  # beside the config's flags, which jax_step appends
+    os.environ["XLA_FLAGS"] = (f"{os.environ.get('XLA_FLAGS', '')} "
+                               f"--xla_dump_to={args.dump_hlo} "
+                               "--xla_dump_hlo_as_text").strip()
   step_args = train_step.parse_args([
       "--model", args.model, "--image_size", str(args.image_size),
       "--batch", str(args.batch), "--accum", str(args.accum),
       "--width", str(args.width), "--skip_torch"])
-  step_args.xla_flags = flags
+  step_args.xla_flags = args.xla_flags
   import jax  # pylint: disable=g-import-not-at-top
   run, flops, _ = train_step.jax_step(step_args)
   run()  # warm-up outside the trace

@@ -18,10 +18,6 @@ def get_config(arg=None):
                         "vgg16")
   c.data.real_fraction = a.real_fraction
   c.loss.aux_weights = {"aux1": 0.3}
-  # YNNPACK for dots: VGG16's fp32 step at 224 px ran 1.9-2x faster on the
-  # 2-core CPU with the same loss; GoogLeNet's ran slower, so only here
-  # (docs/performance.md). XLA's GPU backend ignores xla_cpu flags.
-  c.xla_flags = "--xla_cpu_experimental_ynn_fusion_type=dot"
   if a.preset == "paper":
     c.optim.base_lr, c.optim.decay_factor = 1e-6, 0.9
     c.optim.lr_mults = (("fc_new|fc_out|aux1", 10.0),)  # the aux head is new

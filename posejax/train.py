@@ -55,9 +55,11 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
   c.synth_name = synth_name
   c.seed = 0
   c.init_from = ""  # npz from posejax.convert_torch
-  # Added to XLA_FLAGS before jax starts: per-model CPU tuning, measured in
-  # docs/performance.md (configs/vggpose.py sets one).
-  c.xla_flags = ""
+  # Added to XLA_FLAGS before jax starts (XLA's GPU backend ignores
+  # xla_cpu flags). YNNPACK for dots and convolutions: on the 2-core CPU the
+  # fp32 224 px step ran 1.1-2x faster for all three models once the pools
+  # and frozen BN had their own gradients (docs/performance.md).
+  c.xla_flags = "--xla_cpu_experimental_ynn_fusion_type=dot"
   c.model = dict(name=model, width={"tiny": 0.125, "demo": 0.25,
                                      "paper": 1.0}[preset],
                  head_dim=2048, dropout=preset == "paper", variant="caffe",
@@ -491,14 +493,14 @@ def train(config, workdir, allow_config_change: bool = False,
 
 def add_xla_flags(flags: str) -> None:
   """Appends `flags` to XLA_FLAGS; XLA reads it once, when jax first runs."""
-  if not flags:
+  current = os.environ.get("XLA_FLAGS", "")
+  new = [f for f in flags.split() if f not in current.split()]
+  if not new:  # none, or all already there (a second config in one process)
     return
   from jax._src import xla_bridge  # pylint: disable=g-import-not-at-top
   if xla_bridge.backends_are_initialized():
-    raise TrainError(f"xla_flags {flags!r}: jax has already started, so XLA "
-                     "would ignore them; set XLA_FLAGS before running")
-  current = os.environ.get("XLA_FLAGS", "")
-  new = [f for f in flags.split() if f not in current.split()]
+    raise TrainError(f"xla_flags {' '.join(new)!r}: jax has already started, "
+                     "so XLA would ignore them; set XLA_FLAGS before running")
   os.environ["XLA_FLAGS"] = " ".join(current.split() + new)
 
 

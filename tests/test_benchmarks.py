@@ -19,7 +19,9 @@ def test_train_step_jax_side_writes_documented_json(tmp_path):
   rc = train_step.main(["--model", "caffenet", "--image_size", "64",
                         "--batch", "4", "--accum", "2", "--width", "0.125",
                         "--steps", "1", "--repeats", "2", "--warmup", "1",
-                        "--skip_torch", "--json", str(out)])
+                        "--skip_torch", "--json", str(out),
+                        # jax has started in this process: no config flags
+                        "--xla_flags", ""])
   assert rc == 0
   data = json.loads(out.read_text())
   assert data["batch"] == 4 and data["accum"] == 2
@@ -38,7 +40,8 @@ def test_train_step_both_sides_give_a_ratio(tmp_path):
   out = tmp_path / "step.json"
   rc = train_step.main(["--model", "caffenet", "--image_size", "64",
                         "--batch", "2", "--steps", "1", "--repeats", "1",
-                        "--warmup", "0", "--json", str(out)])
+                        "--warmup", "0", "--json", str(out),
+                        "--xla_flags", ""])  # jax has started here
   assert rc == 0
   data = json.loads(out.read_text())
   for key in ("posejax_img_per_s", "pytorch_img_per_s", "ratio"):
