@@ -36,6 +36,11 @@ SETS = {
     "xnn_graph_greedy": "--xla_cpu_experimental_xnn_graph_fusion_mode="
                         "XNN_GRAPH_FUSION_MODE_GREEDY",
     "ynn_dot_fusion": "--xla_cpu_experimental_ynn_fusion_type=dot",
+    "ynn_dot_reduce": "--xla_cpu_experimental_ynn_fusion_type=dot,reduce",
+    "ynn_dot_conv": "--xla_cpu_experimental_ynn_fusion_type="
+                    "dot,individual_convolution",
+    "ynn_dot_vector512": "--xla_cpu_experimental_ynn_fusion_type=dot "
+                         "--xla_cpu_prefer_vector_width=512",
     "fast_runtime": "--xla_cpu_opt_preset=CPU_OPT_PRESET_FAST_RUNTIME",
     "vector512": "--xla_cpu_prefer_vector_width=512",
     "fast_math": "--xla_cpu_enable_fast_math=true",

@@ -74,3 +74,19 @@ def test_xla_flag_sweep_reports_a_rejected_flag_as_failed(tmp_path):
   assert rows["baseline"]["posejax_img_per_s"] > 0
   assert rows["bogus"]["rc"] != 0 and rows["bogus"]["error"]
 
+
+
+def test_profile_step_names_the_ops_of_a_traced_step(tmp_path):
+  """benchmarks.profile_step traces the real step and sums per-op time."""
+  from benchmarks import profile_step  # pylint: disable=g-import-not-at-top
+  out = tmp_path / "profile.json"
+  rc = profile_step.main(["--model", "caffenet", "--image_size", "64",
+                          "--batch", "2", "--width", "0.125", "--steps", "1",
+                          "--top", "5", "--json", str(out),
+                          "--xla_flags", ""])  # jax has started here
+  assert rc == 0
+  data = json.loads(out.read_text())
+  ops = data["op_ms_per_step"]
+  assert ops and all(v >= 0 for v in ops.values())
+  # Named XLA ops (fusions, convolutions), not the executor's own spans.
+  assert any("fusion" in name or "convolution" in name for name in ops)
