@@ -307,9 +307,10 @@ def test_global_norm_matches_optax():
                              float(optax.tree.norm(tree)), rtol=1e-6)
 
 
-def test_config_xla_flags_reach_xla_before_jax_starts():
+def test_config_xla_flags_reach_xla_before_jax_starts(monkeypatch):
   """train.add_xla_flags appends once (XLA accepts it when jax starts) and
-  refuses once jax has started, when XLA would silently ignore it."""
+  refuses once jax has started, when XLA would silently ignore it, unless
+  the flags are already set (a second config in the same process)."""
   flag = "--xla_cpu_experimental_ynn_fusion_type=dot"
   code = ("import os, jax; from posejax import train\n"
           f"train.add_xla_flags({flag!r}); train.add_xla_flags({flag!r})\n"
@@ -323,5 +324,9 @@ def test_config_xla_flags_reach_xla_before_jax_starts():
   import jax  # pylint: disable=g-import-not-at-top
   from posejax import train  # pylint: disable=g-import-not-at-top
   jax.numpy.ones(1).block_until_ready()
+  monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_onednn=false")
   with pytest.raises(train.TrainError, match="already started"):
     train.add_xla_flags(flag)
+  monkeypatch.setenv("XLA_FLAGS", f"--xla_cpu_use_onednn=false {flag}")
+  train.add_xla_flags(flag)  # already there: nothing to do, no error
+  assert os.environ["XLA_FLAGS"] == f"--xla_cpu_use_onednn=false {flag}"
