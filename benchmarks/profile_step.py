@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
 import pathlib
 import re
@@ -148,9 +147,8 @@ def main(argv=None) -> int:
     out = {"model": args.model, "batch": args.batch, "steps": args.steps,
            "xla_flags": os.environ.get("XLA_FLAGS", ""),
            "op_ms_per_step": {k: v / 1e6 / args.steps for k, v in rows}}
-    tmp = args.json.with_name(args.json.name + ".tmp")
-    tmp.write_text(json.dumps(out, indent=1) + "\n")
-    tmp.replace(args.json)
+    from posejax import shards  # pylint: disable=g-import-not-at-top
+    shards.write_json_atomic(args.json, out)
   return 0
 
 

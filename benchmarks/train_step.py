@@ -349,9 +349,8 @@ def main(argv=None) -> int:
           f"{', '.join(f'{r:.2f}' for r in out['ratio_per_repeat'])})")
   if args.json:
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.json.with_name(args.json.name + ".tmp")
-    tmp.write_text(json.dumps(out, indent=1) + "\n")
-    tmp.replace(args.json)
+    from posejax import shards  # pylint: disable=g-import-not-at-top
+    shards.write_json_atomic(args.json, out)
   return 0
 
 
