@@ -1,7 +1,7 @@
 """Where one posejax train step spends its time, op by op (XLA:CPU).
 
     python -m benchmarks.profile_step --model vgg16 --batch 16 [--top 25]
-        [--steps 2] [--xla_flags "..."] [--json OUT]
+        [--steps 2] [--xla_flags "..."] [--dump_hlo DIR] [--json OUT]
 
 Builds exactly the step benchmarks.train_step times (the experiment config
 at the paper preset, torchvision layout, the config's XLA flags unless
@@ -10,8 +10,11 @@ trace back with jax.profiler.ProfileData and sums each XLA op's events
 (fusions, convolutions, dots, ...) over the CPU planes. Prints the top ops
 in ms per step with their share of the traced time; --dump_hlo DIR also
 writes the optimized HLO so an op name can be matched to what it computes.
-The sums are thread time: with two worker threads an op that runs on both
-counts twice, so shares are the figure to read, not absolute sums.
+Each op's event lasts from its start to its end on the thread that ran
+it, so ops that ran at the same time on the two threads both count: op
+time over wall time ("ops overlapping") says how much ran concurrently.
+Under the YNN flag, XLA's YNNPACK fusions emit no events of their own, so
+the ops listed there are the non-YNN rest of the step.
 """
 
 from __future__ import annotations
