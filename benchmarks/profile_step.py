@@ -29,6 +29,7 @@ import tempfile
 import time
 
 from benchmarks import train_step
+from posejax import shards  # no jax: XLA_FLAGS can still be set
 
 
 # Umbrella events around the ops (the executor's own span and its waits, the
@@ -150,7 +151,6 @@ def main(argv=None) -> int:
     out = {"model": args.model, "batch": args.batch, "steps": args.steps,
            "xla_flags": os.environ.get("XLA_FLAGS", ""),
            "op_ms_per_step": {k: v / 1e6 / args.steps for k, v in rows}}
-    from posejax import shards  # pylint: disable=g-import-not-at-top
     shards.write_json_atomic(args.json, out)
   return 0
 

@@ -28,13 +28,14 @@ runs one subprocess per flag set.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pathlib
 import platform
 import statistics
 import sys
 import time
+
+from posejax import shards  # no jax: XLA_FLAGS can still be set after it
 
 MODELS = ("caffenet", "googlenet", "vgg16")
 _CONFIGS = {"caffenet": "caffepose", "googlenet": "googlepose",
@@ -349,7 +350,6 @@ def main(argv=None) -> int:
           f"{', '.join(f'{r:.2f}' for r in out['ratio_per_repeat'])})")
   if args.json:
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    from posejax import shards  # pylint: disable=g-import-not-at-top
     shards.write_json_atomic(args.json, out)
   return 0
 

@@ -94,7 +94,7 @@ def _max_pool_valid(x, window: int, stride: int):
   bwd, 3x3/2 on [16, 112, 112, 64]: 38 ms against reduce_window's 195
   (docs/performance.md).
   """
-  n, h, w, c = x.shape
+  h, w = x.shape[1:3]
   out_hw = ((h - window) // stride + 1, (w - window) // stride + 1)
   out = None
   for _, _, tap in _pool_taps(x, window, stride, out_hw):
@@ -115,12 +115,10 @@ def _max_pool_bwd(window, stride, residuals, g):
   # share from output row q - t: a shift of t rows within the phase.
   rows, cols = -(-h // stride), -(-w // stride)
   zero = jnp.zeros((), g.dtype)
-  phases, taken = {}, None
+  phases, taken = {}, jnp.zeros(out.shape, bool)
   for i, j, tap in _pool_taps(x, window, stride, (out_h, out_w)):
-    hit = tap == out
-    if taken is not None:
-      hit = hit & ~taken
-    taken = hit if taken is None else taken | hit
+    hit = (tap == out) & ~taken  # the window's first maximum only
+    taken = taken | hit
     t, u = i // stride, j // stride
     share = jax.lax.pad(jnp.where(hit, g, zero), zero,
                         ((0, 0, 0), (t, rows - out_h - t, 0),
