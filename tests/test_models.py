@@ -65,7 +65,8 @@ def test_ceil_mode_pool_matches_torch(size, window, stride, pad):
 
 @pytest.mark.parametrize("size,window,stride,ceil,pad", [
     (16, 2, 2, False, 0), (15, 2, 2, False, 0), (15, 3, 2, True, 0),
-    (13, 3, 2, False, 0), (9, 3, 1, True, 1), (14, 3, 2, True, 0)])
+    (13, 3, 2, False, 0), (9, 3, 1, True, 1), (14, 3, 2, True, 0),
+    (7, 2, 2, True, 0)])
 def test_pool_gradient_matches_reduce_window(size, window, stride, ceil, pad):
   """layers.max_pool (strided slices, custom gradient) gives reduce_window's
   forward and gradient, ties included: the ReLU before every pool in the
@@ -101,6 +102,27 @@ def test_pool_gradient_matches_reduce_window(size, window, stride, ceil, pad):
       torch.from_numpy(np.array(x).transpose(0, 3, 1, 2))).numpy()
   np.testing.assert_array_equal(
       np.asarray(fast(x)), torch_out.transpose(0, 2, 3, 1))
+
+
+def test_relu_stored_is_relu_behind_a_conditional():
+  """relu_stored gives ReLU's values and gradients, NaN included, and on CPU
+  its output is a conditional's (what keeps XLA from recomputing it in
+  every consumer; jax would inline a cond whose branches were the same)."""
+  rng = np.random.default_rng(3)
+  x = rng.normal(size=(2, 5, 5, 4)).astype(np.float32)
+  x[0, 0, 0, 0] = np.nan  # the predicate's element: the other branch
+  x[1, 2, 2, 1] = np.nan
+  for v in (jnp.asarray(x), jnp.asarray(np.nan_to_num(x))):
+    weights = jnp.cos(jnp.arange(v.size, dtype=jnp.float32)).reshape(v.shape)
+    f = lambda relu: jax.value_and_grad(lambda u: jnp.sum(relu(u) * weights))
+    (ref_out, ref_grad), (out, grad) = f(jax.nn.relu)(v), f(layers.relu_stored)(v)
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(ref_out))
+    np.testing.assert_array_equal(np.asarray(grad), np.asarray(ref_grad))
+    np.testing.assert_array_equal(np.asarray(layers.relu_stored(v)),
+                                  np.asarray(jax.nn.relu(v)))
+  hlo = jax.jit(jax.grad(lambda u: jnp.sum(layers.relu_stored(u)))).lower(
+      jnp.asarray(x)).as_text()
+  assert hlo.count("stablehlo.case") + hlo.count("stablehlo.if") >= 2, hlo
 
 
 # ------------------------------------------------------------------ fitting

@@ -36,7 +36,7 @@ class Model(nn.Module):
       x = layers.Conv(layers.scaled(c, self.width, g), (k, k), (s, s),
                       padding=((p, p), (p, p)), feature_group_count=g,
                       kernel_init=layers.conv_init, name=f"conv{i + 1}")(x)
-      x = nn.relu(x)
+      x = layers.relu_stored(x)
       if i in (0, 1, 4):
         x = layers.max_pool(x, 3, 2, ceil=caffe)
         if caffe and i < 2:

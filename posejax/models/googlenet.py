@@ -50,7 +50,7 @@ class ConvBlock(nn.Module):
                     (self.stride, self.stride), padding=((p, p), (p, p)),
                     use_bias=not self.bn, kernel_init=layers.conv_init,
                     name="conv")(x, out_affine=affine)
-    return nn.relu(x)
+    return layers.relu_stored(x)
 
 
 class Inception(nn.Module):

@@ -111,20 +111,48 @@ def _max_pool_bwd(window, stride, residuals, g):
   x, out = residuals
   n, h, w, c = x.shape
   out_h, out_w = out.shape[1:3]
-  # Input row stride * q + r (phase r) gets offset i = r + stride * t's
-  # share from output row q - t: a shift of t rows within the phase.
-  rows, cols = -(-h // stride), -(-w // stride)
-  zero = jnp.zeros((), g.dtype)
-  phases, taken = {}, jnp.zeros(out.shape, bool)
+  # Which window offset holds each window's first maximum (the tie rule),
+  # as one small output-sized array: the sums below then read it and g
+  # through shifted slices, one fusion per stride phase, where a pad per
+  # offset (the gradient scattered back) cost one fusion and one
+  # input-sized write each (81 in GoogLeNet's 3x3/1 branch pools).
+  first = jnp.full(out.shape, -1, jnp.int8)
   for i, j, tap in _pool_taps(x, window, stride, (out_h, out_w)):
-    hit = (tap == out) & ~taken  # the window's first maximum only
-    taken = taken | hit
-    t, u = i // stride, j // stride
-    share = jax.lax.pad(jnp.where(hit, g, zero), zero,
-                        ((0, 0, 0), (t, rows - out_h - t, 0),
-                         (u, cols - out_w - u, 0), (0, 0, 0)))
-    key = (i % stride, j % stride)
-    phases[key] = share if key not in phases else phases[key] + share
+    first = jnp.where((first < 0) & (tap == out), i * window + j, first)
+  if window == stride:  # windows tile the input: broadcast, no shifts
+    offsets = (jnp.arange(window)[:, None] * window
+               + jnp.arange(window)[None, :]).astype(jnp.int8)
+    grad = jnp.where(first[:, :, None, :, None, :]
+                     == offsets[None, None, :, None, :, None],
+                     g[:, :, None, :, None, :], jnp.zeros((), g.dtype))
+    grad = grad.reshape(n, out_h * window, out_w * window, c)
+    return (jnp.pad(grad, ((0, 0), (0, h - out_h * window),
+                           (0, w - out_w * window), (0, 0))),)
+  # Input row stride * a + r (phase r) gets offset i = r + stride * t's
+  # gradient from output row a - t: padding g and `first` by the largest t
+  # in front makes every shift a slice.
+  reach = (window - 1) // stride
+  rows, cols = -(-h // stride), -(-w // stride)
+  pads = ((0, 0, 0), (reach, rows - out_h, 0), (reach, cols - out_w, 0),
+          (0, 0, 0))
+  zero = jnp.zeros((), g.dtype)
+  g_padded = jax.lax.pad(g, zero, pads)
+  first_padded = jax.lax.pad(first, jnp.int8(-1), pads)
+
+  def shifted(a, t, u):
+    return jax.lax.slice(a, (0, reach - t, reach - u, 0),
+                         (n, reach - t + rows, reach - u + cols, c))
+
+  phases = {}
+  for i in range(window):
+    for j in range(window):
+      t, u = i // stride, j // stride
+      share = jnp.where(shifted(first_padded, t, u) == i * window + j,
+                        shifted(g_padded, t, u), zero)
+      key = (i % stride, j % stride)
+      phases[key] = share if key not in phases else phases[key] + share
+  if stride == 1:
+    return (phases[(0, 0)][:, :h, :w, :],)
   empty = jnp.zeros((n, rows, cols, c), g.dtype)
   grad = jnp.stack([
       jnp.stack([phases.get((r, s), empty) for s in range(stride)], axis=3)
@@ -183,6 +211,64 @@ def sum_rows(x: jax.Array) -> jax.Array:
       x = jnp.pad(x, ((0, -x.shape[0] % 32), (0, 0)))
     x = x.reshape(-1, 32, x.shape[-1]).sum(1)
   return x.sum(0)
+
+
+def _same(v):
+  return v
+
+
+def _plus_zero(v):  # x again; a different jaxpr, or jax inlines the cond
+  return v + jnp.zeros((), v.dtype)
+
+
+def materialize(x: jax.Array) -> jax.Array:
+  """x, stored once, so XLA:CPU reads it rather than recomputing it.
+
+  Why: XLA's CPU backend fuses a cheap elementwise producer (a conv's bias
+  add and ReLU) into every consumer, including the transposes it puts in
+  front of the weight-gradient convolutions, and there the fused loop runs
+  3x slower than a transpose of a stored array ([16, 112, 112, 128]: 139
+  against 43 ms). A conditional is a fusion boundary XLA does not look
+  through (optimization_barrier is expanded before fusion on CPU), so x
+  crosses it as a buffer: three 3x3 conv + ReLU layers, fwd + bwd, 3.0 ->
+  2.5 s (docs/performance.md). Both branches return x (x + 0 in the other,
+  as jax inlines a cond whose branches are the same), so the predicate (false
+  only when x's first element is NaN) changes nothing; it only has to be
+  unknown at compile time. Other backends get x unchanged: a GPU
+  conditional would sync with the host.
+  """
+  if jax.default_backend() != "cpu":
+    return x
+  first = x.reshape(-1)[0]
+  return jax.lax.cond(first == first, _same, _plus_zero, x)
+
+
+@jax.custom_vjp
+def materialize_grad(x: jax.Array) -> jax.Array:
+  """x unchanged; its gradient goes through materialize.
+
+  For the gradient at a conv's output (ReLU's mask applied), which XLA:CPU
+  would otherwise recompute in the bias gradient's reduction and in the
+  weight gradient's transpose.
+  """
+  return x
+
+
+def _materialize_grad_fwd(x):
+  return x, None
+
+
+def _materialize_grad_bwd(_, g):
+  return (materialize(g),)
+
+
+materialize_grad.defvjp(_materialize_grad_fwd, _materialize_grad_bwd)
+
+
+def relu_stored(x: jax.Array) -> jax.Array:
+  """ReLU of a conv's (biased) output, its result and its input's gradient
+  each stored once (materialize, materialize_grad)."""
+  return materialize(nn.relu(materialize_grad(x)))
 
 
 @jax.custom_vjp

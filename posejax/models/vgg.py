@@ -38,7 +38,7 @@ class Model(nn.Module):
         x = layers.Conv(layers.scaled(c, self.width), (3, 3),
                         padding=((1, 1), (1, 1)), kernel_init=layers.conv_init,
                         name=f"conv{b + 1}_{i + 1}")(x)
-        x = nn.relu(x)
+        x = layers.relu_stored(x)
       x = layers.max_pool(x, 2, 2, ceil=False)
       if b == 3:
         extras["aux1"] = AuxHead(self.num_outputs, self.width, head_dim,
