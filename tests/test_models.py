@@ -105,9 +105,10 @@ def test_pool_gradient_matches_reduce_window(size, window, stride, ceil, pad):
 
 
 def test_relu_stored_is_relu_behind_a_conditional():
-  """relu_stored gives ReLU's values and gradients, NaN included, and on CPU
-  its output is a conditional's (what keeps XLA from recomputing it in
-  every consumer; jax would inline a cond whose branches were the same)."""
+  """relu_stored gives ReLU's values and gradients, NaN included; on CPU,
+  under differentiation, its output and gradient come out of conditionals
+  (what keeps XLA from recomputing them in every consumer; jax would inline
+  a cond whose branches were the same), and inference has none."""
   rng = np.random.default_rng(3)
   x = rng.normal(size=(2, 5, 5, 4)).astype(np.float32)
   x[0, 0, 0, 0] = np.nan  # the predicate's element: the other branch
@@ -120,9 +121,10 @@ def test_relu_stored_is_relu_behind_a_conditional():
     np.testing.assert_array_equal(np.asarray(grad), np.asarray(ref_grad))
     np.testing.assert_array_equal(np.asarray(layers.relu_stored(v)),
                                   np.asarray(jax.nn.relu(v)))
-  hlo = jax.jit(jax.grad(lambda u: jnp.sum(layers.relu_stored(u)))).lower(
-      jnp.asarray(x)).as_text()
-  assert hlo.count("stablehlo.case") + hlo.count("stablehlo.if") >= 2, hlo
+  conds = lambda f: (lambda t: t.count("stablehlo.case") + t.count(
+      "stablehlo.if"))(jax.jit(f).lower(jnp.asarray(x)).as_text())
+  assert conds(jax.grad(lambda u: jnp.sum(layers.relu_stored(u)))) == 2
+  assert conds(layers.relu_stored) == 0  # inference: plain ReLU
 
 
 # ------------------------------------------------------------------ fitting

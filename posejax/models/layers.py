@@ -244,31 +244,26 @@ def materialize(x: jax.Array) -> jax.Array:
 
 
 @jax.custom_vjp
-def materialize_grad(x: jax.Array) -> jax.Array:
-  """x unchanged; its gradient goes through materialize.
-
-  For the gradient at a conv's output (ReLU's mask applied), which XLA:CPU
-  would otherwise recompute in the bias gradient's reduction and in the
-  weight gradient's transpose.
-  """
-  return x
-
-
-def _materialize_grad_fwd(x):
-  return x, None
-
-
-def _materialize_grad_bwd(_, g):
-  return (materialize(g),)
-
-
-materialize_grad.defvjp(_materialize_grad_fwd, _materialize_grad_bwd)
-
-
 def relu_stored(x: jax.Array) -> jax.Array:
-  """ReLU of a conv's (biased) output, its result and its input's gradient
-  each stored once (materialize, materialize_grad)."""
-  return materialize(nn.relu(materialize_grad(x)))
+  """ReLU; under differentiation its output and its input's gradient each
+  go through materialize (a conv's activation, and the gradient at its
+  output, are what XLA:CPU recomputed in the weight-gradient transposes and
+  the bias gradient's sums). Without differentiation (inference) it is
+  nn.relu: there the conditional would only add a copy."""
+  return nn.relu(x)
+
+
+def _relu_stored_fwd(x):
+  y = materialize(nn.relu(x))
+  return y, y
+
+
+def _relu_stored_bwd(y, g):
+  # nn.relu's gradient: g where x > 0 (so 0 at x = 0 and at NaN), i.e. y > 0.
+  return (materialize(jnp.where(y > 0, g, jnp.zeros((), g.dtype))),)
+
+
+relu_stored.defvjp(_relu_stored_fwd, _relu_stored_bwd)
 
 
 @jax.custom_vjp
