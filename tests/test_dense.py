@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from posejax import dense, geometry, imaging, labels, shards
+from posejax import dense, geometry, imaging, labels, shards, stereo
 from posejax.render import Pinhole, Renderer
 
 FRAME = Pinhole(96, 72, 70.0, 70.0, 48.0, 36.0)
@@ -135,7 +135,7 @@ def test_sweep_recovers_plane_depth():
   trans = np.array([[-0.3, 0, 0], [0.3, 0, 0]])  # X_s = X_r - shift
   inv = np.linspace(1 / 10.0, 1 / 1.0, 48, dtype=np.float32)
   normals = np.tile([0.0, 0.0, 1.0], (48, 1)).astype(np.float32)
-  depth, ncc, _ = dense.sweep(jnp.asarray(ref), jnp.asarray(srcs),
+  depth, ncc, _ = stereo.sweep(jnp.asarray(ref), jnp.asarray(srcs),
                               jnp.asarray(rot, jnp.float32),
                               jnp.asarray(trans, jnp.float32),
                               jnp.asarray(normals), jnp.asarray(inv),
@@ -152,10 +152,10 @@ def test_consistency_confirms_true_depth_and_rejects_wrong():
   rot = np.eye(3)[None]
   trans = np.array([[-0.2, 0.0, 0.0]])
   args = dict(cam=cam, reproj_px=1.0, rel_depth=0.01)
-  ok = np.asarray(dense.consistent_count(
+  ok = np.asarray(stereo.consistent_count(
       jnp.asarray(depth), jnp.asarray(depth[None]),
       jnp.asarray(rot, jnp.float32), jnp.asarray(trans, jnp.float32), **args))
-  bad = np.asarray(dense.consistent_count(
+  bad = np.asarray(stereo.consistent_count(
       jnp.asarray(depth * 1.1), jnp.asarray(depth[None]),
       jnp.asarray(rot, jnp.float32), jnp.asarray(trans, jnp.float32), **args))
   # Pixels that leave the neighbour's image cannot be confirmed.
@@ -234,12 +234,12 @@ def test_partial_build_does_not_look_complete(tmp_path):
 
 def test_undistortion_maps_the_pinhole_onto_the_distorted_frame():
   pin = Pinhole(100, 80, 90.0, 90.0, 50.0, 40.0)
-  assert dense.undistort_map({"model": "PINHOLE", "width": 100,
+  assert stereo.undistort_map({"model": "PINHOLE", "width": 100,
                               "height": 80, "params": [90, 90, 50, 40]},
                              pin) is None
   cam = {"model": "OPENCV", "width": 104, "height": 84,
          "params": [92.0, 91.0, 52.0, 42.0, 0.06, -0.08, 0.0, 0.0]}
-  remap = dense.undistort_map(cam, pin)
+  remap = stereo.undistort_map(cam, pin)
   assert remap.shape == (80, 100, 2)
   # The principal ray is undistorted; off-axis pixels move outwards with k1.
   np.testing.assert_allclose(remap[40, 50], [52.0 + 0.5 * 92 / 90,
