@@ -87,12 +87,12 @@ def _max_pool_valid(x, window: int, stride: int):
   (select_and_scatter) to a slow generic loop, 2-3 s of a 10 s VGG16 step
   at 224 px. Autodiff through the slices' maximum was faster but wrote one
   input-sized padded array per window offset (nine for a 3x3 pool) and XLA
-  fused them into the next reduction. The gradient here is written once:
-  each offset's share (the gradient where that offset holds the window's
-  first maximum, select_and_scatter's and torch's tie rule) is output-sized,
-  the shares are summed per stride phase, and the phases interleaved. Fwd +
-  bwd, 3x3/2 on [16, 112, 112, 64]: 38 ms against reduce_window's 195
-  (docs/performance.md).
+  fused them into the next reduction. The gradient here is gathered: each
+  window's first maximum (select_and_scatter's and torch's tie rule) is
+  found once, then each stride phase of the input gradient is one sum over
+  offsets read through shifted slices of g (_max_pool_bwd). Fwd + bwd, 3x3/2
+  on [16, 112, 112, 64]: 49 ms against reduce_window's 195, 3x3/1 on
+  [16, 28, 28, 192]: 15 (docs/performance.md).
   """
   h, w = x.shape[1:3]
   out_hw = ((h - window) // stride + 1, (w - window) // stride + 1)
@@ -116,12 +116,13 @@ def _max_pool_bwd(window, stride, residuals, g):
   # through shifted slices, one fusion per stride phase, where a pad per
   # offset (the gradient scattered back) cost one fusion and one
   # input-sized write each (81 in GoogLeNet's 3x3/1 branch pools).
-  first = jnp.full(out.shape, -1, jnp.int8)
+  index = jnp.int8 if window * window < 128 else jnp.int32
+  first = jnp.full(out.shape, -1, index)
   for i, j, tap in _pool_taps(x, window, stride, (out_h, out_w)):
     first = jnp.where((first < 0) & (tap == out), i * window + j, first)
   if window == stride:  # windows tile the input: broadcast, no shifts
     offsets = (jnp.arange(window)[:, None] * window
-               + jnp.arange(window)[None, :]).astype(jnp.int8)
+               + jnp.arange(window)[None, :]).astype(index)
     grad = jnp.where(first[:, :, None, :, None, :]
                      == offsets[None, None, :, None, :, None],
                      g[:, :, None, :, None, :], jnp.zeros((), g.dtype))
@@ -137,7 +138,7 @@ def _max_pool_bwd(window, stride, residuals, g):
           (0, 0, 0))
   zero = jnp.zeros((), g.dtype)
   g_padded = jax.lax.pad(g, zero, pads)
-  first_padded = jax.lax.pad(first, jnp.int8(-1), pads)
+  first_padded = jax.lax.pad(first, jnp.asarray(-1, index), pads)
 
   def shifted(a, t, u):
     return jax.lax.slice(a, (0, reach - t, reach - u, 0),
