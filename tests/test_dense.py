@@ -136,11 +136,11 @@ def test_sweep_recovers_plane_depth():
   inv = np.linspace(1 / 10.0, 1 / 1.0, 48, dtype=np.float32)
   normals = np.tile([0.0, 0.0, 1.0], (48, 1)).astype(np.float32)
   depth, ncc, _ = stereo.sweep(jnp.asarray(ref), jnp.asarray(srcs),
-                              jnp.asarray(rot, jnp.float32),
-                              jnp.asarray(trans, jnp.float32),
-                              jnp.asarray(normals), jnp.asarray(inv),
-                              jnp.zeros(48, jnp.int32), cam=cam, window=5,
-                              keep=1)
+                               jnp.asarray(rot, jnp.float32),
+                               jnp.asarray(trans, jnp.float32),
+                               jnp.asarray(normals), jnp.asarray(inv),
+                               jnp.zeros(48, jnp.int32), cam=cam, window=5,
+                               keep=1)
   depth = np.asarray(depth)[4:-4, 8:-8]
   assert np.mean(np.abs(depth - z) / z < 0.02) > 0.95
   assert np.median(np.asarray(ncc)) > 0.8
@@ -235,8 +235,8 @@ def test_partial_build_does_not_look_complete(tmp_path):
 def test_undistortion_maps_the_pinhole_onto_the_distorted_frame():
   pin = Pinhole(100, 80, 90.0, 90.0, 50.0, 40.0)
   assert stereo.undistort_map({"model": "PINHOLE", "width": 100,
-                              "height": 80, "params": [90, 90, 50, 40]},
-                             pin) is None
+                               "height": 80, "params": [90, 90, 50, 40]},
+                              pin) is None
   cam = {"model": "OPENCV", "width": 104, "height": 84,
          "params": [92.0, 91.0, 52.0, 42.0, 0.06, -0.08, 0.0, 0.0]}
   remap = stereo.undistort_map(cam, pin)

@@ -116,7 +116,8 @@ def test_relu_stored_is_relu_behind_a_conditional():
   for v in (jnp.asarray(x), jnp.asarray(np.nan_to_num(x))):
     weights = jnp.cos(jnp.arange(v.size, dtype=jnp.float32)).reshape(v.shape)
     f = lambda relu: jax.value_and_grad(lambda u: jnp.sum(relu(u) * weights))
-    (ref_out, ref_grad), (out, grad) = f(jax.nn.relu)(v), f(layers.relu_stored)(v)
+    ref_out, ref_grad = f(jax.nn.relu)(v)
+    out, grad = f(layers.relu_stored)(v)
     np.testing.assert_array_equal(np.asarray(out), np.asarray(ref_out))
     np.testing.assert_array_equal(np.asarray(grad), np.asarray(ref_grad))
     np.testing.assert_array_equal(np.asarray(layers.relu_stored(v)),

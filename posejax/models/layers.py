@@ -233,10 +233,10 @@ def materialize(x: jax.Array) -> jax.Array:
   through (optimization_barrier is expanded before fusion on CPU), so x
   crosses it as a buffer: three 3x3 conv + ReLU layers, fwd + bwd, 3.0 ->
   2.5 s (docs/performance.md). Both branches return x (x + 0 in the other,
-  as jax inlines a cond whose branches are the same), so the predicate (false
-  only when x's first element is NaN) changes nothing but a zero's sign; it
-  only has to be unknown at compile time. Other backends get x unchanged: a GPU
-  conditional would sync with the host.
+  as jax inlines a cond whose branches are the same), so the predicate
+  (false only when x's first element is NaN) changes nothing but a zero's
+  sign; it only has to be unknown at compile time. Other backends get x
+  unchanged: a GPU conditional would sync with the host.
   """
   if jax.default_backend() != "cpu":
     return x
