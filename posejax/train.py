@@ -192,8 +192,12 @@ def make_train_step(config, model, tx, sched, stats=None):
     auxes = []
     micro_images, micro_poses = split(images), split(poses)
     for j in range(k):
+      # Each micro-batch starts once the previous one's gradients exist
+      # (layers.after: XLA:CPU would otherwise interleave all k of them).
+      images_j = (micro_images[j] if j == 0 else
+                  layers.after(micro_images[j], grads))
       (micro_loss, aux), micro_grads = grad_fn(
-          state["params"], state["model_state"], micro_images[j],
+          state["params"], state["model_state"], images_j,
           micro_poses[j], jax.random.fold_in(rng, j))
       grads = jax.tree.map(jnp.add, grads, micro_grads)
       loss = loss + micro_loss

@@ -128,6 +128,25 @@ def test_relu_stored_is_relu_behind_a_conditional():
   assert conds(layers.relu_stored) == 0  # inference: plain ReLU
 
 
+def test_after_is_x_behind_a_conditional_on_the_tree():
+  """layers.after returns x exactly (also when the tree holds a NaN, the
+  predicate's other branch), through one conditional whose predicate reads
+  every leaf of the tree: the dependency that orders micro-batches."""
+  x = jnp.asarray(np.random.default_rng(5).normal(size=(3, 4)), jnp.float32)
+  for fill in (1.0, np.nan):
+    tree = {"a": jnp.full((2, 3), fill, jnp.float32),
+            "b": [jnp.zeros((5,), jnp.float32), jnp.ones((), jnp.float32)]}
+    np.testing.assert_array_equal(np.asarray(jax.jit(layers.after)(x, tree)),
+                                  np.asarray(x))
+  jaxpr = jax.make_jaxpr(layers.after)(x, tree).jaxpr
+  assert [e.primitive.name for e in jaxpr.eqns].count("cond") == 1
+  read = {v for e in jaxpr.eqns for v in e.invars
+          if type(v).__name__ != "Literal"}
+  assert set(jaxpr.invars) <= read, "a leaf (or x) does not reach the cond"
+  text = jax.jit(layers.after).lower(x, tree).as_text()
+  assert text.count("stablehlo.case") + text.count("stablehlo.if") == 1
+
+
 # ------------------------------------------------------------------ fitting
 
 

@@ -244,6 +244,29 @@ def materialize(x: jax.Array) -> jax.Array:
   return jax.lax.cond(first == first, _same, _plus_zero, x)
 
 
+def after(x: jax.Array, tree) -> jax.Array:
+  """x, available only once every leaf of `tree` has been computed.
+
+  Why: the k micro-batches of an accumulated train step are independent
+  until their gradients are summed, and XLA:CPU's default scheduler
+  (concurrency-optimized) is free to run them side by side, with several
+  micro-batches' activations live at once; each then ran slower than a
+  batch-16 step alone. Reading the next micro-batch's images through a
+  conditional whose predicate depends on the gradients so far runs them
+  one after the other, while each keeps its own concurrency (the
+  memory-optimized scheduler orders them too, but gives that up: GoogLeNet
+  at batch 16 ran 0.65x under it). Batch 90 in 6 micro-batches, A/B in one process:
+  GoogLeNet 6.87 -> 4.91 s, VGG16 50.9 -> 37.7, CaffeNet 2.53 -> 2.37
+  (docs/performance.md). The predicate (false only when the token is NaN)
+  picks between x and x + 0, as in materialize. Other backends get x.
+  """
+  if jax.default_backend() != "cpu":
+    return x
+  token = sum(leaf.reshape(-1)[0].astype(jnp.float32)
+              for leaf in jax.tree.leaves(tree))
+  return jax.lax.cond(token == token, _same, _plus_zero, x)
+
+
 @jax.custom_vjp
 def relu_stored(x: jax.Array) -> jax.Array:
   """ReLU; under differentiation its output and its input's gradient each
