@@ -193,7 +193,7 @@ def make_train_step(config, model, tx, sched, stats=None):
     micro_images, micro_poses = split(images), split(poses)
     for j in range(k):
       # Each micro-batch starts once the previous one's gradients exist
-      # (layers.after: XLA:CPU would otherwise interleave all k of them).
+      # (layers.after: XLA:CPU would otherwise run all k side by side).
       images_j = (micro_images[j] if j == 0 else
                   layers.after(micro_images[j], grads))
       (micro_loss, aux), micro_grads = grad_fn(

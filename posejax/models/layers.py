@@ -255,9 +255,9 @@ def after(x: jax.Array, tree) -> jax.Array:
   conditional whose predicate depends on the gradients so far runs them
   one after the other, while each keeps its own concurrency (the
   memory-optimized scheduler orders them too, but gives that up: GoogLeNet
-  at batch 16 ran 0.65x under it). Batch 90 in 6 micro-batches, A/B in one process:
-  GoogLeNet 6.87 -> 4.91 s, VGG16 50.9 -> 37.7, CaffeNet 2.53 -> 2.37
-  (docs/performance.md). The predicate (false only when the token is NaN)
+  at batch 16 ran 0.65x under it). Batch 90 in 6 micro-batches, A/B in one
+  process: GoogLeNet 6.87 -> 4.91 s, VGG16 50.9 -> 37.7, CaffeNet 2.53 ->
+  2.37 (docs/performance.md). The predicate (false only when the token is NaN)
   picks between x and x + 0, as in materialize. Other backends get x.
   """
   if jax.default_backend() != "cpu":
