@@ -222,6 +222,21 @@ def _plus_zero(v):  # x again; a different jaxpr, or jax inlines the cond
   return v + jnp.zeros((), v.dtype)
 
 
+def _through_conditional(x: jax.Array, token) -> jax.Array:
+  """x out of a conditional on `token() == token()`, on CPU only.
+
+  Both branches return x (x + 0 in the other, as jax inlines a cond whose
+  branches are the same), so the predicate, false only when the token is
+  NaN, changes nothing but a zero's sign; it only has to be unknown at
+  compile time. Other backends get x: a GPU conditional would sync with
+  the host.
+  """
+  if jax.default_backend() != "cpu":
+    return x
+  value = token()
+  return jax.lax.cond(value == value, _same, _plus_zero, x)
+
+
 def materialize(x: jax.Array) -> jax.Array:
   """x, stored once, so XLA:CPU reads it rather than recomputing it.
 
@@ -232,16 +247,10 @@ def materialize(x: jax.Array) -> jax.Array:
   against 43 ms). A conditional is a fusion boundary XLA does not look
   through (optimization_barrier is expanded before fusion on CPU), so x
   crosses it as a buffer: three 3x3 conv + ReLU layers, fwd + bwd, 3.0 ->
-  2.5 s (docs/performance.md). Both branches return x (x + 0 in the other,
-  as jax inlines a cond whose branches are the same), so the predicate
-  (false only when x's first element is NaN) changes nothing but a zero's
-  sign; it only has to be unknown at compile time. Other backends get x
-  unchanged: a GPU conditional would sync with the host.
+  2.5 s (docs/performance.md). The predicate reads x's first element
+  (_through_conditional).
   """
-  if jax.default_backend() != "cpu":
-    return x
-  first = x.reshape(-1)[0]
-  return jax.lax.cond(first == first, _same, _plus_zero, x)
+  return _through_conditional(x, lambda: x.reshape(-1)[0])
 
 
 def after(x: jax.Array, tree) -> jax.Array:
@@ -257,14 +266,12 @@ def after(x: jax.Array, tree) -> jax.Array:
   memory-optimized scheduler orders them too, but gives that up: GoogLeNet
   at batch 16 ran 0.65x under it). Batch 90 in 6 micro-batches, A/B in one
   process: GoogLeNet 6.87 -> 4.91 s, VGG16 50.9 -> 37.7, CaffeNet 2.53 ->
-  2.37 (docs/performance.md). The predicate (false only when the token is NaN)
-  picks between x and x + 0, as in materialize. Other backends get x.
+  2.37 (docs/performance.md). The predicate reads the first element of
+  every leaf (_through_conditional).
   """
-  if jax.default_backend() != "cpu":
-    return x
-  token = sum(leaf.reshape(-1)[0].astype(jnp.float32)
-              for leaf in jax.tree.leaves(tree))
-  return jax.lax.cond(token == token, _same, _plus_zero, x)
+  return _through_conditional(x, lambda: sum(
+      leaf.reshape(-1)[0].astype(jnp.float32)
+      for leaf in jax.tree.leaves(tree)))
 
 
 @jax.custom_vjp
