@@ -2,7 +2,7 @@
 
     python -m benchmarks.train_step --model googlenet --image_size 224 \
         --batch 16 --json OUT [--accum K] [--steps N] [--repeats R]
-        [--xla_flags "--xla_cpu_use_onednn=true"] [--dtype bfloat16] [--donate]
+        [--xla_flags "--xla_cpu_use_onednn=true"] [--dtype bfloat16]
 
 One step = forward + backward + optimizer update of a full batch (`--batch`
 images, split into `--accum` micro-batches whose gradients are summed before
@@ -10,10 +10,11 @@ the one update, as config.accum_steps does). The JAX side is the project's
 own step: posejax.train.make_train_step over the experiment config
 (configs/<model>pose.py, paper preset: SGD + momentum, weight decay,
 per-layer rate multipliers, aux heads, non-finite guard), jitted as
-train.compile_step does. The PyTorch side is benchmarks/torch_models.py's
-torchvision-layout network with the same pose heads, SGD + momentum and
-weight decay, BatchNorm frozen as posejax freezes it. Both run the models'
-variant="torchvision" layer layout, so the FLOPs are the same.
+train.compile_step does (the state donated). The PyTorch side is
+benchmarks/torch_models.py's torchvision-layout network with the same pose
+heads, SGD + momentum and weight decay, BatchNorm frozen as posejax
+freezes it. Both run the models' variant="torchvision" layer layout, so the
+FLOPs are the same.
 
 The two sides alternate repeat by repeat (JAX, torch, JAX, torch, ...) so
 that the machine's load, which other jobs share here, hits both alike; the
@@ -101,9 +102,7 @@ def jax_step(args):
       config, model, lambda p: optim.make(config.optim, p, 1000), 1000)
   step_fn = train.make_train_step(config, model, tx, sched)
   if args.dtype == "bfloat16":
-    step_fn = _bf16_step(step_fn)
-  if args.donate or args.dtype == "bfloat16":
-    step = jax.jit(step_fn, donate_argnums=(0,) if args.donate else ())
+    step = jax.jit(_bf16_step(step_fn), donate_argnums=(0,))
   else:  # exactly what posejax.train runs
     mesh = jax.make_mesh((1,), ("data",), devices=jax.devices()[:1])
     step = train.compile_step(config, model, tx, sched, mesh)[0]
@@ -268,8 +267,6 @@ def parse_args(argv):
   p.add_argument("--xla_flags", default=None,
                  help="XLA_FLAGS for this run (set before jax starts); "
                  "default: the config's xla_flags, as posejax.train runs")
-  p.add_argument("--donate", action="store_true",
-                 help="jit with donate_argnums=(0,) (state buffers reused)")
   p.add_argument("--channels_last", action="store_true",
                  help="torch in NHWC (channels_last) memory format")
   p.add_argument("--skip_torch", action="store_true")
@@ -317,7 +314,7 @@ def main(argv=None) -> int:
          "batch": args.batch, "accum": args.accum, "dtype": args.dtype,
          "steps": args.steps, "repeats": args.repeats,
          "xla_flags": os.environ.get("XLA_FLAGS", ""),
-         "donate": args.donate, "channels_last": args.channels_last,
+         "channels_last": args.channels_last,
          "threads": args.threads, "cpu": cpu, "flops_per_step": flops,
          "jax_compile_s": compile_s,
          "load_avg": list(os.getloadavg())}

@@ -157,6 +157,33 @@ def global_norm(tree) -> jax.Array:
                       for x in jax.tree.leaves(tree)))
 
 
+def update_if(good, tx, grads, params, opt_state):
+  """(params, opt_state) after tx's step where `good`, else unchanged.
+
+  On CPU a conditional: with the state donated, its update runs in place.
+  Why not jnp.where(good, new, old) there: the parameters' pass
+  (p - lr (g + m v) for SGD) and the momentum's (g + m v) each read both p
+  and v, so written in place each would overwrite what the other still
+  reads, and XLA copied fc6's and fc7's kernel and momentum to break the
+  cycle; inside the conditional's branch there is no old value left to
+  keep. At fc6's size (37.7M) the guarded SGD update took 144 ms as wheres
+  (152 donated) and 79 ms as a conditional, donated (docs/performance.md).
+  Other backends keep the wheres: a GPU conditional syncs with the host.
+  """
+  def update(operands):
+    params, opt_state, grads = operands
+    updates, opt_state = tx.update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state
+
+  if jax.default_backend() == "cpu":
+    return jax.lax.cond(good, update, lambda operands: operands[:2],
+                        (params, opt_state, grads))
+  new_params, new_opt_state = update((params, opt_state, grads))
+  keep = lambda new, old: jax.tree.map(
+      lambda n, o: jnp.where(good, n, o), new, old)
+  return keep(new_params, params), keep(new_opt_state, opt_state)
+
+
 def make_train_step(config, model, tx, sched, stats=None):
   kind = losses.target_kind(config.loss)
   k = config.accum_steps
@@ -207,20 +234,18 @@ def make_train_step(config, model, tx, sched, stats=None):
     rot_err = jnp.concatenate([a[2] for a in auxes])
     grads = jax.tree.map(lambda g: g / k, grads)
     loss = loss / k
-    updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
-    params = optax.apply_updates(state["params"], updates)
     grad_norm = global_norm(grads)
     finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
     # Sticky: after the first bad step nothing changes any more, so what the
     # host finds (at its next check) is exactly the last good state.
     good = finite & (state["bad_step"] < 0)
-    keep = lambda new, old: jax.tree.map(
-        lambda n, o: jnp.where(good, n, o), new, old)
+    params, opt_state = update_if(good, tx, grads, state["params"],
+                                  state["opt_state"])
     new_state = {
         "step": state["step"] + good.astype(jnp.int32),
-        "params": keep(params, state["params"]),
+        "params": params,
         "model_state": state["model_state"],
-        "opt_state": keep(opt_state, state["opt_state"]),
+        "opt_state": opt_state,
         "bad_step": jnp.where((state["bad_step"] < 0) & ~finite,
                               state["step"], state["bad_step"]),
     }
@@ -241,8 +266,12 @@ def make_train_step(config, model, tx, sched, stats=None):
 def compile_step(config, model, tx, sched, mesh, stats=None):
   repl = NamedSharding(mesh, P())
   data = NamedSharding(mesh, P("data"))
+  # The state is donated: the new parameters and momentum are written over
+  # the old ones instead of into fresh memory (on CPU, fresh pages cost a
+  # page fault each: CaffeNet's 61M parameters are ~480 MB of them a step).
   step = jax.jit(make_train_step(config, model, tx, sched, stats),
-                 in_shardings=(repl, data, repl), out_shardings=(repl, repl))
+                 in_shardings=(repl, data, repl), out_shardings=(repl, repl),
+                 donate_argnums=(0,))
   return step, repl, data
 
 

@@ -307,6 +307,55 @@ def test_global_norm_matches_optax():
                              float(optax.tree.norm(tree)), rtol=1e-6)
 
 
+def test_update_if_steps_or_keeps_the_state_in_place():
+  """train.update_if gives tx's step where good and the old state bit for
+  bit where not; jitted with the state donated, XLA copies no parameter or
+  momentum buffer (why it is a conditional on CPU: as wheres it copied
+  both, the test fails on that form)."""
+  import re  # pylint: disable=g-import-not-at-top
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import optax  # pylint: disable=g-import-not-at-top
+  from posejax import configlib, optim, train  # pylint: disable=g-import-not-at-top
+  # The paper preset: SGD + momentum, weight decay on kernels, and a 10x
+  # rate on fc_new, so every optax group is in the update.
+  optim_config = configlib.load("configs/caffepose.py:preset=paper", []).optim
+  rng = np.random.default_rng(0)
+  params = {"fc6": {"kernel": rng.normal(size=(384, 256)), "bias": rng.normal(size=256)},
+            "fc_new": {"kernel": rng.normal(size=(256, 64))}}
+  params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), params)
+  grads = jax.tree.map(lambda x: jnp.asarray(rng.normal(size=x.shape),
+                                             jnp.float32), params)
+  tx, _ = optim.make(optim_config, params, 10)
+  opt_state = tx.init(params)
+  # one eager step first, so the momentum is not zero
+  updates, opt_state = tx.update(grads, opt_state, params)
+  params = optax.apply_updates(params, updates)
+  updates, want_opt = tx.update(grads, opt_state, params)
+  want = (optax.apply_updates(params, updates), want_opt)
+  step = jax.jit(lambda good, p, o, g: train.update_if(good, tx, g, p, o),
+                 donate_argnums=(1, 2))
+  hlo = step.lower(True, params, opt_state, grads).compile().as_text()
+  copied = [line for line in hlo.splitlines()
+            if " copy(" in line and re.search(r"f32\[(384,256|256,64|256)\]", line)]
+  assert not copied, copied
+  host = lambda tree: jax.tree.map(np.asarray, jax.device_get(tree))
+  # host copies of copies: a host view of a buffer would keep jax from
+  # donating it
+  before = host(jax.tree.map(jnp.copy, (params, opt_state)))
+  kept = step(False, *jax.tree.map(jnp.copy, (params, opt_state)), grads)
+  for a, b in zip(jax.tree.leaves(host(kept)), jax.tree.leaves(before)):
+    np.testing.assert_array_equal(a, b)
+  donated = jax.tree.leaves(params)
+  got = step(True, params, opt_state, grads)
+  assert all(x.is_deleted() for x in donated), "the state was not donated"
+  for a, b in zip(jax.tree.leaves(host(got)), jax.tree.leaves(host(want))):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+  moved = jax.tree.leaves(host(got)[0])
+  assert all(np.abs(a - b).max() > 0 for a, b in
+             zip(moved, jax.tree.leaves(before[0]))), "a tensor did not move"
+
+
 def test_config_xla_flags_reach_xla_before_jax_starts(monkeypatch):
   """train.add_xla_flags appends once (XLA accepts it when jax starts) and
   refuses once jax has started, when XLA would silently ignore it, unless
