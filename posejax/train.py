@@ -157,10 +157,11 @@ def global_norm(tree) -> jax.Array:
                       for x in jax.tree.leaves(tree)))
 
 
-def update_if(good, tx, grads, params, opt_state):
+def update_if(good, tx, grads, params, opt_state, conditional=None):
   """(params, opt_state) after tx's step where `good`, else unchanged.
 
-  On CPU a conditional: with the state donated, its update runs in place.
+  As a conditional (the default on CPU): with the state donated, its update
+  runs in place.
   Why not jnp.where(good, new, old) there: the parameters' pass
   (p - lr (g + m v) for SGD) and the momentum's (g + m v) each read both p
   and v, so written in place each would overwrite what the other still
@@ -175,7 +176,9 @@ def update_if(good, tx, grads, params, opt_state):
     updates, opt_state = tx.update(grads, opt_state, params)
     return optax.apply_updates(params, updates), opt_state
 
-  if jax.default_backend() == "cpu":
+  if conditional is None:
+    conditional = jax.default_backend() == "cpu"
+  if conditional:
     return jax.lax.cond(good, update, lambda operands: operands[:2],
                         (params, opt_state, grads))
   new_params, new_opt_state = update((params, opt_state, grads))
@@ -267,8 +270,8 @@ def compile_step(config, model, tx, sched, mesh, stats=None):
   repl = NamedSharding(mesh, P())
   data = NamedSharding(mesh, P("data"))
   # The state is donated: the new parameters and momentum are written over
-  # the old ones instead of into fresh memory (on CPU, fresh pages cost a
-  # page fault each: CaffeNet's 61M parameters are ~480 MB of them a step).
+  # the old ones instead of into fresh memory (on CPU each fresh page costs
+  # a fault: CaffeNet's batch-16 step touched 526 MB of them, now 369).
   step = jax.jit(make_train_step(config, model, tx, sched, stats),
                  in_shardings=(repl, data, repl), out_shardings=(repl, repl),
                  donate_argnums=(0,))

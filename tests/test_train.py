@@ -309,9 +309,9 @@ def test_global_norm_matches_optax():
 
 def test_update_if_steps_or_keeps_the_state_in_place():
   """train.update_if gives tx's step where good and the old state bit for
-  bit where not; jitted with the state donated, XLA copies no parameter or
-  momentum buffer (why it is a conditional on CPU: as wheres it copied
-  both, the test fails on that form)."""
+  bit where not, in both its forms; as the conditional (CPU's), jitted with
+  the state donated, XLA copies no parameter or momentum buffer (as wheres
+  it copied both: the copy check fails on that form)."""
   import re  # pylint: disable=g-import-not-at-top
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
@@ -333,27 +333,30 @@ def test_update_if_steps_or_keeps_the_state_in_place():
   params = optax.apply_updates(params, updates)
   updates, want_opt = tx.update(grads, opt_state, params)
   want = (optax.apply_updates(params, updates), want_opt)
-  step = jax.jit(lambda good, p, o, g: train.update_if(good, tx, g, p, o),
-                 donate_argnums=(1, 2))
-  hlo = step.lower(True, params, opt_state, grads).compile().as_text()
-  copied = [line for line in hlo.splitlines()
-            if " copy(" in line and re.search(r"f32\[(384,256|256,64|256)\]", line)]
-  assert not copied, copied
   host = lambda tree: jax.tree.map(np.asarray, jax.device_get(tree))
   # host copies of copies: a host view of a buffer would keep jax from
   # donating it
   before = host(jax.tree.map(jnp.copy, (params, opt_state)))
-  kept = step(False, *jax.tree.map(jnp.copy, (params, opt_state)), grads)
-  for a, b in zip(jax.tree.leaves(host(kept)), jax.tree.leaves(before)):
-    np.testing.assert_array_equal(a, b)
-  donated = jax.tree.leaves(params)
-  got = step(True, params, opt_state, grads)
-  assert all(x.is_deleted() for x in donated), "the state was not donated"
-  for a, b in zip(jax.tree.leaves(host(got)), jax.tree.leaves(host(want))):
-    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
-  moved = jax.tree.leaves(host(got)[0])
-  assert all(np.abs(a - b).max() > 0 for a, b in
-             zip(moved, jax.tree.leaves(before[0]))), "a tensor did not move"
+  for conditional in (True, False):  # CPU's form, and other backends' wheres
+    step = jax.jit(lambda good, p, o, g, c=conditional: train.update_if(
+        good, tx, g, p, o, conditional=c), donate_argnums=(1, 2))
+    if conditional:
+      hlo = step.lower(True, params, opt_state, grads).compile().as_text()
+      copied = [line for line in hlo.splitlines() if " copy(" in line and
+                re.search(r"f32\[(384,256|256,64|256)\]", line)]
+      assert not copied, copied
+    kept = step(False, *jax.tree.map(jnp.copy, (params, opt_state)), grads)
+    for a, b in zip(jax.tree.leaves(host(kept)), jax.tree.leaves(before)):
+      np.testing.assert_array_equal(a, b)
+    state = jax.tree.map(jnp.copy, (params, opt_state))
+    donated = jax.tree.leaves(state)
+    got = step(True, *state, grads)
+    assert all(x.is_deleted() for x in donated), "the state was not donated"
+    for a, b in zip(jax.tree.leaves(host(got)), jax.tree.leaves(host(want))):
+      np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    moved = jax.tree.leaves(host(got)[0])
+    assert all(np.abs(a - b).max() > 0 for a, b in
+               zip(moved, jax.tree.leaves(before[0]))), "a tensor did not move"
 
 
 def test_config_xla_flags_reach_xla_before_jax_starts(monkeypatch):
