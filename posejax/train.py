@@ -161,12 +161,11 @@ def update_if(good, tx, grads, params, opt_state, conditional=None):
   """(params, opt_state) after tx's step where `good`, else unchanged.
 
   As a conditional (the default on CPU): with the state donated, its update
-  runs in place.
-  Why not jnp.where(good, new, old) there: the parameters' pass
-  (p - lr (g + m v) for SGD) and the momentum's (g + m v) each read both p
-  and v, so written in place each would overwrite what the other still
-  reads, and XLA copied fc6's and fc7's kernel and momentum to break the
-  cycle; inside the conditional's branch there is no old value left to
+  runs in place. Why not jnp.where(good, new, old) there: the parameters'
+  pass (p - lr (g + m v) for SGD) and the momentum's (g + m v) each read
+  both p and v, so written in place each would overwrite what the other
+  still reads, and XLA copied fc6's and fc7's kernel and momentum to break
+  the cycle; inside the conditional's branch there is no old value left to
   keep. At fc6's size (37.7M) the guarded SGD update took 144 ms as wheres
   (152 donated) and 79 ms as a conditional, donated (docs/performance.md).
   Other backends keep the wheres: a GPU conditional syncs with the host.
