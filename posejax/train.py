@@ -58,8 +58,10 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
   # Added to XLA_FLAGS before jax starts (XLA's GPU backend ignores
   # xla_cpu flags). YNNPACK for dots and convolutions: on the 2-core CPU the
   # fp32 224 px step ran 1.1-2x faster for all three models once the pools
-  # and frozen BN had their own gradients (docs/performance.md).
-  c.xla_flags = "--xla_cpu_experimental_ynn_fusion_type=dot"
+  # and frozen BN had their own gradients; and for reductions, which
+  # otherwise become reduce-window loops that cannot fuse their producers
+  # (the gradient norm's squares were written out: docs/performance.md).
+  c.xla_flags = "--xla_cpu_experimental_ynn_fusion_type=dot,reduce"
   c.model = dict(name=model, width={"tiny": 0.125, "demo": 0.25,
                                      "paper": 1.0}[preset],
                  head_dim=2048, dropout=preset == "paper", variant="caffe",
@@ -151,9 +153,11 @@ def global_norm(tree) -> jax.Array:
   into reduce-window + reduce loops, and inside the step it fuses the
   gradients' producers into them; with this form VGG16's 224 px step took
   10.4 s against 11.4 s (alone, on one array, optax's norm is faster:
-  docs/performance.md).
+  docs/performance.md). Each leaf keeps its last axis as the lanes of the
+  folds: flattened to one column, XLA fused the folds of CaffeNet's fc6
+  gradient into one loop of 36 serial sums, 41 ms of its 0.5 s step.
   """
-  return jnp.sqrt(sum(layers.sum_rows(jnp.square(x).reshape(-1, 1))[0]
+  return jnp.sqrt(sum(layers.sum_rows(jnp.square(jnp.atleast_1d(x))).sum()
                       for x in jax.tree.leaves(tree)))
 
 
