@@ -13,8 +13,9 @@ writes the optimized HLO so an op name can be matched to what it computes.
 Each op's event lasts from its start to its end on the thread that ran
 it, so ops that ran at the same time on the two threads both count: op
 time over wall time ("ops overlapping") says how much ran concurrently.
-Under the YNN flag, XLA's YNNPACK fusions emit no events of their own, so
-the ops listed there are the non-YNN rest of the step.
+Eigen's convolutions complete asynchronously: the trace marks their end
+("end: convolution.N") and their compute lies in no op's event, so a
+conv-heavy step shows wall time that no op covers.
 """
 
 from __future__ import annotations

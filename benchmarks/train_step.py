@@ -18,7 +18,10 @@ FLOPs are the same.
 
 The two sides alternate repeat by repeat (JAX, torch, JAX, torch, ...) so
 that the machine's load, which other jobs share here, hits both alike; the
-ratio of medians is the honest figure, absolute images/s are noisy. Writes
+ratio of medians is the honest figure, absolute images/s are noisy. Each
+repeat starts with --settle untimed steps: the first step after the other
+side's repeat pays to fault memory back in (see main), which a training
+process, running one framework step after step, never does. Writes
 {"posejax_img_per_s", "pytorch_img_per_s", "ratio", ...} to --json.
 
 XLA flags only take effect before jax initialises, so --xla_flags sets
@@ -259,6 +262,9 @@ def parse_args(argv):
   p.add_argument("--steps", type=int, default=2, help="timed steps per repeat")
   p.add_argument("--repeats", type=int, default=3)
   p.add_argument("--warmup", type=int, default=1)
+  p.add_argument("--settle", type=int, default=1,
+                 help="untimed steps before each repeat of each side (0: "
+                 "the method before 2026-12-16 16:30 UTC)")
   p.add_argument("--threads", type=int, default=os.cpu_count(),
                  help="torch threads (XLA's CPU pool uses every core)")
   p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32")
@@ -277,6 +283,8 @@ def parse_args(argv):
     p.error(f"--batch {args.batch} is not a multiple of --accum {args.accum}")
   if args.steps < 1 or args.repeats < 1:
     p.error("--steps and --repeats must be >= 1")
+  if args.settle < 0 or args.warmup < 0:
+    p.error("--settle and --warmup must be >= 0")
   if args.skip_torch and args.skip_jax:
     p.error("nothing to run: both --skip_torch and --skip_jax")
   if args.width != 1.0 and not args.skip_torch:
@@ -306,6 +314,13 @@ def main(argv=None) -> int:
   times = {name: [] for name in sides}
   for r in range(args.repeats):
     for name, run in sides.items():  # interleaved: both see the same load
+      # Why settle: this KVM guest reports freed memory to its host (virtio
+      # balloon free page reporting), so the first step after the other
+      # side's repeat faults its temporaries into pages the host took back:
+      # VGG16's JAX step after a torch step ran 13 s (10.5 s of it system
+      # time) against 7 s in a row, which no training process sees.
+      for _ in range(args.settle):
+        run()
       times[name].append(_time(run, args.steps))
       print(f"repeat {r + 1}/{args.repeats} {name}: {times[name][-1]:.3f} "
             "s/step", file=sys.stderr, flush=True)
@@ -313,6 +328,7 @@ def main(argv=None) -> int:
   out = {"model": args.model, "image_size": args.image_size,
          "batch": args.batch, "accum": args.accum, "dtype": args.dtype,
          "steps": args.steps, "repeats": args.repeats,
+         "settle": args.settle,
          "xla_flags": os.environ.get("XLA_FLAGS", ""),
          "channels_last": args.channels_last,
          "threads": args.threads, "cpu": cpu, "flops_per_step": flops,

@@ -27,6 +27,7 @@ def test_train_step_jax_side_writes_documented_json(tmp_path):
   assert data["batch"] == 4 and data["accum"] == 2
   assert data["posejax_img_per_s"] > 0
   assert len(data["posejax_step_s"]) == 2
+  assert data["settle"] == 1  # an untimed step before each repeat
   # FLOPs come from XLA's cost analysis of the compiled step: a real count.
   assert data["flops_per_step"] > 1e6
   assert data["posejax_gflops"] > 0
