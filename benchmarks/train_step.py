@@ -264,7 +264,7 @@ def parse_args(argv):
   p.add_argument("--warmup", type=int, default=1)
   p.add_argument("--settle", type=int, default=1,
                  help="untimed steps before each repeat of each side (0: "
-                 "the method before 2026-12-16 16:30 UTC)")
+                 "the method before d00b1b7)")
   p.add_argument("--threads", type=int, default=os.cpu_count(),
                  help="torch threads (XLA's CPU pool uses every core)")
   p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32")
