@@ -2,6 +2,7 @@
 
     python -m benchmarks.train_step --model googlenet --image_size 224 \
         --batch 16 --json OUT [--accum K] [--steps N] [--repeats R]
+        [--order interleaved|blocks] [--settle S]
         [--xla_flags "--xla_cpu_use_onednn=true"] [--dtype bfloat16]
 
 One step = forward + backward + optimizer update of a full batch (`--batch`
@@ -21,7 +22,9 @@ that the machine's load, which other jobs share here, hits both alike; the
 ratio of medians is the honest figure, absolute images/s are noisy. Each
 repeat starts with --settle untimed steps: the first step after the other
 side's repeat pays to fault memory back in (see main), which a training
-process, running one framework step after step, never does. Writes
+process, running one framework step after step, never does. On an idle
+machine `--order blocks` runs all of one side's repeats, then the other's,
+with no such pauses (VGG16 needs it here: docs/performance.md). Writes
 {"posejax_img_per_s", "pytorch_img_per_s", "ratio", ...} to --json.
 
 XLA flags only take effect before jax initialises, so --xla_flags sets
@@ -262,6 +265,10 @@ def parse_args(argv):
   p.add_argument("--steps", type=int, default=2, help="timed steps per repeat")
   p.add_argument("--repeats", type=int, default=3)
   p.add_argument("--warmup", type=int, default=1)
+  p.add_argument("--order", choices=("interleaved", "blocks"),
+                 default="interleaved",
+                 help="repeats alternate between the sides, or each side "
+                 "runs all of its repeats in a row (blocks)")
   p.add_argument("--settle", type=int, default=1,
                  help="untimed steps before each repeat of each side (0: "
                  "the method before d00b1b7)")
@@ -308,27 +315,30 @@ def main(argv=None) -> int:
   except Exception as e:  # a flag XLA rejects, a shape that does not fit
     print(f"error: {args.model}: {type(e).__name__}: {e}", file=sys.stderr)
     return 1
-  for name, run in sides.items():
-    for _ in range(args.warmup):
-      run()
   times = {name: [] for name in sides}
-  for r in range(args.repeats):
-    for name, run in sides.items():  # interleaved: both see the same load
-      # Why settle: this KVM guest reports freed memory to its host (virtio
-      # balloon free page reporting), so the first step after the other
-      # side's repeat faults its temporaries into pages the host took back:
-      # VGG16's JAX step after a torch step ran 13 s (10.5 s of it system
-      # time) against 7 s in a row, which no training process sees.
-      for _ in range(args.settle):
+  if args.order == "interleaved":  # JAX, torch, JAX, ...: the same load
+    order = [(r, name) for r in range(args.repeats) for name in sides]
+  else:  # every repeat of one side, then the other's: no pauses between
+    order = [(r, name) for name in sides for r in range(args.repeats)]
+  for r, name in order:
+    run = sides[name]
+    if r == 0:
+      for _ in range(args.warmup):
         run()
-      times[name].append(_time(run, args.steps))
-      print(f"repeat {r + 1}/{args.repeats} {name}: {times[name][-1]:.3f} "
-            "s/step", file=sys.stderr, flush=True)
-
+    # Why settle: the first step after the other side's repeat can run
+    # much slower: VGG16's JAX step after a torch step took 15 s (14.7 s of
+    # it system time) against 7 s after its own step. This KVM guest
+    # reports freed memory to its host (virtio balloon free page
+    # reporting), the likely cause. A training process never alternates.
+    for _ in range(args.settle):
+      run()
+    times[name].append(_time(run, args.steps))
+    print(f"repeat {r + 1}/{args.repeats} {name}: {times[name][-1]:.3f} "
+          "s/step", file=sys.stderr, flush=True)
   out = {"model": args.model, "image_size": args.image_size,
          "batch": args.batch, "accum": args.accum, "dtype": args.dtype,
          "steps": args.steps, "repeats": args.repeats,
-         "settle": args.settle,
+         "settle": args.settle, "order": args.order,
          "xla_flags": os.environ.get("XLA_FLAGS", ""),
          "channels_last": args.channels_last,
          "threads": args.threads, "cpu": cpu, "flops_per_step": flops,

@@ -41,12 +41,14 @@ def test_train_step_both_sides_give_a_ratio(tmp_path):
   out = tmp_path / "step.json"
   rc = train_step.main(["--model", "caffenet", "--image_size", "64",
                         "--batch", "2", "--steps", "1", "--repeats", "1",
-                        "--warmup", "0", "--json", str(out),
+                        "--warmup", "0", "--order", "blocks",
+                        "--json", str(out),
                         "--xla_flags", ""])  # jax has started here
   assert rc == 0
   data = json.loads(out.read_text())
   for key in ("posejax_img_per_s", "pytorch_img_per_s", "ratio"):
     assert data[key] > 0, key
+  assert data["order"] == "blocks"
   assert data["ratio"] == pytest.approx(
       data["posejax_img_per_s"] / data["pytorch_img_per_s"])
   assert all(v is not None for v in (data["posejax_last_loss"],
