@@ -331,3 +331,57 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)):
   right = right / np.linalg.norm(right, axis=-1, keepdims=True)
   down = np.cross(fwd, right)
   return np.stack([right, down, fwd], axis=-1)
+
+
+# Regression targets: what a head outputs, by kind. pose6 is the paper's
+# Euler vector; pose7 PoseNet's xyz + quaternion; pose7sc the paper's Euler
+# angles with yaw on the circle as (sin, cos), so a yaw near +-180 has no
+# seam for the regressor to straddle (yaw spans the whole circle in a
+# rotation sphere; pitch and roll stay well inside (-90, 90)).
+TARGET_WIDTH = {"pose6": 6, "pose7": 7, "pose7sc": 7}
+TARGET_NAMES = {"pose6": ("x", "y", "z", "pitch", "yaw", "roll"),
+                "pose7": ("x", "y", "z", "qw", "qx", "qy", "qz"),
+                "pose7sc": ("x", "y", "z", "pitch", "sin_yaw", "cos_yaw",
+                            "roll")}
+# Dimensions of each kind that are angles in degrees (their residuals wrap).
+TARGET_ANGLE_DIMS = {"pose6": (3, 4, 5), "pose7": (), "pose7sc": (3, 6)}
+# Which of the paper's six weights w = (x, y, z, pitch, yaw, roll) each
+# target dimension takes.
+TARGET_W_INDEX = {"pose6": (0, 1, 2, 3, 4, 5), "pose7": (0, 1, 2, 3, 4, 5, 5),
+                  "pose7sc": (0, 1, 2, 3, 4, 4, 5)}
+
+
+def target_from_label(label, kind: str):
+  """[..., 10] label rows -> [..., TARGET_WIDTH[kind]] regression targets."""
+  xp = _xp(label)
+  label = xp.asarray(label)
+  if kind == "pose6":
+    return pose6_from_label(label)
+  if kind == "pose7":
+    return pose7_from_label(label)
+  if kind == "pose7sc":
+    yaw = xp.deg2rad(label[..., 8:9])
+    return xp.concatenate([label[..., :3], label[..., 7:8], xp.sin(yaw),
+                           xp.cos(yaw), label[..., 9:10]], -1)
+  raise ValueError(f"target kind {kind!r}: use one of "
+                   f"{', '.join(sorted(TARGET_WIDTH))}")
+
+
+def matrix_from_target(target, kind: str):
+  """[..., TARGET_WIDTH[kind]] head output -> (R_WC, p).
+
+  A pose7 quaternion or a pose7sc (sin, cos) pair need not be unit: the
+  quaternion is normalized and yaw is atan2(sin, cos).
+  """
+  xp = _xp(target)
+  target = xp.asarray(target)
+  if kind == "pose6":
+    return matrix_from_pose6(target)
+  if kind == "pose7":
+    return matrix_from_pose7(target)
+  if kind == "pose7sc":
+    yaw = xp.rad2deg(xp.arctan2(target[..., 4], target[..., 5]))
+    pyr = xp.stack([target[..., 3], yaw, target[..., 6]], -1)
+    return matrix_from_euler(pyr), target[..., :3]
+  raise ValueError(f"target kind {kind!r}: use one of "
+                   f"{', '.join(sorted(TARGET_WIDTH))}")

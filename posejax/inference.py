@@ -23,12 +23,8 @@ from posejax.checkpointing import Checkpointer
 
 
 def rows_from_prediction(pred: np.ndarray, kind: str) -> np.ndarray:
-  """[N, 6] (x,y,z,pitch,yaw,roll) or [N, 7] (x,y,z,q) -> [N, 10] rows."""
-  pred = np.asarray(pred, np.float64)
-  if kind == "pose6":
-    r_wc, p = geometry.matrix_from_pose6(pred)
-  else:
-    r_wc, p = geometry.matrix_from_pose7(pred)
+  """[N, TARGET_WIDTH[kind]] head outputs -> [N, 10] label rows."""
+  r_wc, p = geometry.matrix_from_target(np.asarray(pred, np.float64), kind)
   return geometry.label_from_pose(r_wc, p)
 
 

@@ -1,12 +1,19 @@
 """Pose losses, picked by config.loss.name, over the heads a model returns.
 
-euclidean: the paper's weighted Euclidean loss over P = [x, y, z, pitch,
-  yaw, roll] (metres, degrees): kind="norm" is ||w * (P_hat - P)||_2 as the
-  paper writes it, kind="squared" is Caffe's EuclideanLoss
-  sum ||w * (P_hat - P)||^2 / (2N), the loss the paper's learning rates were
-  tuned for. Angle residuals are wrapped to (-180, 180] when wrap_angles is
-  on (default): a prediction of 179 deg for a label of -179 deg is 2 deg
-  off, not 358; off reproduces the paper literally.
+euclidean: the paper's weighted Euclidean loss over the target vector
+  (loss.rotation: "euler" is the paper's P = [x, y, z, pitch, yaw, roll],
+  "yaw_sincos" the same with yaw as (sin, cos), "quat" xyz + quaternion):
+  kind="norm" is ||w * r||_2 as the paper writes it, kind="squared" is
+  Caffe's EuclideanLoss sum ||w * r||^2 / (2N), the loss the paper's
+  learning rates were tuned for. The residual r = P_hat - P is taken in
+  loss.units: "raw" (metres, degrees: the paper's, where w = 1 lets a
+  degree weigh as much as a metre, so the angles outweigh position ~50x on
+  a stadium), "radians" (metres, radians) or "standardized" (each target
+  dimension divided by its std over the train labels, so w = 1 weighs one
+  spread of position like one spread of each angle). Angle residuals are
+  wrapped to (-180, 180] when wrap_angles is on (default): a prediction of
+  179 deg for a label of -179 deg is 2 deg off, not 358; off reproduces the
+  paper literally.
 posenet: Kendall 2015's ||x_hat - x|| + beta ||q_hat - q/|q|||.
 Either one can learn its position/rotation balance instead (learn_weights,
 Kendall 2017): L_x exp(-s_x) + s_x + L_q exp(-s_q) + s_q, with (s_x, s_q)
@@ -21,21 +28,28 @@ import ml_collections
 
 from posejax import geometry
 
-TARGETS = {"euclidean": "pose6", "posenet": "pose7"}
+NAMES = ("euclidean", "posenet")
+# loss.rotation -> the target kind the heads regress (geometry.TARGET_WIDTH).
+ROTATIONS = {"euler": "pose6", "yaw_sincos": "pose7sc", "quat": "pose7"}
+UNITS = ("raw", "radians", "standardized")
 
 
 def target_kind(loss_config: ml_collections.ConfigDict) -> str:
-  if loss_config.name not in TARGETS:
+  if loss_config.name not in NAMES:
     raise ValueError(f"loss {loss_config.name!r} is not known; choose one of "
-                     f"{', '.join(sorted(TARGETS))}")
-  return TARGETS[loss_config.name]
+                     f"{', '.join(NAMES)}")
+  if loss_config.name == "posenet":
+    return "pose7"
+  rotation = loss_config.get("rotation", "euler")
+  if rotation not in ROTATIONS:
+    raise ValueError(f"loss.rotation {rotation!r} is not known; choose one "
+                     f"of {', '.join(ROTATIONS)}")
+  return ROTATIONS[rotation]
 
 
 def targets(labels, kind: str):
   """[N, 10] label rows -> the regression target of `kind`."""
-  if kind == "pose6":
-    return geometry.pose6_from_label(labels)
-  return geometry.pose7_from_label(labels)
+  return geometry.target_from_label(labels, kind)
 
 
 def _norm(r):
@@ -53,17 +67,65 @@ def _reduce(r, kind: str):
   raise ValueError(f"loss kind {kind!r}: use norm or squared")
 
 
-def pose6_residual(pred, target, wrap_angles: bool = True):
-  r = pred - target
-  if wrap_angles:
-    r = jnp.concatenate([r[..., :3], geometry.wrap_deg(r[..., 3:])], axis=-1)
+def unit_groups(target_kind: str) -> list[list[int]]:
+  """Target dimensions that share a unit: position (metres), the angles in
+  degrees, and the unitless rest (sin/cos, quaternion)."""
+  n = geometry.TARGET_WIDTH[target_kind]
+  angles = list(geometry.TARGET_ANGLE_DIMS[target_kind])
+  rest = [i for i in range(3, n) if i not in angles]
+  return [g for g in ([0, 1, 2], angles, rest) if g]
+
+
+def group_scale(std, target_kind: str):
+  """Per-dimension divisor for "standardized" residuals: the RMS of the
+  stds over each dimension's unit group.
+
+  Shared within a group, so one spread of position weighs like one spread
+  of rotation while a dimension that barely varies does not get a huge
+  weight: on the stadium the camera height's std is 0.03 m against 13 m
+  for x, and divided by its own std a 2 cm height error would cost as
+  much as 9 m along x.
+  """
+  out = jnp.ones_like(std)
+  for g in unit_groups(target_kind):
+    idx = jnp.asarray(g)
+    out = out.at[idx].set(jnp.sqrt(jnp.mean(jnp.square(std[idx]))))
+  return out
+
+
+def residual(pred, target, target_kind: str = "pose6",
+             wrap_angles: bool = True, units: str = "raw", scale=None):
+  """P_hat - P in `units` (angle dimensions wrapped when wrap_angles).
+
+  scale: the per-dimension std of the targets, needed for "standardized".
+  """
+  r = jnp.asarray(pred) - jnp.asarray(target)
+  angles = list(geometry.TARGET_ANGLE_DIMS[target_kind])
+  if wrap_angles and angles:
+    r = r.at[..., angles].set(geometry.wrap_deg(r[..., angles]))
+  if units == "radians" and angles:
+    r = r.at[..., angles].multiply(jnp.pi / 180.0)
+  elif units == "standardized":
+    if scale is None:
+      raise ValueError("loss.units 'standardized' needs the targets' std "
+                       "(config.model.normalize_targets)")
+    r = r / group_scale(jnp.asarray(scale, r.dtype), target_kind)
+  elif units not in UNITS:
+    raise ValueError(f"loss.units {units!r}: use one of {', '.join(UNITS)}")
   return r
 
 
 def euclidean(pred, target, w=(1.0,) * 6, kind: str = "squared",
-              wrap_angles: bool = True):
-  """The paper's loss; also returns its position and angle parts."""
-  r = pose6_residual(pred, target, wrap_angles) * jnp.asarray(w, pred.dtype)
+              wrap_angles: bool = True, target_kind: str = "pose6",
+              units: str = "raw", scale=None):
+  """The paper's loss; also returns its position and rotation parts.
+
+  w holds the paper's six weights (x, y, z, pitch, yaw, roll); each target
+  dimension takes its own (a yaw sin/cos pair both take yaw's).
+  """
+  w = jnp.asarray(w, pred.dtype)[jnp.asarray(
+      geometry.TARGET_W_INDEX[target_kind])]
+  r = residual(pred, target, target_kind, wrap_angles, units, scale) * w
   return _reduce(r, kind), _reduce(r[:, :3], kind), _reduce(r[:, 3:], kind)
 
 
@@ -84,28 +146,34 @@ def init_loss_params(loss_config) -> dict:
           "s_q": jnp.asarray(loss_config.init_s_q, jnp.float32)}
 
 
-def head_loss(pred, target, loss_config, loss_params):
+def head_loss(pred, target, loss_config, loss_params, scale=None):
+  """(loss, position part, rotation part) of one head."""
   if loss_config.name == "euclidean":
     loss, lx, lq = euclidean(pred, target, tuple(loss_config.w),
-                             loss_config.kind, loss_config.wrap_angles)
+                             loss_config.kind, loss_config.wrap_angles,
+                             target_kind(loss_config),
+                             loss_config.get("units", "raw"), scale)
   else:
     loss, lx, lq = posenet(pred, target, loss_config.beta, loss_config.kind)
   if loss_params:
     sx, sq = loss_params["s_x"], loss_params["s_q"]
     loss = lx * jnp.exp(-sx) + sx + lq * jnp.exp(-sq) + sq
-  return loss
+  return loss, lx, lq
 
 
-def total_loss(pose, extras, labels, loss_config, loss_params=None):
+def total_loss(pose, extras, labels, loss_config, loss_params=None,
+               scale=None):
   """Weighted sum over the main head (weight 1) and the aux heads by key.
 
-  Returns (loss, {"loss/<head>": ...}). A head named in aux_weights that the
-  model does not have is an error, so a misspelt key cannot silently drop
-  a head.
+  Returns (loss, parts): parts["main"] and parts[<aux head>] are each head's
+  loss, parts["main_position"] and parts["main_rotation"] the main head's
+  two parts. A head named in aux_weights that the model does not have is an
+  error, so a misspelt key cannot silently drop a head. scale: the targets'
+  std (loss.units "standardized").
   """
   target = targets(labels, target_kind(loss_config))
-  main = head_loss(pose, target, loss_config, loss_params)
-  parts = {"main": main}
+  main, lx, lq = head_loss(pose, target, loss_config, loss_params, scale)
+  parts = {"main": main, "main_position": lx, "main_rotation": lq}
   total = main
   for name, weight in dict(loss_config.aux_weights).items():
     if weight == 0:
@@ -113,17 +181,15 @@ def total_loss(pose, extras, labels, loss_config, loss_params=None):
     if name not in extras:
       raise KeyError(f"config.loss.aux_weights names head {name!r} but the "
                      f"model returns {sorted(k for k in extras if k != 'pre_logits')}")
-    parts[name] = head_loss(extras[name], target, loss_config, loss_params)
+    parts[name] = head_loss(extras[name], target, loss_config, loss_params,
+                            scale)[0]
     total = total + weight * parts[name]
   return total, parts
 
 
 def pose_errors(pred, labels, kind: str):
   """Position error (m) and geodesic rotation error (deg) per image."""
-  if kind == "pose6":
-    r_pred = geometry.matrix_from_euler(pred[:, 3:6])
-  else:
-    r_pred = jnp.swapaxes(geometry.matrix_from_quat(pred[:, 3:7]), -1, -2)
+  r_pred, _ = geometry.matrix_from_target(pred, kind)
   r_true, p_true = geometry.pose_from_label(labels)
   return (geometry.position_error_m(pred[:, :3], p_true),
           geometry.rotation_error_deg(r_pred, r_true))

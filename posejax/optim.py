@@ -30,14 +30,37 @@ def path_name(path) -> str:
   return "/".join(str(getattr(k, "key", k)) for k in path)
 
 
-def schedule(optim_config, steps_per_epoch: int):
-  """Step decay: base_lr * decay_factor ** floor(epoch / decay_epochs)."""
-  if optim_config.decay_epochs <= 0:
-    return optax.constant_schedule(optim_config.base_lr)
-  return optax.exponential_decay(
-      optim_config.base_lr,
-      transition_steps=max(1, int(optim_config.decay_epochs * steps_per_epoch)),
-      decay_rate=optim_config.decay_factor, staircase=True)
+def schedule(optim_config, steps_per_epoch: int, total_steps: int = 0):
+  """The base learning rate by optimizer step.
+
+  decay "step" (the paper's): base_lr * decay_factor ** floor(epoch /
+  decay_epochs), constant when decay_epochs is 0. decay "cosine": from
+  base_lr to 0 over the run's total_steps. Either starts with a linear
+  warm-up over warmup_steps: from scratch, Adam's first steps at the full
+  rate are where a net without normalization blew up (docs/training.md).
+  """
+  decay = optim_config.get("decay", "step")
+  warmup = int(optim_config.get("warmup_steps", 0))
+  base = optim_config.base_lr
+  if decay == "cosine":
+    if total_steps <= warmup:
+      raise ValueError(f"optim.decay cosine needs total_steps ({total_steps})"
+                       f" > warmup_steps ({warmup})")
+    after = optax.cosine_decay_schedule(base, total_steps - warmup)
+  elif decay == "step":
+    if optim_config.decay_epochs <= 0:
+      after = optax.constant_schedule(base)
+    else:
+      after = optax.exponential_decay(
+          base, transition_steps=max(1, int(optim_config.decay_epochs *
+                                            steps_per_epoch)),
+          decay_rate=optim_config.decay_factor, staircase=True)
+  else:
+    raise ValueError(f"optim.decay {decay!r}: use step or cosine")
+  if warmup <= 0:
+    return after
+  return optax.join_schedules(
+      [optax.linear_schedule(base / warmup, base, warmup), after], [warmup])
 
 
 def lr_labels(params, lr_mults) -> tuple[dict, dict]:
@@ -67,9 +90,9 @@ def _one(optim_config, lr):
   raise ValueError(f"optimizer {optim_config.name!r}: use sgd or adam")
 
 
-def make(optim_config, params, steps_per_epoch: int):
+def make(optim_config, params, steps_per_epoch: int, total_steps: int = 0):
   """(optax transformation, learning-rate schedule of the base group)."""
-  base = schedule(optim_config, steps_per_epoch)
+  base = schedule(optim_config, steps_per_epoch, total_steps)
   labels, mults = lr_labels(params, optim_config.lr_mults)
   # A callable mask: multi_transform hands each group a tree whose other
   # groups' leaves are placeholders, so a fixed mask tree would not match.

@@ -225,3 +225,28 @@ def test_look_at_points_the_camera_at_the_target():
   np.testing.assert_allclose(r[:, 1], [0, 0, -1], atol=1e-12)
   np.testing.assert_allclose(geometry.euler_from_matrix(r), [0, -90, 0],
                              atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", sorted(geometry.TARGET_WIDTH))
+def test_every_target_kind_round_trips_to_the_pose(kind):
+  rng = np.random.default_rng(10)
+  # Pitch inside (-90, 90) and yaw all the way round, +-180 included.
+  pyr = np.stack([rng.uniform(-60, 60, 40), rng.uniform(-180, 180, 40),
+                  rng.uniform(-30, 30, 40)], -1)
+  pyr[:2, 1] = (180.0, -179.999)
+  r_wc = geometry.matrix_from_euler(pyr)
+  p = rng.normal(size=(40, 3))
+  t = geometry.target_from_label(geometry.label_from_pose(r_wc, p), kind)
+  assert t.shape == (40, geometry.TARGET_WIDTH[kind])
+  assert len(geometry.TARGET_NAMES[kind]) == t.shape[1]
+  r_back, p_back = geometry.matrix_from_target(t, kind)
+  assert geometry.rotation_error_deg(r_back, r_wc).max() < 1e-6
+  np.testing.assert_allclose(p_back, p)
+
+
+def test_yaw_sincos_has_no_seam_at_180():
+  pyr = np.asarray([[0.0, 179.0, 0.0], [0.0, -179.0, 0.0]])
+  rows = geometry.label_from_pose(geometry.matrix_from_euler(pyr), np.zeros((2, 3)))
+  t = geometry.target_from_label(rows, "pose7sc")
+  # 2 degrees apart on the circle, so close as vectors (Euler: 358 apart).
+  assert np.abs(t[0] - t[1]).max() < np.deg2rad(2.0) + 1e-9

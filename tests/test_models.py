@@ -28,6 +28,27 @@ def test_models_return_pose_and_named_aux_heads(name, extras):
     assert out[k].shape == pose.shape
 
 
+@pytest.mark.parametrize("name", ["caffenet", "googlenet", "vgg16"])
+def test_group_norm_variant_normalizes_every_conv(name):
+  """norm="group": a GroupNorm after every conv (no conv bias, no LRN), so
+  a batch of wildly scaled inputs still gives O(1) features."""
+  model = get_model_cls(name)(width=0.125, norm="group")
+  variables = layers.init_params(model, (1, 64, 64, 3), 0)
+  flat = {"/".join(str(getattr(k, "key", k)) for k in path): v
+          for path, v in jax.tree_util.tree_leaves_with_path(
+              variables["params"])}
+  convs = [k for k in flat if k.endswith("kernel") and "conv" in k]
+  norms = [k for k in flat if k.endswith("scale")]
+  assert len(convs) == len(norms) > 4
+  assert not any(k.endswith("bias") and "conv" in k.split("/")[-2]
+                 for k in flat)
+  x = jax.random.normal(jax.random.key(0), (2, 64, 64, 3)) * 1e3
+  _, out = model.apply(variables, x)
+  assert float(jnp.abs(out["pre_logits"]).max()) < 100.0
+  with pytest.raises(ValueError, match="norm"):
+    get_model_cls(name)(width=0.125, norm="batch").apply(variables, x)
+
+
 def test_caffenet_has_caffes_layers():
   """Grouped conv2/4/5 and 227 -> 6x6 conv5 maps, as BVLC's deploy.prototxt."""
   model = get_model_cls("caffenet")()
@@ -163,7 +184,12 @@ def _fit(config_name: str, steps: int, n: int = 32, size: int = 32,
       f"configs/{config_name}.py:preset=tiny",
       [("batch_size", str(n)), ("data.crop", str(size)),
        ("optim.base_lr", str(lr)), ("optim.decay_epochs", str(steps * 0.6)),
-       ("optim.decay_factor", "0.1")] + (
+       ("optim.decay_factor", "0.1"),
+       # The recipe these thresholds were measured with (docs/training.md):
+       # the layouts as published, raw units, step decay.
+       ("model.norm", "none"), ("loss.units", "raw"),
+       ("loss.rotation", "euler"), ("optim.decay", "step"),
+       ("optim.warmup_steps", "0")] + (
            # Metres and degrees share one loss; w (the paper's per-dimension
            # weight) asks for 0.05 m as firmly as for 0.5 deg.
            [("loss.w", "(10.0, 10.0, 10.0, 1.0, 1.0, 1.0)")]

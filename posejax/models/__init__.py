@@ -12,11 +12,12 @@ import importlib
 
 import ml_collections
 
+from posejax import geometry
+
 FAMILIES = {"caffenet": "caffenet", "googlenet": "googlenet", "vgg16": "vgg",
             "posenet": "posenet"}
-# How many numbers each target kind has: the paper's [x,y,z,pitch,yaw,roll]
-# or PoseNet's [x,y,z,qw,qx,qy,qz].
-TARGET_WIDTH = {"pose6": 6, "pose7": 7}
+# How many numbers each target kind has (geometry owns the kinds).
+TARGET_WIDTH = geometry.TARGET_WIDTH
 
 
 def get_model_cls(name: str):
@@ -31,7 +32,9 @@ def build(model_config: ml_collections.ConfigDict, target: str):
   cls = get_model_cls(model_config.name)
   return cls(num_outputs=TARGET_WIDTH[target], width=model_config.width,
              head_dim=model_config.head_dim, dropout=model_config.dropout,
-             variant=model_config.variant)
+             variant=model_config.variant,
+             # Workdirs written before the option existed have no norm.
+             norm=model_config.get("norm", "none"))
 
 
 def scale_outputs(pose, extras, shift, scale):

@@ -26,20 +26,26 @@ class Model(nn.Module):
   head_dim: int = 2048
   dropout: bool = True
   variant: str = "caffe"
+  norm: str = "none"
 
   @nn.compact
   def __call__(self, x, train: bool = False):
     layers.check_variant("caffenet", self.variant)
+    layers.check_norm(self.norm)
     caffe = self.variant == "caffe"
+    gn = self.norm == "group"
     drop = 0.5 if self.dropout else 0.0
     for i, (c, k, s, p, g) in enumerate(_CAFFE if caffe else _TORCHVISION):
       x = layers.Conv(layers.scaled(c, self.width, g), (k, k), (s, s),
                       padding=((p, p), (p, p)), feature_group_count=g,
-                      kernel_init=layers.conv_init, name=f"conv{i + 1}")(x)
+                      use_bias=not gn, kernel_init=layers.conv_init,
+                      name=f"conv{i + 1}")(x)
+      if gn:
+        x = layers.group_norm(x, f"gn{i + 1}")
       x = layers.relu_stored(x)
       if i in (0, 1, 4):
         x = layers.max_pool(x, 3, 2, ceil=caffe)
-        if caffe and i < 2:
+        if caffe and i < 2 and not gn:  # GroupNorm takes LRN's place
           x = layers.lrn(x)
     if not caffe:
       x = layers.adaptive_avg_pool(x, (6, 6))

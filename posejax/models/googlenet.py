@@ -34,22 +34,27 @@ _INCEPTION = {
 
 
 class ConvBlock(nn.Module):
-  """conv + ReLU (Caffe), or conv without bias + frozen BN + ReLU (torchvision)."""
+  """conv + ReLU (Caffe), conv without bias + frozen BN + ReLU (torchvision),
+  or conv without bias + GroupNorm + ReLU (norm="group")."""
   features: int
   kernel: int
   stride: int = 1
   bn: bool = False
+  norm: str = "none"
 
   @nn.compact
   def __call__(self, x):
     p = self.kernel // 2
     affine = None
-    if self.bn:
+    if self.bn and self.norm == "none":
       affine = layers.FrozenBatchNorm(epsilon=1e-3, name="bn")(self.features)
     x = layers.Conv(self.features, (self.kernel, self.kernel),
                     (self.stride, self.stride), padding=((p, p), (p, p)),
-                    use_bias=not self.bn, kernel_init=layers.conv_init,
+                    use_bias=not self.bn and self.norm == "none",
+                    kernel_init=layers.conv_init,
                     name="conv")(x, out_affine=affine)
+    if self.norm == "group":
+      x = layers.group_norm(x, "gn")
     return layers.relu_stored(x)
 
 
@@ -57,20 +62,22 @@ class Inception(nn.Module):
   channels: tuple
   width: float
   bn: bool
+  norm: str = "none"
 
   @nn.compact
   def __call__(self, x):
     c1, c3r, c3, c5r, c5, cp = (layers.scaled(c, self.width)
                                 for c in self.channels)
-    b1 = ConvBlock(c1, 1, bn=self.bn, name="branch1")(x)
-    b2 = ConvBlock(c3r, 1, bn=self.bn, name="branch2_0")(x)
-    b2 = ConvBlock(c3, 3, bn=self.bn, name="branch2_1")(b2)
-    b3 = ConvBlock(c5r, 1, bn=self.bn, name="branch3_0")(x)
+    block = lambda *a, **k: ConvBlock(*a, bn=self.bn, norm=self.norm, **k)
+    b1 = block(c1, 1, name="branch1")(x)
+    b2 = block(c3r, 1, name="branch2_0")(x)
+    b2 = block(c3, 3, name="branch2_1")(b2)
+    b3 = block(c5r, 1, name="branch3_0")(x)
     # torchvision's GoogLeNet has a 3x3 here (a known deviation it keeps
     # for its released weights); BVLC's is 5x5.
-    b3 = ConvBlock(c5, 3 if self.bn else 5, bn=self.bn, name="branch3_1")(b3)
+    b3 = block(c5, 3 if self.bn else 5, name="branch3_1")(b3)
     b4 = layers.max_pool(x, 3, 1, pad=1)
-    b4 = ConvBlock(cp, 1, bn=self.bn, name="branch4_1")(b4)
+    b4 = block(cp, 1, name="branch4_1")(b4)
     return jnp.concatenate([b1, b2, b3, b4], axis=-1)
 
 
@@ -80,6 +87,7 @@ class AuxHead(nn.Module):
   head_dim: int
   dropout: float
   bn: bool
+  norm: str = "none"
 
   @nn.compact
   def __call__(self, x, train: bool):
@@ -87,7 +95,8 @@ class AuxHead(nn.Module):
       x = layers.adaptive_avg_pool(x, (4, 4))
     else:
       x = layers.avg_pool(x, 5, 3)
-    x = ConvBlock(layers.scaled(128, self.width), 1, bn=self.bn, name="conv")(x)
+    x = ConvBlock(layers.scaled(128, self.width), 1, bn=self.bn,
+                  norm=self.norm, name="conv")(x)
     x = nn.relu(nn.Dense(layers.scaled(1024, self.width),
                          name="fc1")(layers.flatten_chw(x)))
     x = nn.Dropout(self.dropout, deterministic=not train)(x)
@@ -102,31 +111,35 @@ class Model(nn.Module):
   head_dim: int = 2048
   dropout: bool = True
   variant: str = "caffe"
+  norm: str = "none"
 
   @nn.compact
   def __call__(self, x, train: bool = False):
     layers.check_variant("googlenet", self.variant)
+    layers.check_norm(self.norm)
     bn = self.variant == "torchvision"
+    lrn = not bn and self.norm == "none"  # GroupNorm takes LRN's place
     w = self.width
     head_dim = layers.scaled(self.head_dim, w)
-    x = ConvBlock(layers.scaled(64, w), 7, 2, bn=bn, name="conv1")(x)
+    block = lambda *a, **k: ConvBlock(*a, bn=bn, norm=self.norm, **k)
+    x = block(layers.scaled(64, w), 7, 2, name="conv1")(x)
     x = layers.max_pool(x, 3, 2)
-    if not bn:
+    if lrn:
       x = layers.lrn(x)
-    x = ConvBlock(layers.scaled(64, w), 1, bn=bn, name="conv2")(x)
-    x = ConvBlock(layers.scaled(192, w), 3, bn=bn, name="conv3")(x)
-    if not bn:
+    x = block(layers.scaled(64, w), 1, name="conv2")(x)
+    x = block(layers.scaled(192, w), 3, name="conv3")(x)
+    if lrn:
       x = layers.lrn(x)
     x = layers.max_pool(x, 3, 2)
     extras = {}
     for name, channels in _INCEPTION.items():
       if name in ("4a", "5a"):
         x = layers.max_pool(x, 2 if (bn and name == "5a") else 3, 2)
-      x = Inception(channels, w, bn, name=f"inception{name}")(x)
+      x = Inception(channels, w, bn, self.norm, name=f"inception{name}")(x)
       if name in ("4a", "4d"):
         aux = "aux1" if name == "4a" else "aux2"
         extras[aux] = AuxHead(self.num_outputs, w, head_dim,
-                              0.7 if self.dropout else 0.0, bn,
+                              0.7 if self.dropout else 0.0, bn, self.norm,
                               name=aux)(x, train)
     x = jnp.mean(x, axis=(1, 2))
     extras["pre_logits"] = x

@@ -427,6 +427,27 @@ def init_params(model: nn.Module, input_shape, seed: int):
 
 
 VARIANTS = ("caffe", "torchvision")
+# config.model.norm: "none" keeps the variant's own layout (Caffe's LRN,
+# torchvision's frozen BN); "group" puts a GroupNorm after every conv, for
+# training from scratch, where the un-normalized nets needed a tuned rate and
+# still diverged (docs/training.md); frozen BN would normalize nothing there.
+NORMS = ("none", "group")
+
+
+def check_norm(norm: str) -> None:
+  if norm not in NORMS:
+    raise ValueError(f"model.norm {norm!r}: use one of {', '.join(NORMS)}")
+
+
+def group_norm(x, name: str):
+  """GroupNorm over at most 8 groups of the channels (as many as divide them).
+
+  8 rather than GroupNorm's usual 32: at the demo's width 0.25 some convs
+  have 4-16 channels. Its statistics are per image, so k accumulated
+  micro-batches still give the full batch's gradient (BatchNorm's would not).
+  """
+  groups = math.gcd(x.shape[-1], 8)
+  return nn.GroupNorm(num_groups=groups, epsilon=1e-5, name=name)(x)
 
 
 def check_variant(family: str, variant: str) -> None:

@@ -26,24 +26,30 @@ class Model(nn.Module):
   head_dim: int = 2048
   dropout: bool = True
   variant: str = "caffe"
+  norm: str = "none"
 
   @nn.compact
   def __call__(self, x, train: bool = False):
     layers.check_variant("vgg", self.variant)
+    layers.check_norm(self.norm)
+    gn = self.norm == "group"
     drop = 0.5 if self.dropout else 0.0
     head_dim = layers.scaled(self.head_dim, self.width)
     extras = {}
     for b, block in enumerate(BLOCKS):
       for i, c in enumerate(block):
         x = layers.Conv(layers.scaled(c, self.width), (3, 3),
-                        padding=((1, 1), (1, 1)), kernel_init=layers.conv_init,
+                        padding=((1, 1), (1, 1)), use_bias=not gn,
+                        kernel_init=layers.conv_init,
                         name=f"conv{b + 1}_{i + 1}")(x)
+        if gn:
+          x = layers.group_norm(x, f"gn{b + 1}_{i + 1}")
         x = layers.relu_stored(x)
       x = layers.max_pool(x, 2, 2, ceil=False)
       if b == 3:
         extras["aux1"] = AuxHead(self.num_outputs, self.width, head_dim,
                                  0.7 if self.dropout else 0.0, False,
-                                 name="aux1")(x, train)
+                                 self.norm, name="aux1")(x, train)
     if self.variant == "torchvision":
       x = layers.adaptive_avg_pool(x, (7, 7))
     x = layers.flatten_chw(x)
