@@ -36,7 +36,8 @@ import numpy as np
 import optax
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from posejax import configlib, input_pipeline, losses, models, optim, shards
+from posejax import (configlib, geometry, input_pipeline, losses, models,
+                     optim, shards)
 from posejax.checkpointing import Checkpointer
 from posejax.models import layers
 
@@ -65,16 +66,19 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
   c.model = dict(name=model, width={"tiny": 0.125, "demo": 0.25,
                                      "paper": 1.0}[preset],
                  head_dim=2048, dropout=preset == "paper", variant="caffe",
+                 norm="none",
                  # Off in the paper preset: the paper regresses raw units.
                  normalize_targets=preset != "paper")
   c.loss = dict(name="euclidean", kind="squared", w=(1.0,) * 6,
+                rotation="euler", units="raw",
                 wrap_angles=True, beta=500.0, learn_weights=False,
                 init_s_x=0.0, init_s_q=-3.0, aux_weights={})
   # The paper's SGD settings; tiny/demo train from scratch in minutes on a
   # CPU, where those rates would barely move, so they use Adam.
   c.optim = dict(name="sgd", base_lr=1e-6, momentum=0.9, weight_decay=5e-4,
                  decay_epochs=30.0, decay_factor=0.2,
-                 lr_mults=(("fc_new|fc_out", 10.0),), clip_norm=0.0)
+                 lr_mults=(("fc_new|fc_out", 10.0),), clip_norm=0.0,
+                 decay="step", warmup_steps=0)
   c.data = dict(crop={"tiny": 56, "demo": 112, "paper": 224}[preset],
                 std=(1.0, 1.0, 1.0), real_fraction=0.0, photometric=0.0,
                 num_threads=2)
@@ -86,9 +90,24 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
   c.eval_every_steps = {"tiny": 20, "demo": 200, "paper": 5000}[preset]
   c.checkpoint_every_steps = {"tiny": 10, "demo": 100, "paper": 2000}[preset]
   c.keep_checkpoints = 3
+  # Stop when a logged train loss exceeds this many times the first logged
+  # one (0: never): a blow-up that stays finite, as GoogLePose's at step 50
+  # did (loss 8.5e3 -> 2.6e6), is a bug to see, not a result to report.
+  c.max_loss_ratio = 10.0
   c.eval = dict(batch_size={"tiny": 16, "demo": 64, "paper": 90}[preset],
                 max_images={"tiny": 64, "demo": 500, "paper": 0}[preset])
   if preset != "paper":
+    # From scratch (docs/training.md, "Making it learn"): GroupNorm after
+    # every conv; the loss on standardized residuals with yaw as (sin, cos)
+    # (in metres and degrees with w = 1 the angles outweighed position ~50x,
+    # and yaw's seam at +-180 sat in the middle of the walk's headings);
+    # a warm-up and a cosine decay. The paper's form stays selectable:
+    # --config.model.norm=none --config.loss.units=raw
+    # --config.loss.rotation=euler --config.optim.decay=step.
+    c.model.norm = "group"
+    c.loss.units, c.loss.rotation = "standardized", "yaw_sincos"
+    c.optim.decay, c.optim.warmup_steps = "cosine", {"tiny": 3, "demo": 30}[preset]
+    c.eval_every_steps = {"tiny": 20, "demo": 100}[preset]
     c.optim.name = "adam"
     c.optim.base_lr = 1e-3
     c.optim.weight_decay = 0.0
@@ -201,7 +220,13 @@ def make_train_step(config, model, tx, sched, stats=None):
                                rngs={"dropout": rng})
     pose, extras = models.scale_outputs(pose, extras, shift, scale)
     loss, parts = losses.total_loss(pose, extras, poses, config.loss,
-                                    params["loss"])
+                                    params["loss"], scale)
+    # The main head's mean |residual| per target dimension (metres,
+    # degrees, or the unitless sin/cos/quaternion parts): which part learns.
+    resid = jnp.mean(jnp.abs(losses.residual(pose, losses.targets(poses, kind),
+                                             kind)), axis=0)
+    for name, value in zip(geometry.TARGET_NAMES[kind], resid):
+      parts[f"abs_residual_{name}"] = value
     pos_err, rot_err = losses.pose_errors(pose, poses, kind)
     return loss, (parts, pos_err, rot_err)
 
@@ -260,7 +285,8 @@ def make_train_step(config, model, tx, sched, stats=None):
                "train/median_position_m": jnp.median(pos_err),
                "train/median_rotation_deg": jnp.median(rot_err)}
     for name, value in parts.items():
-      metrics[f"train/loss_{name}"] = jnp.mean(value)
+      key = name if name.startswith("abs_residual") else f"loss_{name}"
+      metrics[f"train/{key}"] = jnp.mean(value)
     if state["params"]["loss"]:
       metrics["train/s_x"] = state["params"]["loss"]["s_x"]
       metrics["train/s_q"] = state["params"]["loss"]["s_q"]
@@ -313,7 +339,6 @@ def _check_config(config, n_devices: int, process_count: int):
 
 def evaluate(predictor, splits, max_images: int) -> dict:
   """Median / mean errors per split: {"testA/median_position_m": ...}."""
-  from posejax import geometry  # pylint: disable=g-import-not-at-top
   out = {}
   for name, split in splits.items():
     n = len(split)
@@ -369,6 +394,32 @@ class MetricsLog:
       self.writer.close()
 
 
+def first_logged_loss(path: pathlib.Path, resume_step: int) -> float | None:
+  """train/loss of metrics.jsonl's first row (kept up to resume_step), if any."""
+  if resume_step <= 0 or not path.exists():
+    return None
+  for line in path.read_text().splitlines():
+    try:
+      row = json.loads(line)
+    except json.JSONDecodeError:
+      continue
+    if "train/loss" in row and row["step"] <= resume_step:
+      return float(row["train/loss"])
+  return None
+
+
+def check_divergence(loss: float, first: float, ratio: float, step: int,
+                     directory) -> None:
+  """TrainError when the logged loss has grown past ratio x the first."""
+  if ratio and first is not None and loss > ratio * abs(first):
+    raise TrainError(
+        f"train loss {loss:.4g} at step {step} is over {ratio:g}x its first "
+        f"logged value {first:.4g}: the run is diverging; stopped without "
+        f"saving this state (earlier checkpoints are in {directory}). Lower "
+        "config.optim.base_lr, add optim.warmup_steps or optim.clip_norm, "
+        "or set config.max_loss_ratio=0 to let it run")
+
+
 def _write_config(workdir: pathlib.Path, config, allow_change: bool) -> None:
   path = workdir / "config.json"
   new = json.loads(configlib.to_json(config))
@@ -406,7 +457,8 @@ def train(config, workdir, allow_config_change: bool = False,
 
   model = models.build(config.model, kind)
   state, tx, sched = init_state(
-      config, model, lambda p: optim.make(config.optim, p, steps_per_epoch),
+      config, model,
+      lambda p: optim.make(config.optim, p, steps_per_epoch, total_steps),
       steps_per_epoch)
   # Auto axes: XLA places the collectives; Explicit (the default now) would
   # make every op that mixes batch rows (median, sort) spell out a reshard.
@@ -441,6 +493,7 @@ def train(config, workdir, allow_config_change: bool = False,
   state = jax.device_put(state, repl)
   base_rng = jax.device_put(jax.random.key_data(jax.random.key(config.seed)),
                             repl)
+  first_loss = first_logged_loss(workdir / "metrics.jsonl", start)
   log = MetricsLog(workdir, start, pi == 0)
 
   def save(step, force):
@@ -505,6 +558,16 @@ def train(config, workdir, allow_config_change: bool = False,
                                      max(now - t_log, 1e-9))
         row["train/epoch"] = done / steps_per_epoch
         pending, t_log, step_log = [], now, done
+        if first_loss is None:
+          first_loss = row["train/loss"]
+        else:
+          try:
+            check_divergence(row["train/loss"], first_loss,
+                             config.get("max_loss_ratio", 0.0), done,
+                             ckpt.directory)
+          except TrainError:
+            log.write(done, row)  # the curve shows the step that stopped it
+            raise
         bar.set_postfix(loss=f"{row['train/loss']:.3g}",
                         pos=f"{row['train/median_position_m']:.3g}m",
                         rot=f"{row['train/median_rotation_deg']:.3g}deg")

@@ -209,6 +209,38 @@ def test_nan_stops_with_message_and_keeps_last_good(scene, tmp_path):
   assert all(np.isfinite(x).all() for x in jax.tree.leaves(variables))
 
 
+def test_divergence_guard_names_the_step_and_the_growth():
+  from posejax import train  # pylint: disable=g-import-not-at-top
+  train.check_divergence(99.0, 10.0, 10.0, 50, "ckpts")  # under 10x: runs on
+  train.check_divergence(1e9, 10.0, 0.0, 50, "ckpts")  # 0: the guard is off
+  with pytest.raises(train.TrainError, match=r"2\.6e\+06 at step 50 is over "
+                     r"10x its first logged value 8500.*diverging"):
+    train.check_divergence(2.6e6, 8500.0, 10.0, 50, "ckpts")
+
+
+def test_first_logged_loss_survives_a_resume_and_a_torn_line(tmp_path):
+  from posejax import train  # pylint: disable=g-import-not-at-top
+  path = tmp_path / "metrics.jsonl"
+  path.write_text('{"step": 25, "train/loss": 4.5}\n'
+                  '{"step": 50, "train/loss": 3.0}\n{"step": 75, "tra')
+  assert train.first_logged_loss(path, 50) == 4.5
+  assert train.first_logged_loss(path, 0) is None  # a fresh start
+
+
+@pytest.mark.slow
+def test_a_diverging_run_stops_with_a_clear_message(scene, tmp_path):
+  work = tmp_path / "diverge"
+  # A ratio under 1 makes every logged loss after the first count as growth,
+  # so the loop's guard fires at the second log (step 10) whatever the data.
+  r = run_train(["--config", f"configs/googlepose.py:preset=tiny,scene_dir={scene}",
+                 "--workdir", str(work), "--config.max_loss_ratio=1e-9",
+                 "--no_progress"])
+  assert r.returncode == 1, r.stderr[-2000:]
+  assert "diverging" in r.stderr and "at step 10" in r.stderr
+  rows = [json.loads(l) for l in (work / "metrics.jsonl").read_text().splitlines()]
+  assert [row["step"] for row in rows if "train/loss" in row] == [5, 10]
+
+
 def _state_and_step(config, mesh_devices, stats=None):
   import jax  # pylint: disable=g-import-not-at-top
   from posejax import losses, models, optim, train  # pylint: disable=g-import-not-at-top
