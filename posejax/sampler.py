@@ -51,12 +51,22 @@ class SamplerConfig:
   # the paper's all-round sphere; less spends the photos on the headings a
   # capture's queries come from (docs/evaluation.md measures 45 at demo).
   yaw_window_deg: float = 180.0
+  # A rendered photo that shows less of the model than this (the fraction of
+  # its pixels with depth) is re-drawn at the same position, up to
+  # `redraws` times (see `redraw`); the best try is kept either way and its
+  # coverage recorded. 0 keeps every first draw (the paper's sphere as is).
+  min_coverage: float = 0.0
+  redraws: int = 0
 
 
 PRESETS = {
     "tiny": SamplerConfig(num_photos=48, yaw_step_deg=90.0,
                           pitches_deg=(0.0,), testb_fraction=0.34),
-    "demo": SamplerConfig(num_photos=3000),
+    # The walk's headings +- 45 and re-draws below half coverage: with the
+    # full circle, 28% of the demo's photos showed under 2% of the model
+    # (sky and horizon) and taught no position (docs/synthesis.md).
+    "demo": SamplerConfig(num_photos=3000, yaw_window_deg=45.0,
+                          min_coverage=0.5, redraws=4),
     "paper": SamplerConfig(num_photos=100_000, yaw_step_deg=15.0,
                            pitches_deg=(-20.0, -10.0, 0.0, 10.0, 20.0),
                            rolls_deg=(-5.0, 0.0, 5.0),
@@ -77,9 +87,22 @@ def metre(train_p: np.ndarray, metric: bool) -> float:
   return max(float(np.median(d[:, 1])) * 2.0, 1e-9)
 
 
+def yaw_phase(cfg: SamplerConfig) -> float:
+  """Where the fixed sphere's yaw steps start.
+
+  0 for the all-round sphere. Half a step when the yaws are squeezed into a
+  window (yaw_near_walk): the steps 0, 30, ..., 180 map onto offsets from
+  the walk's heading that are not symmetric (180 goes to +window only), so
+  the train photos' yaw sat on average +2.7 deg off the walk, and a model
+  trained on them answered real frames 1.6 deg off (docs/synthesis.md);
+  from half a step, +-15, ..., +-165 map to symmetric offsets.
+  """
+  return cfg.yaw_step_deg / 2.0 if cfg.yaw_window_deg < 180.0 else 0.0
+
+
 def orientations_fixed(cfg: SamplerConfig, pitch0: float) -> np.ndarray:
   """[K, 3] (pitch, yaw, roll) of the fixed rotation sphere."""
-  yaws = np.arange(0.0, 360.0, cfg.yaw_step_deg)
+  yaws = np.arange(0.0, 360.0, cfg.yaw_step_deg) + yaw_phase(cfg)
   grid = np.stack(np.meshgrid(np.asarray(cfg.pitches_deg) + pitch0, yaws,
                               np.asarray(cfg.rolls_deg), indexing="ij"), -1)
   out = grid.reshape(-1, 3)
@@ -151,6 +174,27 @@ def grid_nodes(train_p: np.ndarray, spacing: float, margin: float,
   return np.concatenate(nodes) if nodes else np.zeros((0, 3))
 
 
+def redraw(position: np.ndarray, attempt: int, cfg: SamplerConfig,
+           train_p: np.ndarray, train_euler: np.ndarray,
+           rng: np.random.Generator) -> np.ndarray:
+  """A new (pitch, yaw, roll) for a photo at `position` that showed too little.
+
+  The orientation is drawn about the nearest train camera's, within a yaw
+  window that shrinks with each attempt, from the sampler's own (or +-90
+  when that is all round) to 0 at the last: the capture saw the model from
+  there, so the last tries look where a real frame looked. Pitch and roll
+  keep the sampler's random-mode ranges about that camera's.
+  """
+  _, nearest = cKDTree(train_p).query(position, k=1)
+  pitch0, yaw0, roll0 = train_euler[nearest]
+  window = min(cfg.yaw_window_deg, 90.0) * (1.0 - attempt / max(1, cfg.redraws))
+  yaw = yaw0 + rng.uniform(-window, window)
+  pitch = pitch0 + rng.uniform(-1, 1) * cfg.pitch_range_deg * (window / 90.0)
+  roll = roll0 + rng.uniform(-1, 1) * cfg.roll_range_deg * (window / 90.0)
+  return np.asarray([np.clip(pitch, -90.0, 90.0), geometry.wrap_deg(yaw),
+                     geometry.wrap_deg(roll)])
+
+
 @dataclasses.dataclass
 class Poses:
   names: list[str]
@@ -203,8 +247,8 @@ def sample(train_labels: np.ndarray, cfg: SamplerConfig, seed: int,
       pyr = orientations_random(cfg, pitch0, count, rng)
       if not cfg.random:
         # Off the fixed yaw steps: half a step away at least a little.
-        step = cfg.yaw_step_deg
-        frac = np.mod(pyr[:, 1], step)
+        step, phase = cfg.yaw_step_deg, yaw_phase(cfg)
+        frac = np.mod(pyr[:, 1] - phase, step)
         pyr[:, 1] = geometry.wrap_deg(pyr[:, 1] - frac + step / 4
                                       + frac / 2)
     p = nodes[node_idx]

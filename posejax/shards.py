@@ -57,8 +57,13 @@ def shard_done(root: pathlib.Path, split: str, index: int) -> bool:
 
 
 def write_shard(root, split: str, index: int, images: np.ndarray,
-                poses: np.ndarray, names: Iterable[str]) -> dict:
-  """Writes one complete shard; returns its record."""
+                poses: np.ndarray, names: Iterable[str],
+                extra: dict | None = None) -> dict:
+  """Writes one complete shard; returns its record.
+
+  extra: JSON-able per-photo facts the generator knows (synthesis records
+  each photo's coverage), kept in the record and so in the manifest.
+  """
   images = np.ascontiguousarray(images, dtype=np.uint8)
   poses = np.ascontiguousarray(poses, dtype=np.float32)
   names = np.asarray(list(names), dtype=str)
@@ -70,7 +75,8 @@ def write_shard(root, split: str, index: int, images: np.ndarray,
                      f"{poses.shape} and names {names.shape}")
   stem = shard_stem(root, split, index)
   stem.parent.mkdir(parents=True, exist_ok=True)
-  record = {"index": index, "count": n, "files": {}, "sha256": {}}
+  record = {"index": index, "count": n, "files": {}, "sha256": {},
+            **(extra or {})}
   for key, array in zip(_ARRAYS, (images, poses, names)):
     final = stem.parent / f"{stem.name}.{key}.npy"
     tmp = stem.parent / f"{stem.name}.{key}.tmp.npy"

@@ -116,6 +116,40 @@ def render_photo(renderer, gl_scene, cam, label_row, variant, rng, unit):
   return shaders.shade(variant, rgb, depth, cam, r_wc, rng, unit), depth
 
 
+def coverage(depth: np.ndarray) -> float:
+  """The fraction of a render's pixels that show the model (depth > 0)."""
+  return float((np.asarray(depth) > 0).mean())
+
+
+def render_covered(renderer, gl_scene, scene: Scene, row, variant, rng,
+                   scfg: sampler.SamplerConfig):
+  """(image, label row, coverage, redraws) of one photo.
+
+  A photo covering less than scfg.min_coverage of its pixels is re-drawn at
+  the same position (sampler.redraw) up to scfg.redraws times; the try with
+  the most coverage is kept. The redraws come from the photo's own rng, so
+  whichever process renders it gets the same photo.
+  """
+  image, depth = render_photo(renderer, gl_scene, scene.cam, row, variant, rng,
+                              scene.unit)
+  best = (image, np.asarray(row), coverage(depth), 0)
+  if best[2] >= scfg.min_coverage or not scfg.redraws:
+    return best
+  r_wc, train_p = geometry.pose_from_label(scene.train_labels)
+  train_euler = geometry.euler_from_matrix(r_wc)
+  p = np.asarray(row[:3], np.float64)
+  for attempt in range(1, scfg.redraws + 1):
+    pyr = sampler.redraw(p, attempt, scfg, train_p, train_euler, rng)
+    new = geometry.label_from_pose(geometry.matrix_from_euler(pyr), p)
+    image, depth = render_photo(renderer, gl_scene, scene.cam, new, variant,
+                                rng, scene.unit)
+    if coverage(depth) > best[2]:
+      best = (image, new, coverage(depth), attempt)
+    if best[2] >= scfg.min_coverage:
+      break
+  return best
+
+
 def plan(scene: Scene, preset: str, name: str, variants, seed: int,
          shard_images: int, yaw_window_deg: float | None = None):
   """The run's config (compared on resume) and its poses per split."""
@@ -154,6 +188,9 @@ def run(scene_dir, preset: str, name: str | None = None, variants=None,
   out = scene.root / "synth" / name
   config, poses = plan(scene, preset, name, variants, seed, shard_images,
                        yaw_window_deg)
+  scfg = sampler.SamplerConfig(**{
+      k: tuple(v) if isinstance(v, list) else v
+      for k, v in config["sampler"].items()})
   cfg_path = out / "config.json"
   if cfg_path.exists():
     old = json.loads(cfg_path.read_text())
@@ -184,14 +221,16 @@ def run(scene_dir, preset: str, name: str | None = None, variants=None,
                                            len(ps.names))
         images = np.zeros((hi - lo,) + (scene.cam.height, scene.cam.width, 3),
                           np.uint8)
+        rows = ps.labels[lo:hi].copy()
+        cover, tries = np.zeros(hi - lo), np.zeros(hi - lo, int)
         for k, i in enumerate(range(lo, hi)):
-          variant = variants[i % len(variants)]
-          images[k], _ = render_photo(renderer, gl_scene, scene.cam,
-                                      ps.labels[i], variant,
-                                      photo_rng(seed, split, i), scene.unit)
+          images[k], rows[k], cover[k], tries[k] = render_covered(
+              renderer, gl_scene, scene, rows[k], variants[i % len(variants)],
+              photo_rng(seed, split, i), scfg)
           bar.update(1)
-        shards.write_shard(out, split, index, images, ps.labels[lo:hi],
-                           ps.names[lo:hi])
+        shards.write_shard(out, split, index, images, rows, ps.names[lo:hi],
+                           extra={"coverage": np.round(cover, 4).tolist(),
+                                  "redraws": tries.tolist()})
     finally:
       bar.close()
       renderer.close()

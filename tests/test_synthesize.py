@@ -1,5 +1,6 @@
 """python -m posejax.synthesize on a tiny room scene, with real EGL rendering."""
 
+import dataclasses
 import json
 import shutil
 
@@ -141,3 +142,54 @@ def test_fidelity_cli_writes_metrics_and_figures(room, tmp_path):
   assert summary["models"]["dense"]["mean_coverage"] > 0.85
   assert summary["models"]["sparse"]["mean_coverage"] < 0.5
   assert (tmp_path / "fid" / "variants.png").stat().st_size > 1000
+
+
+def test_coverage_is_recorded_and_matches_a_fresh_render(room, tiny_run):
+  from posejax import coverage  # pylint: disable=g-import-not-at-top
+  out = room / "synth" / "tiny"
+  got = coverage.measure(out, progress=False)
+  assert got["train"]["source"] == "recorded"
+  manifest = shards.read_manifest(out)
+  cov = coverage.recorded(manifest, "train")
+  assert len(cov) == 48 and ((0 <= cov) & (cov <= 1)).all()
+  # A synth dir made before coverage was recorded: rendered again instead.
+  for record in manifest["splits"]["train"]["shards"]:
+    del record["coverage"]
+  again = room / "synth" / "tiny_unrecorded"
+  shutil.copytree(out, again)
+  shards.write_json_atomic(again / "manifest.json", manifest)
+  fresh = coverage.rendered(again, "train", progress=False)
+  np.testing.assert_allclose(fresh, cov, atol=1e-3)
+
+
+def test_photos_under_the_coverage_bar_are_redrawn(room, monkeypatch):
+  from posejax import sampler  # pylint: disable=g-import-not-at-top
+  from posejax import coverage  # pylint: disable=g-import-not-at-top
+  plain = synthesize.run(room, "tiny", name="cov_plain", variants=["plain"],
+                         progress=False)
+  assert plain["manifest"]
+  # An unreachable bar: every photo is re-drawn, and the best try is kept.
+  monkeypatch.setitem(sampler.PRESETS, "tiny", dataclasses.replace(
+      sampler.PRESETS["tiny"], min_coverage=1.01, redraws=3))
+  synthesize.run(room, "tiny", name="cov_redrawn", variants=["plain"],
+                 progress=False)
+  base = shards.read_manifest(room / "synth" / "cov_plain")
+  redo = shards.read_manifest(room / "synth" / "cov_redrawn")
+  first = coverage.recorded(base, "train")
+  best = coverage.recorded(redo, "train")
+  assert (best >= first - 1e-6).all()
+  tries = np.concatenate([r["redraws"] for r in
+                          redo["splits"]["train"]["shards"]])
+  assert tries.max() > 0  # some photo was replaced by a re-draw
+  # A re-drawn photo keeps its position; its label is its new orientation.
+  a = shards.ShardedSplit(room / "synth" / "cov_plain", "train").all_poses()
+  b = shards.ShardedSplit(room / "synth" / "cov_redrawn", "train").all_poses()
+  np.testing.assert_allclose(a[:, :3], b[:, :3], atol=1e-5)
+  moved = tries > 0
+  assert (np.abs(a[moved, 3:7] - b[moved, 3:7]).max(1) > 1e-4).all()
+
+
+def test_coverage_cli_rejects_a_non_synth_dir(tmp_path, capsys):
+  from posejax import coverage  # pylint: disable=g-import-not-at-top
+  assert coverage.main([str(tmp_path)]) == 2
+  assert "manifest.json" in capsys.readouterr().err
