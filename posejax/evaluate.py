@@ -1,6 +1,8 @@
 """Scores a trained run on a labelled split: `python -m posejax.evaluate`.
 
     python -m posejax.evaluate --workdir runs/x [--split testA|testB|DIR:SPLIT]
+    python -m posejax.evaluate --retrieval real|synth --scene_dir D
+        [--synth_name N] --workdir runs/retrieval_real [--split ...]
 
 `testA` is the real held-out frames (`<scene_dir>/shards`), `testB` the
 synthesized test photos (`<scene_dir>/synth/<synth_name>`; a run trained
@@ -8,7 +10,10 @@ without synthesized photos, like PoseNet*, is scored on the preset's
 synthesis), `train` the real train frames, and `DIR:SPLIT` any shard
 directory (relative paths are tried against the scene dir too, so
 `synth/dusk:testA` works). Writes `W/eval/<name>.json` (summary, timing,
-model size) and `W/eval/<name>.csv` (one row per frame).
+model size) and `W/eval/<name>.csv` (one row per frame). With --retrieval
+the method is the nearest-neighbour baseline (posejax.retrieval) against the
+real train frames or the synthesized train photos; W then only receives its
+config.json and eval/.
 """
 
 from __future__ import annotations
@@ -192,6 +197,14 @@ def main(argv=None) -> int:
   parser = argparse.ArgumentParser(
       prog="python -m posejax.evaluate", description=__doc__.split("\n")[0])
   parser.add_argument("--workdir", required=True)
+  parser.add_argument("--retrieval", choices=("real", "synth"),
+                      help="score the nearest-neighbour baseline against "
+                      "this database instead of a trained run")
+  parser.add_argument("--scene_dir", help="with --retrieval: the scene")
+  parser.add_argument("--synth_name", default="",
+                      help="with --retrieval: synth/<name> (default: preset)")
+  parser.add_argument("--preset", default="demo",
+                      help="with --retrieval: the preset (testB's default)")
   parser.add_argument("--split", action="append", default=None,
                       help="testA, testB, train or DIR:SPLIT (repeatable; "
                       "default testA)")
@@ -204,9 +217,19 @@ def main(argv=None) -> int:
   args = parser.parse_args(argv)
   workdir = pathlib.Path(args.workdir)
   from posejax import inference  # pylint: disable=g-import-not-at-top
+  from posejax import retrieval  # pylint: disable=g-import-not-at-top
   try:
-    predictor = inference.load_workdir(workdir, step=args.step)
-  except inference.WorkdirError as e:
+    if args.retrieval:
+      if not args.scene_dir:
+        parser.error("--retrieval needs --scene_dir")
+      predictor = retrieval.Predictor(args.scene_dir, args.retrieval,
+                                      args.synth_name, args.preset)
+      workdir.mkdir(parents=True, exist_ok=True)
+      shards.write_json_atomic(workdir / "config.json",
+                               predictor.config.to_dict())
+    else:
+      predictor = inference.load_workdir(workdir, step=args.step)
+  except (inference.WorkdirError, retrieval.RetrievalError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 2
   for spec in args.split or ["testA"]:

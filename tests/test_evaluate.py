@@ -201,8 +201,16 @@ def test_tiny_demo_end_to_end(tmp_path):
       assert s["count"] > 0 and np.isfinite(s["median_position_m"])
   report_md = (out / "report.md").read_text()
   assert "GoogLePose†" in report_md and "PoseNet*" in report_md
-  for png in ("map_googlepose_dagger_testA.png", "cdf_testA.png"):
+  for png in ("map_googlepose_dagger_testA.png", "cdf_testA.png",
+              "photos.png", "curves_googlepose_dagger.png",
+              "curves_posenet_star.png"):
     assert Image.open(out / "figures" / png).format == "PNG"
+  # The baselines that learn nothing sit in the table, and the report says
+  # how much of the place the synthesized photos show.
+  for key in ("retrieval_real", "retrieval_synth"):
+    assert results["results"][key]["testA"]["count"] > 0
+  assert "Retrieval (real train frames)" in report_md
+  assert "Coverage of the synthesized photos" in report_md
   timings = json.loads((out / "timings.json").read_text())["stages"]
   assert timings["prepare"]["status"] == "ok"
   # Resuming redoes nothing.
@@ -241,3 +249,64 @@ def test_tiny_demo_end_to_end(tmp_path):
   assert data["accuracy"]["median_position_m"] < 1.0, text
   assert [m["points"] for m in data["maps"]] == sorted(
       m["points"] for m in data["maps"])
+
+
+def _retrieval_scene(tmp_path):
+  """Real train frames of textured noise, and testA: the same frames
+  darkened and noisier, so each query has one right neighbour."""
+  rng = np.random.default_rng(3)
+  n, s = 20, 40
+  rows = geometry.label_from_pose(geometry.random_rotations(n, rng),
+                                  rng.normal(size=(n, 3)) * 5)
+  base = rng.uniform(0, 255, (n, s, s, 3))
+  query = np.clip(0.7 * base + 30 + rng.normal(0, 10, base.shape), 0, 255)
+  scene = tmp_path / "scene"
+  names = [f"frame_{i:06d}" for i in range(n)]
+  shards.write_shard(scene / "shards", "train", 0, base.astype(np.uint8),
+                     rows, names)
+  shards.write_shard(scene / "shards", "testA", 0, query.astype(np.uint8),
+                     rows, names)
+  shards.write_manifest(scene / "shards", {"train": 1, "testA": 1},
+                        {"image_size": s})
+  return scene, rows, base.astype(np.uint8)
+
+
+def test_thumbnails_are_zero_mean_unit_norm_and_ignore_brightness():
+  from posejax import retrieval  # pylint: disable=g-import-not-at-top
+  rng = np.random.default_rng(0)
+  img = rng.uniform(0, 200, (3, 45, 45, 3)).astype(np.uint8)
+  t = retrieval.thumbnails(img)
+  assert t.shape == (3, 32 * 32)
+  np.testing.assert_allclose(t.mean(1), 0, atol=1e-6)
+  np.testing.assert_allclose(np.linalg.norm(t, axis=1), 1, rtol=1e-5)
+  brighter = retrieval.thumbnails((img.astype(int) + 40).astype(np.uint8))
+  np.testing.assert_allclose(brighter, t, atol=1e-5)
+
+
+def test_retrieval_copies_the_nearest_train_frames_pose(tmp_path):
+  from posejax import retrieval  # pylint: disable=g-import-not-at-top
+  scene, rows, base = _retrieval_scene(tmp_path)
+  predictor = retrieval.Predictor(scene, "real")
+  np.testing.assert_allclose(predictor(base[::-1]), rows[::-1])
+  summary = evaluate.evaluate(predictor, tmp_path / "w", "testA",
+                              progress=False)
+  assert summary["median_position_m"] < 1e-5
+  assert summary["model"] == "retrieval_real"
+
+
+def test_evaluate_cli_scores_retrieval(tmp_path):
+  scene, _, _ = _retrieval_scene(tmp_path)
+  work = tmp_path / "retrieval_real"
+  r = subprocess.run([sys.executable, "-m", "posejax.evaluate", "--retrieval",
+                      "real", "--scene_dir", str(scene), "--workdir",
+                      str(work), "--split", "testA"],
+                     capture_output=True, text=True, timeout=300)
+  assert r.returncode == 0, r.stderr[-2000:]
+  summary = json.loads((work / "eval" / "testA.json").read_text())
+  assert summary["count"] == 20 and summary["median_position_m"] < 1e-5
+  bad = subprocess.run([sys.executable, "-m", "posejax.evaluate",
+                        "--retrieval", "synth", "--scene_dir", str(scene),
+                        "--workdir", str(tmp_path / "x")],
+                       capture_output=True, text=True, timeout=300)
+  assert bad.returncode == 2
+  assert "synth" in bad.stderr and "manifest.json" in bad.stderr
