@@ -105,7 +105,9 @@ def jax_step(args):
 
   model = models.build(config.model, losses.target_kind(config.loss))
   state, tx, sched = train.init_state(
-      config, model, lambda p: optim.make(config.optim, p, 1000), 1000)
+      config, model,
+      lambda p: optim.make(config.optim, p, 1000, max(config.total_steps, 1000)),
+      1000)
   step_fn = train.make_train_step(config, model, tx, sched)
   if args.dtype == "bfloat16":
     step = jax.jit(_bf16_step(step_fn), donate_argnums=(0,))

@@ -19,8 +19,17 @@ from posejax import configlib, train
 
 def get_config(arg=None):
   a = configlib.parse_arg(arg, preset="paper", scene_dir="", beta=500.0,
-                          learn_weights=False)
+                          learn_weights=False, norm="none")
   c = train.base_config(a.preset, a.scene_dir, "", "posenet")
+  if a.preset != "paper" and a.norm == "none":
+    # Measured the stronger baseline at the demo preset (docs/training.md):
+    # on 178 real frames GroupNorm with a cosine decay memorized them
+    # (0.02 m on its batches) and scored 2.35 m / 1.49 deg on testA, the
+    # published layout at a constant rate 1.33 m / 1.54 deg. norm=group
+    # gives PoseNet* the GoogLePose recipe (experiments/table2.py runs both).
+    c.model.norm, c.optim.decay, c.optim.warmup_steps = "none", "step", 0
+  elif a.norm != "group":
+    raise configlib.ConfigError(f"norm {a.norm!r}: use none or group")
   c.data.real_fraction = 1.0
   c.loss.name, c.loss.kind = "posenet", "norm"
   c.loss.beta, c.loss.learn_weights = a.beta, a.learn_weights

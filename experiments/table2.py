@@ -1,15 +1,18 @@
-"""The paper's Table 2: five regressors on stadium's testsetA and testsetB.
+"""The paper's Table 2: the regressors on stadium's testsetA and testsetB,
+each over seeds, beside the two retrieval baselines.
 
     python -m posejax.prepare --scene stadium --preset demo --out data/stadium
     python -m posejax.synthesize --scene_dir data/stadium --preset demo
     python -m posejax.sweep experiments/table2.py --scene_dir data/stadium \
-        --preset demo --workdir_root runs
+        --preset demo --workdir_root runs [--set seeds=0,1,2] \
+        [--set models=posenet_star,googlepose,googlepose_dagger]
 
 PoseNet* trains on the real train frames only, CaffePose / VGGPose /
 GoogLePose on the synthesized photos, GoogLePose† on both (posejax.report
 holds the configs). Each is scored on testsetA (real held-out frames) and
-testsetB (synthesized). table2.json maps each row key to {testA, testB}
-evaluate summaries.
+testsetB (synthesized). A row is the median over its seeds with the min–max
+beside it; table2.json maps each row key to {testA, testB} aggregated
+summaries, and "per_seed" keeps every run's own.
 """
 
 import pathlib
@@ -17,46 +20,100 @@ import pathlib
 from posejax import report as table
 
 NAME = "table2"
+DEFAULT_SEEDS = "0,1,2"
+
+
+def _seeds(ctx) -> list[int]:
+  return [int(s) for s in str(ctx.extra.get("seeds", DEFAULT_SEEDS)).split(",")]
+
+
+def _models(ctx) -> list[str]:
+  keys = str(ctx.extra.get("models", ",".join(table.MODELS))).split(",")
+  unknown = [k for k in keys if k not in table.MODELS]
+  if unknown:
+    raise ValueError(f"--set models: unknown {unknown}; use {list(table.MODELS)}")
+  return keys
 
 
 def get_sweep(ctx):
-  return [{"name": key, "eval": ["testA", "testB"],
+  return [{"name": f"{key}_seed{seed}", "eval": ["testA", "testB"],
+           "overrides": {"seed": seed},
            "config": table.config_spec(key, ctx.preset, ctx.scene_dir)}
-          for key in table.MODELS]
+          for key in _models(ctx) for seed in _seeds(ctx)]
 
 
-def _results(records):
-  return {r["name"]: r["eval"] for r in records if r["eval"]}
+def _key(record) -> str:
+  return record["name"].rsplit("_seed", 1)[0]
+
+
+def _per_seed(records) -> dict:
+  out = {}
+  for r in records:
+    out.setdefault(_key(r), []).append(r["eval"])
+  return out
+
+
+def _results(records, ctx):
+  results = table.aggregate_seeds(_per_seed(records))
+  results.update(table.score_retrieval(ctx.scene_dir, ctx.preset,
+                                       ctx.workdir_root))
+  return results
 
 
 def _cdfs(records, ctx) -> list[str]:
-  """Error CDFs of every finished row per test set, next to the table."""
+  """Error CDFs of every finished run of the first seed per test set."""
   from posejax import evaluate, figures  # pylint: disable=g-import-not-at-top,g-multiple-import
   lines = []
+  first = f"_seed{_seeds(ctx)[0]}"
   for split in ("testA", "testB"):
     curves = {}
     for r in records:
       path = pathlib.Path(r["workdir"]) / "eval" / f"{split}.csv"
-      if split in r["eval"] and path.exists():
+      if r["name"].endswith(first) and split in r["eval"] and path.exists():
         f = evaluate.read_frames_csv(path)
-        curves[table.MODELS[r["name"]][0]] = (f["position_error_m"],
-                                             f["rotation_error_deg"])
+        curves[table.label(_key(r))] = (f["position_error_m"],
+                                        f["rotation_error_deg"])
+    for key in table.RETRIEVAL:
+      path = pathlib.Path(ctx.workdir_root) / key / "eval" / f"{split}.csv"
+      if path.exists():
+        f = evaluate.read_frames_csv(path)
+        curves[table.label(key)] = (f["position_error_m"],
+                                    f["rotation_error_deg"])
     if curves:
       out = pathlib.Path(ctx.results_dir) / f"{NAME}_cdf_{split}.png"
-      figures.cdf_figure(out, curves, title=f"Table 2 rows on {split}")
+      figures.cdf_figure(out, curves, title=f"Table 2 rows on {split} "
+                         f"(seed {_seeds(ctx)[0]})")
       lines += ["", f"![{split} error CDF]({out.name})"]
   return lines
 
 
+def _curves(records, ctx) -> list[str]:
+  """Each run's training curves, linked from the results."""
+  from posejax import figures  # pylint: disable=g-import-not-at-top
+  lines = ["", "Training curves per run (loss by part, gradient norm, "
+           "learning rate, train/testB/testA medians by step):", ""]
+  for r in records:
+    path = pathlib.Path(r["workdir"]) / "metrics.jsonl"
+    if not path.exists():
+      continue
+    out = pathlib.Path(ctx.results_dir) / NAME / f"curves_{r['name']}.png"
+    figures.run_curves_figure(out, figures.read_metrics(path), title=r["name"])
+    lines.append(f"- [{r['name']}]({NAME}/{out.name})")
+  return lines
+
+
 def report(records, ctx):
-  ok, claim = table.must_show(_results(records))
+  results = _results(records, ctx)
+  ok, claim = table.must_show(results)
   failed = [f"{r['name']} ({r['status']})" for r in records
             if r["status"] != "ok"]
-  lines = [table.table2_markdown(_results(records)), "", claim]
+  lines = [f"Seeds {_seeds(ctx)}: each cell is the median over the seeds, "
+           "(min–max) beside it.", "", table.table2_markdown(results), "",
+           claim]
   if failed:
     lines += ["", "Not finished: " + ", ".join(failed)]
-  return "\n".join(lines + _cdfs(records, ctx))
+  return "\n".join(lines + _cdfs(records, ctx) + _curves(records, ctx))
 
 
 def summarize(records, ctx):
-  return _results(records)
+  return {"results": _results(records, ctx), "per_seed": _per_seed(records)}

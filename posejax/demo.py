@@ -107,9 +107,15 @@ def run(args) -> int:
                 "ok")
     results[key] = rec["eval"]
 
+  demo.banner("retrieval baselines")
+  t0 = time.time()
+  results.update(report.score_retrieval(scene_dir, args.preset, out,
+                                        synth_name))
+  demo.record("retrieval baselines", time.time() - t0, "ok")
+
   demo.banner("figures + report")
   t0 = time.time()
-  figs = write_figures(out, scene_dir, args.models)
+  figs = write_figures(out, scene_dir, args.models, synth_name)
   markdown = write_report(out, scene_dir, results, records, demo, figs, args)
   demo.record("figures + report", time.time() - t0, "ok")
   print("\n" + markdown.split("\n## Figures")[0])
@@ -130,10 +136,29 @@ def stage_order(item):
           head != "train")
 
 
-def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models):
+def photo_grid(out: pathlib.Path, scene_dir: pathlib.Path, synth_name: str):
+  """Real train and testA frames beside synthesized train and testB photos,
+  evenly spaced through each split."""
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from posejax import figures  # pylint: disable=g-import-not-at-top
+  rows = {}
+  for label, root, split in (
+      ("real train frames", scene_dir / "shards", "train"),
+      ("real testA frames", scene_dir / "shards", "testA"),
+      ("synthesized train photos", scene_dir / "synth" / synth_name, "train"),
+      ("synthesized testB photos", scene_dir / "synth" / synth_name, "testB")):
+    data = shards.ShardedSplit(root, split)
+    take = np.linspace(0, len(data) - 1, min(8, len(data))).astype(int)
+    rows[label] = np.stack([data[int(i)]["image"] for i in take])
+  return figures.photos_figure(out / "figures" / "photos.png", rows)
+
+
+def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models,
+                  synth_name: str):
   from posejax import evaluate  # pylint: disable=g-import-not-at-top
   from posejax import figures  # pylint: disable=g-import-not-at-top
-  figs = {}
+  figs = {"synthesized photos beside real frames":
+          photo_grid(out, scene_dir, synth_name)}
   ply = scene_dir / "points.ply"
   pts, cols = figures.read_points(ply) if ply.exists() else (None, None)
   for split in ("testA", "testB"):
@@ -146,6 +171,12 @@ def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models):
         figs[f"map {report.MODELS[key][0]} on testsetA"] = figures.map_figure(
             out / "figures" / f"map_{key}_testA.png", f["true"], f["pred"],
             pts, cols, title=f"{report.MODELS[key][0]} on testsetA")
+    for key in report.RETRIEVAL:
+      path = out / key / "eval" / f"{split}.csv"
+      if path.exists():
+        f = evaluate.read_frames_csv(path)
+        curves[report.label(key)] = (f["position_error_m"],
+                                     f["rotation_error_deg"])
     figs[f"error CDF on {split}"] = figures.cdf_figure(
         out / "figures" / f"cdf_{split}.png", curves,
         title=f"error CDF on {split}")
@@ -154,6 +185,10 @@ def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models):
     path = out / key / "metrics.jsonl"
     if path.exists():
       runs[report.MODELS[key][0]] = figures.read_metrics(path)
+      figs[f"{report.MODELS[key][0]}: training curves"] = (
+          figures.run_curves_figure(out / "figures" / f"curves_{key}.png",
+                                    runs[report.MODELS[key][0]],
+                                    title=report.MODELS[key][0]))
   if runs:
     try:
       figs["training curves"] = figures.curves_figure(
@@ -163,13 +198,29 @@ def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models):
   return figs
 
 
+def coverage_lines(scene_dir: pathlib.Path, synth_name: str) -> str:
+  """How much of the place the synthesized photos show (posejax.coverage)."""
+  from posejax import coverage  # pylint: disable=g-import-not-at-top
+  synth = scene_dir / "synth" / synth_name
+  try:
+    measured = coverage.measure(synth, progress=False)
+  except (shards.ShardError, ValueError) as e:
+    return f"Coverage of synth/{synth_name}: not measured ({e})."
+  return "\n".join(
+      [f"Coverage of the synthesized photos (synth/{synth_name}, fraction of "
+       "pixels showing the model; `python -m posejax.coverage "
+       f"{synth}`):", ""] +
+      [f"- {coverage.format_line(split, v)}" for split, v in measured.items()])
+
+
 def write_report(out, scene_dir, results, records, demo, figs, args) -> str:
   ok, claim = report.must_show(results)
   scene = {}
   if (scene_dir / "scene.json").exists():
     scene = json.loads((scene_dir / "scene.json").read_text())
   lines = [
-      "# posejax demo: stadium, preset " + args.preset, "",
+      f"# posejax demo: {scene.get('name', args.scene)}, preset {args.preset}",
+      "",
       f"Command: `{args.command}` on {report.machine_description()}, "
       f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
       "", "## Table 2 (median errors)", "",
@@ -179,6 +230,7 @@ def write_report(out, scene_dir, results, records, demo, figs, args) -> str:
       f"{json.dumps(scene.get('counts', {}))}, shard size "
       f"{scene.get('shard_size', '?')}, alignment metric: "
       f"{scene.get('alignment', {}).get('metric', '?')}.", "",
+      coverage_lines(scene_dir, args.synth_name or args.preset), "",
       "## Wall time per stage", "", "| stage | seconds | status |",
       "|---|---|---|"]
   for stage, t in sorted(demo.timings.items(), key=stage_order):

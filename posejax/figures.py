@@ -3,6 +3,7 @@
     python -m posejax.figures map --workdir runs/x [--split testA] --out map.png
     python -m posejax.figures cdf runs/a runs/b [--split testA] --out cdf.png
     python -m posejax.figures curves runs/a runs/b --out curves.png
+    python -m posejax.figures run_curves runs/a --out curves_a.png
 
 Inputs are the on-disk artifacts only (points.ply, eval/<split>.csv,
 metrics.jsonl), so a figure can be redrawn without a model or a GPU.
@@ -179,6 +180,72 @@ def curves_figure(out, runs: dict, keys=("train/loss",
   return _save(fig, out)
 
 
+# One run's curves, a panel each: (title, metric keys, log y).
+RUN_PANELS = (
+    ("loss by part", ("train/loss", "train/loss_main_position",
+                      "train/loss_main_rotation", "train/loss_aux1",
+                      "train/loss_aux2"), True),
+    ("main head |residual| per dimension", "train/abs_residual_", True),
+    ("gradient norm", ("train/grad_norm",), True),
+    ("learning rate", ("train/lr",), False),
+    ("median position error (m)", ("train/median_position_m",
+                                   "testB/median_position_m",
+                                   "testA/median_position_m"), True),
+    ("median rotation error (deg)", ("train/median_rotation_deg",
+                                     "testB/median_rotation_deg",
+                                     "testA/median_rotation_deg"), True),
+)
+
+
+def run_curves_figure(out, records: list[dict], title: str = ""
+                      ) -> pathlib.Path:
+  """One run's metrics.jsonl as six panels: the loss by part, the main
+  head's residual per target dimension, the gradient norm, the learning
+  rate, and the median errors on train batches, testB and testA by step."""
+  if not records:
+    raise FigureError("no logged rows to draw")
+  fig, axes = plt.subplots(2, 3, figsize=(16, 8))
+  for ax, (name, keys, log) in zip(axes.ravel(), RUN_PANELS):
+    if isinstance(keys, str):  # a prefix: every key that starts with it
+      keys = sorted({k for r in records for k in r if k.startswith(keys)})
+    drawn = False
+    for key in keys:
+      pts = [(r["step"], r[key]) for r in records if key in r]
+      if pts:
+        s, v = zip(*pts)
+        ax.plot(s, v, marker="." if len(pts) < 30 else None,
+                label=key.split("/", 1)[0] + "/" + key.split("/", 1)[1]
+                .replace("abs_residual_", "").replace("loss_", ""))
+        drawn = True
+    ax.set_title(name)
+    ax.set_xlabel("step")
+    if log and drawn:
+      ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    if drawn:
+      ax.legend(fontsize=7)
+  if title:
+    fig.suptitle(title)
+  return _save(fig, out)
+
+
+def photos_figure(out, rows: dict, per_row: int = 8) -> pathlib.Path:
+  """A grid of photos, one row per source ({label: uint8 [N, S, S, 3]}):
+  synthesized photos beside real frames, to see what the model learns from."""
+  if not rows:
+    raise FigureError("no photos to show")
+  fig, axes = plt.subplots(len(rows), 1, figsize=(2 * per_row, 2.2 * len(rows)),
+                           squeeze=False)
+  for ax, (name, images) in zip(axes[:, 0], rows.items()):
+    images = np.asarray(images)[:per_row]
+    if len(images) == 0:
+      raise FigureError(f"{name}: no photos")
+    ax.imshow(np.concatenate(list(images), axis=1))
+    ax.set_title(name, fontsize=9, loc="left")
+    ax.axis("off")
+  return _save(fig, out)
+
+
 def _run_label(workdir: pathlib.Path) -> str:
   return workdir.name
 
@@ -200,6 +267,9 @@ def main(argv=None) -> int:
   k = sub.add_parser("curves")
   k.add_argument("workdirs", nargs="+")
   k.add_argument("--out", required=True)
+  r = sub.add_parser("run_curves")
+  r.add_argument("workdir")
+  r.add_argument("--out", required=True)
   args = parser.parse_args(argv)
   try:
     if args.kind == "map":
@@ -219,6 +289,10 @@ def main(argv=None) -> int:
         f = evaluate.read_frames_csv(w / "eval" / f"{name}.csv")
         curves[_run_label(w)] = (f["position_error_m"], f["rotation_error_deg"])
       cdf_figure(args.out, curves, title=f"error CDF on {args.split}")
+    elif args.kind == "run_curves":
+      w = pathlib.Path(args.workdir)
+      run_curves_figure(args.out, read_metrics(w / "metrics.jsonl"),
+                        title=w.name)
     else:
       runs = {_run_label(pathlib.Path(w)):
               read_metrics(pathlib.Path(w) / "metrics.jsonl")

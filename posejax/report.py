@@ -11,6 +11,8 @@ import os
 import pathlib
 import platform
 
+from posejax import shards
+
 def machine_description() -> str:
   """The CPU a number was measured on, e.g. 'Intel(R) Xeon(R) ... (2 cores)'."""
   try:
@@ -26,12 +28,73 @@ def machine_description() -> str:
 # Row key -> (label, config file, extra config args).
 MODELS = {
     "posenet_star": ("PoseNet*", "configs/posenet.py", ""),
+    "posenet_star_gn": ("PoseNet* (GroupNorm, cosine)", "configs/posenet.py",
+                        "norm=group"),
     "caffepose": ("CaffePose", "configs/caffepose.py", ""),
     "vggpose": ("VGGPose", "configs/vggpose.py", ""),
     "googlepose": ("GoogLePose", "configs/googlepose.py", ""),
     "googlepose_dagger": ("GoogLePose†", "configs/googlepose.py",
                           "real_fraction=0.5"),
 }
+
+# The baselines that learn nothing (posejax.retrieval): row key -> (label,
+# database). Their rows sit under the trained ones in every Table 2.
+RETRIEVAL = {
+    "retrieval_real": ("Retrieval (real train frames)", "real"),
+    "retrieval_synth": ("Retrieval (synthesized photos)", "synth"),
+}
+
+
+def label(key: str) -> str:
+  return (MODELS.get(key) or RETRIEVAL[key])[0]
+
+
+def score_retrieval(scene_dir, preset: str, out_root, synth_name: str = "",
+                    splits=("testA", "testB")) -> dict:
+  """Scores both retrieval baselines; {row key: {split: summary}}.
+
+  Written as `<out_root>/<row key>/eval/<split>.json` like a trained run,
+  so maps and CDFs draw them alike. Cheap (seconds): no training.
+  """
+  from posejax import evaluate, retrieval  # pylint: disable=g-import-not-at-top,g-multiple-import
+  out = {}
+  for key, (_, database) in RETRIEVAL.items():
+    predictor = retrieval.Predictor(scene_dir, database, synth_name, preset)
+    workdir = pathlib.Path(out_root) / key
+    workdir.mkdir(parents=True, exist_ok=True)
+    shards.write_json_atomic(workdir / "config.json",
+                             predictor.config.to_dict())
+    out[key] = {split: evaluate.evaluate(predictor, workdir, split,
+                                         progress=False) for split in splits}
+  return out
+
+
+def aggregate_seeds(per_seed: dict) -> dict:
+  """{row key: [{split: summary} per seed]} -> {row key: {split: summary}}.
+
+  Each summary number becomes its median over the seeds (the "median
+  seed" of each metric); "seeds", and "<key>_min" / "<key>_max" for the
+  two medians, give the spread.
+  """
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  out = {}
+  for key, runs in per_seed.items():
+    runs = [r for r in runs if r]
+    if not runs:
+      continue
+    out[key] = {}
+    for split in runs[0]:
+      ss = [r[split] for r in runs if split in r]
+      agg = {k: float(np.median([x[k] for x in ss])) for k in ss[0]
+             if isinstance(ss[0][k], (int, float)) and
+             not isinstance(ss[0][k], bool) and all(k in x for x in ss)}
+      for k in ("median_position_m", "median_rotation_deg"):
+        agg[f"{k}_min"] = float(min(x[k] for x in ss))
+        agg[f"{k}_max"] = float(max(x[k] for x in ss))
+      agg["seeds"] = len(ss)
+      out[key][split] = agg
+  return out
+
 
 # Median errors (m, deg) that DESIGN.md quotes from the paper (school
 # stadium); only these are known here, so other cells stay empty.
@@ -55,25 +118,33 @@ def config_spec(key: str, preset: str, scene_dir) -> str:
 
 
 def _cell(summary, key, fmt):
-  return fmt.format(summary[key]) if summary and key in summary else "–"
+  if not summary or key not in summary:
+    return "–"
+  cell = fmt.format(summary[key])
+  if summary.get("seeds", 1) > 1 and f"{key}_min" in summary:
+    cell += (f" ({fmt.format(summary[key + '_min'])}–"
+             f"{fmt.format(summary[key + '_max'])})")
+  return cell
 
 
 def table2_markdown(results: dict, paper: bool = True) -> str:
   """{row key: {split: evaluate summary}} -> the Table-2 layout.
 
   Median position (m) / median rotation (deg) per test set, plus the
-  recall at 0.5 m / 5 deg; the paper's medians beside where known.
+  recall at 0.5 m / 5 deg; the paper's medians beside where known. Rows
+  aggregated over seeds (aggregate_seeds) show the median and, in
+  brackets, the min–max over the seeds.
   """
   head = ["method"]
-  for _, label in SPLITS:
-    head += [f"{label} median m", "median °", "0.5m/5°"]
+  for _, split_label in SPLITS:
+    head += [f"{split_label} median m", "median °", "0.5m/5°"]
   if paper:
     head += ["paper A (m, °)", "paper B (m, °)"]
   lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-  for key, (label, _, _) in MODELS.items():
+  for key in list(MODELS) + list(RETRIEVAL):
     if key not in results:
       continue
-    cells = [label]
+    cells = [label(key)]
     for split, _ in SPLITS:
       s = results[key].get(split)
       cells += [_cell(s, "median_position_m", "{:.2f}"),
@@ -87,18 +158,24 @@ def table2_markdown(results: dict, paper: bool = True) -> str:
   return "\n".join(lines)
 
 
+BASELINES = ("posenet_star", "posenet_star_gn")
+
+
 def must_show(results: dict) -> tuple[bool | None, str]:
-  """The issue's claim: GoogLePose† beats PoseNet* on testA by 2x / 3x."""
-  try:
-    a = results["googlepose_dagger"]["testA"]
-    b = results["posenet_star"]["testA"]
-  except KeyError:
+  """The issue's claim: GoogLePose† beats PoseNet* on testA by 2x / 3x,
+  against the stronger of the PoseNet* rows present in each measure."""
+  base = [results[k]["testA"] for k in BASELINES
+          if "testA" in results.get(k, {})]
+  if "testA" not in results.get("googlepose_dagger", {}) or not base:
     return None, "GoogLePose† vs PoseNet* on testA: not both evaluated"
-  pos = b["median_position_m"] / max(a["median_position_m"], 1e-9)
-  rot = b["median_rotation_deg"] / max(a["median_rotation_deg"], 1e-9)
+  a = results["googlepose_dagger"]["testA"]
+  pos = (min(b["median_position_m"] for b in base) /
+         max(a["median_position_m"], 1e-9))
+  rot = (min(b["median_rotation_deg"] for b in base) /
+         max(a["median_rotation_deg"], 1e-9))
   ok = pos >= 2.0 and rot >= 3.0
-  return ok, (f"GoogLePose† vs PoseNet* on testA, PoseNet*'s median error "
-              f"over GoogLePose†'s: position {pos:.2f}x (goal >= 2x), "
+  return ok, (f"GoogLePose† vs PoseNet* on testA, the best PoseNet*'s median "
+              f"error over GoogLePose†'s: position {pos:.2f}x (goal >= 2x), "
               f"rotation {rot:.2f}x (goal >= 3x): "
               f"{'met' if ok else 'NOT met'} (the paper: 3.0x and 8.3x)")
 

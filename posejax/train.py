@@ -118,9 +118,10 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
     # models expect plain mean subtraction, which the paper preset keeps.
     c.data.std = (58.395, 57.12, 57.375)
     c.total_epochs = 0.0
-    # demo: GoogLeNet at width 0.25, crop 112 trains at ~45 img/s on 2 cores
-    # (benchmarks.train_step), so 300 x 32 images is ~3.5 min per model.
-    c.total_steps = {"tiny": 30, "demo": 300}[preset]
+    # demo: GoogLeNet at width 0.25, crop 112, GroupNorm took 213-238 s for
+    # 1000 x 32 images on the 2-core CPU (docs/training.md); at 300 steps
+    # GoogLePose-dagger was still at 2.3 m on testA, at 1000 0.75 m.
+    c.total_steps = {"tiny": 30, "demo": 1000}[preset]
   return c
 
 

@@ -310,3 +310,22 @@ def test_evaluate_cli_scores_retrieval(tmp_path):
                        capture_output=True, text=True, timeout=300)
   assert bad.returncode == 2
   assert "synth" in bad.stderr and "manifest.json" in bad.stderr
+
+
+def test_seeds_aggregate_to_median_and_spread_and_the_claim_uses_the_best_baseline():
+  from posejax import report  # pylint: disable=g-import-not-at-top
+  def s(p, r):
+    return {"testA": {"median_position_m": p, "median_rotation_deg": r,
+                      "count": 22, "recall_0.5m_5deg": 0.5}}
+  agg = report.aggregate_seeds({"googlepose_dagger": [s(0.5, 1.0), s(0.7, 0.4),
+                                                      s(0.9, 0.6)],
+                                "posenet_star": [s(2.0, 3.0)],
+                                "posenet_star_gn": [s(1.2, 2.0)]})
+  a = agg["googlepose_dagger"]["testA"]
+  assert (a["median_position_m"], a["median_rotation_deg"]) == (0.7, 0.6)
+  assert (a["median_position_m_min"], a["median_position_m_max"]) == (0.5, 0.9)
+  assert a["seeds"] == 3
+  assert "0.70 (0.50–0.90)" in report.table2_markdown(agg)
+  ok, text = report.must_show(agg)
+  # Against the stronger PoseNet* in each measure: 1.2 / 0.7 and 2.0 / 0.6.
+  assert not ok and "position 1.71x" in text and "rotation 3.33x" in text

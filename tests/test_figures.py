@@ -79,3 +79,38 @@ def test_bad_metrics_file_names_the_line(tmp_path):
   p.write_text('{"step": 0}\nnot json\n')
   with pytest.raises(figures.FigureError, match=r"metrics.jsonl:2"):
     figures.read_metrics(p)
+
+
+def test_run_curves_draw_every_logged_part(tmp_path):
+  rows = []
+  for step in range(25, 301, 25):
+    row = {"step": step, "train/loss": 3.0 / step, "train/grad_norm": 10.0,
+           "train/lr": 1e-3, "train/loss_main_position": 1.0 / step,
+           "train/loss_main_rotation": 2.0 / step,
+           "train/abs_residual_x": 5.0 / step, "train/abs_residual_yaw": 1.0,
+           "train/median_position_m": 4.0, "train/median_rotation_deg": 5.0}
+    if step % 100 == 0:
+      row.update({"testA/median_position_m": 3.0, "testB/median_rotation_deg": 6.0})
+    rows.append(row)
+  out = figures.run_curves_figure(tmp_path / "c.png", rows, title="run")
+  assert Image.open(out).size[0] > 1000
+  with pytest.raises(figures.FigureError):
+    figures.run_curves_figure(tmp_path / "none.png", [])
+  assert not (tmp_path / "none.png").exists()
+  # The CLI reads a workdir's metrics.jsonl.
+  work = tmp_path / "w"
+  work.mkdir()
+  (work / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+  assert figures.main(["run_curves", str(work), "--out",
+                       str(tmp_path / "cli.png")]) == 0
+
+
+def test_photo_grid_shows_each_source_as_a_row(tmp_path):
+  rng = np.random.default_rng(0)
+  rows = {"real": rng.integers(0, 255, (8, 32, 32, 3), dtype=np.uint8),
+          "synthesized": np.zeros((5, 32, 32, 3), np.uint8)}
+  out = figures.photos_figure(tmp_path / "p.png", rows)
+  assert Image.open(out).format == "PNG"
+  with pytest.raises(figures.FigureError, match="empty"):
+    figures.photos_figure(tmp_path / "q.png",
+                          {"empty": np.zeros((0, 8, 8, 3), np.uint8)})

@@ -246,12 +246,14 @@ def _state_and_step(config, mesh_devices, stats=None):
   from posejax import losses, models, optim, train  # pylint: disable=g-import-not-at-top
   model = models.build(config.model, losses.target_kind(config.loss))
   state, tx, sched = train.init_state(
-      config, model, lambda p: optim.make(config.optim, p, 1), 1)
+      config, model,
+      lambda p: optim.make(config.optim, p, 1, config.total_steps), 1)
   mesh = jax.make_mesh((len(mesh_devices),), ("data",), devices=mesh_devices,
                        axis_types=(jax.sharding.AxisType.Auto,))
-  if stats is None:
+  if stats is None:  # no label statistics: raw outputs, raw residuals
     config.unlock()
     config.model.normalize_targets = False
+    config.loss.units = "raw"
     config.lock()
   step, repl, data = train.compile_step(config, model, tx, sched, mesh, stats)
   return jax.device_put(state, repl), step, data
