@@ -351,6 +351,11 @@ TARGET_W_INDEX = {"pose6": (0, 1, 2, 3, 4, 5), "pose7": (0, 1, 2, 3, 4, 5, 5),
                   "pose7sc": (0, 1, 2, 3, 4, 4, 5)}
 
 
+def _unknown_kind(kind: str) -> ValueError:
+  return ValueError(f"target kind {kind!r}: use one of "
+                    f"{', '.join(sorted(TARGET_WIDTH))}")
+
+
 def target_from_label(label, kind: str):
   """[..., 10] label rows -> [..., TARGET_WIDTH[kind]] regression targets."""
   xp = _xp(label)
@@ -363,8 +368,7 @@ def target_from_label(label, kind: str):
     yaw = xp.deg2rad(label[..., 8:9])
     return xp.concatenate([label[..., :3], label[..., 7:8], xp.sin(yaw),
                            xp.cos(yaw), label[..., 9:10]], -1)
-  raise ValueError(f"target kind {kind!r}: use one of "
-                   f"{', '.join(sorted(TARGET_WIDTH))}")
+  raise _unknown_kind(kind)
 
 
 def matrix_from_target(target, kind: str):
@@ -383,5 +387,4 @@ def matrix_from_target(target, kind: str):
     yaw = xp.rad2deg(xp.arctan2(target[..., 4], target[..., 5]))
     pyr = xp.stack([target[..., 3], yaw, target[..., 6]], -1)
     return matrix_from_euler(pyr), target[..., :3]
-  raise ValueError(f"target kind {kind!r}: use one of "
-                   f"{', '.join(sorted(TARGET_WIDTH))}")
+  raise _unknown_kind(kind)
