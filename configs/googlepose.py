@@ -7,13 +7,14 @@ name); GoogLePose-dagger mixes in the real train frames: real_fraction=0.5
 Command:
   python -m posejax.train --config configs/googlepose.py:preset=demo,scene_dir=data/x \
       --workdir runs/googlepose
-Result (demo preset, stadium demo scene, 2-core CPU, 2026-12-14,
-experiments/results/table2.md): GoogLePose testA median 11.01 m / 133.23
-deg, testB 12.04 m / 115.99 deg; GoogLePose-dagger testA 11.22 m / 18.54
-deg, testB 12.00 m / 41.34 deg (make demo runs of it: 8.63 m / 28.61 deg
-and 10.89 m / 71.45 deg). Under-trained at these CPU sizes, at the level of
-the mean pose; 1,200 steps gave 6.45 m / 7.17 deg (docs/evaluation.md).
-The tiny preset runs in CI.
+Result (demo preset: GroupNorm, standardized residuals with yaw as
+(sin, cos), warm-up + cosine, 1000 steps; make demo from a fresh clone at
+f445929 on a 2-core AMD EPYC, 2026-12-17): GoogLePose-dagger testA median
+0.52 m / 2.42 deg, testB 2.94 m / 6.37 deg, against PoseNet* 1.93 m /
+1.63 deg. Over 3 seeds: experiments/results/table2.md. The paper's form:
+--config.model.norm=none --config.loss.units=raw --config.loss.rotation=euler
+--config.optim.decay=step (at 300 steps on the old all-round synthesis:
+11.4 m / 19.2 deg, docs/training.md). The tiny preset runs in CI.
 """
 
 from posejax import configlib, train

@@ -7,11 +7,11 @@ learn_weights=true swaps beta for Kendall 2017's learned weighting.
 Command:
   python -m posejax.train --config configs/posenet.py:preset=demo,scene_dir=data/x \
       --workdir runs/posenet
-Result (demo preset, stadium demo scene, 2-core CPU, 2026-12-14):
-  testA median 4.06 m / 3.41 deg, testB 10.81 m / 92.05 deg
-  (experiments/results/table2.md); make demo from a fresh clone at 3c0e96d,
-  93 s: 3.00 m / 1.37 deg, 11.67 m / 93.52 deg. More in docs/training.md
-  and docs/evaluation.md.
+Result (demo preset, 1000 steps, the published layout at a constant rate;
+make demo from a fresh clone at f445929, 2-core AMD EPYC, 2026-12-17):
+testA median 1.93 m / 1.63 deg, testB 8.45 m / 25.14 deg. norm=group (the
+GoogLePose recipe) and 3 seeds of each: experiments/results/table2.md;
+single-seed A/Bs in docs/training.md.
 """
 
 from posejax import configlib, train
