@@ -11,7 +11,9 @@ Result (demo preset: GroupNorm, standardized residuals with yaw as
 (sin, cos), warm-up + cosine, 1000 steps; make demo from a fresh clone at
 f445929 on a 2-core AMD EPYC, 2026-12-17): GoogLePose-dagger testA median
 0.52 m / 2.42 deg, testB 2.94 m / 6.37 deg, against PoseNet* 1.93 m /
-1.63 deg. Over 3 seeds: experiments/results/table2.md. The paper's form:
+1.63 deg. Over 3 seeds (experiments/results/table2.md) GoogLePose-dagger
+1.00 m / 2.72 deg on testA, GoogLePose (synthesized only) 2.39 m / 5.38
+deg on testA and 2.77 m / 6.17 deg on testB. The paper's form:
 --config.model.norm=none --config.loss.units=raw --config.loss.rotation=euler
 --config.optim.decay=step (at 300 steps on the old all-round synthesis:
 11.4 m / 19.2 deg, docs/training.md). The tiny preset runs in CI.

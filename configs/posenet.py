@@ -9,8 +9,9 @@ Command:
       --workdir runs/posenet
 Result (demo preset, 1000 steps, the published layout at a constant rate;
 make demo from a fresh clone at f445929, 2-core AMD EPYC, 2026-12-17):
-testA median 1.93 m / 1.63 deg, testB 8.45 m / 25.14 deg. norm=group (the
-GoogLePose recipe) and 3 seeds of each: experiments/results/table2.md;
+testA median 1.93 m / 1.63 deg, testB 8.45 m / 25.14 deg; over 3 seeds
+1.33 m / 1.67 deg, and with norm=group (the GoogLePose recipe) 2.15 m /
+1.76 deg (experiments/results/table2.md);
 single-seed A/Bs in docs/training.md.
 """
 
