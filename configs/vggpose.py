@@ -3,9 +3,12 @@
 Command:
   python -m posejax.train --config configs/vggpose.py:preset=demo,scene_dir=data/x \
       --workdir runs/vggpose
-Result (demo preset, stadium demo scene, 2-core CPU, 2026-12-14,
-experiments/results/table2.md): testA median 11.40 m / 25.49 deg, testB
+Result with the old recipe (no norm, metres + degrees, 300 steps; demo
+preset, stadium demo scene, 2-core CPU, 2026-12-14,
+the table2 of that day): testA median 11.40 m / 25.49 deg, testB
 12.15 m / 30.63 deg (under-trained: docs/evaluation.md).
+Not rerun with the 2026-12-17 recipe (GroupNorm, standardized residuals,
+1000 steps): docs/training.md.
 """
 
 from posejax import configlib, train
