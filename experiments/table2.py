@@ -15,6 +15,7 @@ beside it; table2.json maps each row key to {testA, testB} aggregated
 summaries, and "per_seed" keeps every run's own.
 """
 
+import functools
 import pathlib
 
 from posejax import report as table
@@ -53,10 +54,16 @@ def _per_seed(records) -> dict:
   return out
 
 
+@functools.lru_cache(maxsize=None)
+def _retrieval(scene_dir: str, preset: str, workdir_root: str) -> dict:
+  # Once per sweep: report() and summarize() both need the rows.
+  return table.score_retrieval(scene_dir, preset, workdir_root)
+
+
 def _results(records, ctx):
   results = table.aggregate_seeds(_per_seed(records))
-  results.update(table.score_retrieval(ctx.scene_dir, ctx.preset,
-                                       ctx.workdir_root))
+  results.update(_retrieval(str(ctx.scene_dir), ctx.preset,
+                            str(ctx.workdir_root)))
   return results
 
 

@@ -224,9 +224,7 @@ def main(argv=None) -> int:
         parser.error("--retrieval needs --scene_dir")
       predictor = retrieval.Predictor(args.scene_dir, args.retrieval,
                                       args.synth_name, args.preset)
-      workdir.mkdir(parents=True, exist_ok=True)
-      shards.write_json_atomic(workdir / "config.json",
-                               predictor.config.to_dict())
+      predictor.write_config(workdir)
     else:
       predictor = inference.load_workdir(workdir, step=args.step)
   except (inference.WorkdirError, retrieval.RetrievalError) as e:

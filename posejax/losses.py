@@ -9,8 +9,9 @@ euclidean: the paper's weighted Euclidean loss over the target vector
   loss.units: "raw" (metres, degrees: the paper's, where w = 1 lets a
   degree weigh as much as a metre, so the angles outweigh position ~50x on
   a stadium), "radians" (metres, radians) or "standardized" (each target
-  dimension divided by its std over the train labels, so w = 1 weighs one
-  spread of position like one spread of each angle). Angle residuals are
+  dimension divided by the RMS std, over the train labels, of its unit
+  group: position, angles in degrees, unitless parts; `group_scale`), so
+  w = 1 weighs one spread of position like one spread of rotation. Angle residuals are
   wrapped to (-180, 180] when wrap_angles is on (default): a prediction of
   179 deg for a label of -179 deg is 2 deg off, not 358; off reproduces the
   paper literally.

@@ -11,8 +11,6 @@ import os
 import pathlib
 import platform
 
-from posejax import shards
-
 def machine_description() -> str:
   """The CPU a number was measured on, e.g. 'Intel(R) Xeon(R) ... (2 cores)'."""
   try:
@@ -61,9 +59,7 @@ def score_retrieval(scene_dir, preset: str, out_root, synth_name: str = "",
   for key, (_, database) in RETRIEVAL.items():
     predictor = retrieval.Predictor(scene_dir, database, synth_name, preset)
     workdir = pathlib.Path(out_root) / key
-    workdir.mkdir(parents=True, exist_ok=True)
-    shards.write_json_atomic(workdir / "config.json",
-                             predictor.config.to_dict())
+    predictor.write_config(workdir)
     out[key] = {split: evaluate.evaluate(predictor, workdir, split,
                                          progress=False) for split in splits}
   return out

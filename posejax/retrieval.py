@@ -97,6 +97,12 @@ class Predictor:
         "retrieval": {"database": database, "root": str(root),
                       "thumbnail": THUMB, "size": n}})
 
+  def write_config(self, workdir) -> None:
+    """workdir/config.json, as a trained run's workdir has one."""
+    workdir = pathlib.Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    shards.write_json_atomic(workdir / "config.json", self.config.to_dict())
+
   def nearest(self, images) -> np.ndarray:
     """Index of each image's nearest database image (cosine similarity)."""
     return np.argmax(thumbnails(images) @ self.database.T, axis=1)

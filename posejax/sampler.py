@@ -174,19 +174,31 @@ def grid_nodes(train_p: np.ndarray, spacing: float, margin: float,
   return np.concatenate(nodes) if nodes else np.zeros((0, 3))
 
 
-def redraw(position: np.ndarray, attempt: int, cfg: SamplerConfig,
-           train_p: np.ndarray, train_euler: np.ndarray,
-           rng: np.random.Generator) -> np.ndarray:
-  """A new (pitch, yaw, roll) for a photo at `position` that showed too little.
+class NearestView:
+  """(pitch, yaw, roll) of the train camera nearest a position; the tree is
+  built once per scene, not once per photo."""
 
-  The orientation is drawn about the nearest train camera's, within a yaw
-  window that shrinks with each attempt, from the sampler's own (or +-90
+  def __init__(self, train_labels: np.ndarray):
+    r_wc, train_p = geometry.pose_from_label(np.asarray(train_labels,
+                                                        np.float64))
+    self.tree = cKDTree(train_p)
+    self.euler = geometry.euler_from_matrix(r_wc)
+
+  def __call__(self, position: np.ndarray) -> np.ndarray:
+    return self.euler[self.tree.query(position, k=1)[1]]
+
+
+def redraw(base_pyr: np.ndarray, attempt: int, cfg: SamplerConfig,
+           rng: np.random.Generator) -> np.ndarray:
+  """A new (pitch, yaw, roll) for a photo that showed too little, about
+  base_pyr, the orientation of the train camera nearest it (NearestView).
+
+  The yaw window shrinks with each attempt, from the sampler's own (or +-90
   when that is all round) to 0 at the last: the capture saw the model from
   there, so the last tries look where a real frame looked. Pitch and roll
   keep the sampler's random-mode ranges about that camera's.
   """
-  _, nearest = cKDTree(train_p).query(position, k=1)
-  pitch0, yaw0, roll0 = train_euler[nearest]
+  pitch0, yaw0, roll0 = base_pyr
   window = min(cfg.yaw_window_deg, 90.0) * (1.0 - attempt / max(1, cfg.redraws))
   yaw = yaw0 + rng.uniform(-window, window)
   pitch = pitch0 + rng.uniform(-1, 1) * cfg.pitch_range_deg * (window / 90.0)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import pathlib
 import sys
@@ -45,6 +46,10 @@ class Scene:
   unit: float            # scene units per "metre" (sampler.metre)
   metric: bool
   train_labels: np.ndarray
+
+  @functools.cached_property
+  def nearest_view(self) -> sampler.NearestView:
+    return sampler.NearestView(self.train_labels)
 
 
 def load_scene(scene_dir) -> Scene:
@@ -135,11 +140,10 @@ def render_covered(renderer, gl_scene, scene: Scene, row, variant, rng,
   best = (image, np.asarray(row), coverage(depth), 0)
   if best[2] >= scfg.min_coverage or not scfg.redraws:
     return best
-  r_wc, train_p = geometry.pose_from_label(scene.train_labels)
-  train_euler = geometry.euler_from_matrix(r_wc)
   p = np.asarray(row[:3], np.float64)
+  base = scene.nearest_view(p)
   for attempt in range(1, scfg.redraws + 1):
-    pyr = sampler.redraw(p, attempt, scfg, train_p, train_euler, rng)
+    pyr = sampler.redraw(base, attempt, scfg, rng)
     new = geometry.label_from_pose(geometry.matrix_from_euler(pyr), p)
     image, depth = render_photo(renderer, gl_scene, scene.cam, new, variant,
                                 rng, scene.unit)
