@@ -5,11 +5,17 @@ Two ways to find it, as in the paper's pipeline:
   comparison): against known poses (procedural scenes, imported
   transforms.json / COLMAP models) -- the paper's differential-GPS
   analogue; the world frame is then theirs.
-- `from_gravity`: a hand-held camera's image-up axes average to world up
-  over a walk; the densest horizontal layer of points below the cameras is
-  the ground, and the cameras' height above it sets the scale from
-  `camera_height`. Yaw is free: the first mapped camera looks along +y.
-  The origin is the centroid of the mapping cameras (DESIGN.md).
+- `from_gravity`: up from the cameras (`geometry.gravity_from_cameras`)
+  checked against the dominant ground plane (`estimate_up`); the densest
+  horizontal layer of points below the cameras is the ground, and the
+  cameras' height above it sets the scale from `camera_height`. Yaw is free:
+  the first mapped camera looks along +y. The origin is the centroid of the
+  mapping cameras (DESIGN.md).
+
+`level` turns an imported frame whose z is not up (NeRF tools set "up" from
+the mean image-up, which fails for cameras looking down at an object) into
+a gravity-up one by the smallest rotation; the rotation is kept in
+scene.json, so labels and exports can go back to the imported frame.
 """
 
 from __future__ import annotations
@@ -138,6 +144,120 @@ def _fit_ground(points, up, camera_level, camera_sway, scale_hint):
   return float(np.median(h[layer])), int(layer.sum()), tilt
 
 
+def _spread(points) -> float:
+  """The median distance of the points from their median (a length scale)."""
+  if len(points) == 0:
+    return 1.0
+  return float(np.median(np.linalg.norm(points - np.median(points, 0),
+                                        axis=1))) or 1.0
+
+
+def ground_plane(points, up, centres, max_tilt_deg: float = 15.0,
+                 iterations: int = 400, seed: int = 0):
+  """The dominant plane below the cameras within max_tilt_deg of `up`.
+
+  RANSAC over the points under the lowest camera: a plane's support is its
+  points within 1 % of the cloud's spread. Restricted to near-horizontal
+  candidates, because walls, stands and the object a capture circles are
+  planes too, and on the stadium a free plane chose a sloped stand (17 deg
+  off, docs/scenes.md). Returns {"normal" (unit, along up), "offset" (d in
+  n.x = d), "support", "fraction" (of the points below)} or None.
+  """
+  points = np.asarray(points, np.float64).reshape(-1, 3)
+  up = np.asarray(up, np.float64) / np.linalg.norm(up)
+  low = float(np.min(np.asarray(centres, np.float64) @ up))
+  below = points[points @ up < low]
+  if len(below) < 30:
+    return None
+  thr = 0.01 * _spread(points)
+  rng = np.random.default_rng(seed)
+  cos_max = np.cos(np.deg2rad(max_tilt_deg))
+  best, best_count = None, 0
+  for _ in range(iterations):
+    a, b, c = below[rng.choice(len(below), 3, replace=False)]
+    n = np.cross(b - a, c - a)
+    if np.linalg.norm(n) < 1e-12:
+      continue
+    n /= np.linalg.norm(n)
+    n *= np.sign(n @ up) or 1.0
+    if n @ up < cos_max:
+      continue
+    count = int((np.abs(below @ n - n @ a) < thr).sum())
+    if count > best_count:
+      best, best_count = (n, float(n @ a)), count
+  if best is None or best_count < max(30, 0.05 * len(below)):
+    return None
+  n, d = best
+  for _ in range(2):  # refit to the support, twice (the support moves a bit)
+    inliers = below[np.abs(below @ n - d) < thr]
+    centre = inliers.mean(0)
+    n = np.linalg.svd(inliers - centre)[2][-1]
+    n *= np.sign(n @ up) or 1.0
+    d = float(n @ centre)
+  support = int((np.abs(below @ n - d) < thr).sum())
+  return {"normal": n, "offset": d, "support": support,
+          "fraction": support / len(below)}
+
+
+def estimate_up(r_wc, centres, points, agree_deg: float = 3.0,
+                seed: int = 0):
+  """Gravity, from the cameras and the ground checked against each other.
+
+  The cameras' up (`geometry.gravity_from_cameras`) holds for any hand-held
+  capture; the ground plane is the sharper measurement when there is one
+  (thousands of points, no hand shake), so it is used when the two agree
+  within agree_deg, and the cameras' up otherwise (a sloped street, a
+  table top that is not level). Returns (up [3], info for scene.json).
+  """
+  try:
+    cam_up, info = geometry.gravity_from_cameras(r_wc)
+  except ValueError as e:
+    raise AlignError(f"cannot find gravity: {e}") from None
+  info = {"cameras": {k: v for k, v in info.items()},
+          "camera_up": cam_up.tolist()}
+  plane = ground_plane(points, cam_up, centres, seed=seed)
+  up, source = cam_up, "cameras"
+  if plane is not None:
+    angle = float(geometry.angle_between_deg(plane["normal"], cam_up))
+    info["ground"] = {"normal": plane["normal"].tolist(),
+                      "support": plane["support"],
+                      "fraction_below_cameras": round(plane["fraction"], 4),
+                      "angle_to_camera_up_deg": angle}
+    if angle <= agree_deg:
+      up, source = plane["normal"], "ground_plane"
+  info["source"] = source
+  return up, info
+
+
+# An imported frame already within this of gravity is kept as is: the
+# estimate's own error is a few tenths of a degree (tests/test_prepare.py),
+# and re-levelling a level frame would only add it to every label.
+LEVEL_MIN_DEG = 1.0
+
+
+def level(alignment: Alignment, r_wc, centres, points,
+          seed: int = 0) -> Alignment:
+  """`alignment` followed by the smallest rotation that puts gravity on +z.
+
+  r_wc, centres, points: the mapping cameras and the sparse cloud in SfM
+  coordinates. The world frame `alignment` gives (an imported one) is kept
+  when it is within LEVEL_MIN_DEG of gravity; either way info["level"]
+  records the estimate and R_scene_from_imported.
+  """
+  r_w, c_w = alignment.apply(r_wc, centres)
+  up, info = estimate_up(r_w, c_w, alignment.points(points), seed=seed)
+  tilt = float(geometry.angle_between_deg(up, [0.0, 0.0, 1.0]))
+  rot = geometry.rotation_between(up, [0.0, 0.0, 1.0])
+  applied = tilt > LEVEL_MIN_DEG
+  if not applied:
+    rot = np.eye(3)
+  info.update({"imported_tilt_deg": tilt, "applied": applied,
+               "R_scene_from_imported": rot.tolist()})
+  return Alignment(alignment.scale, rot @ alignment.R, rot @ alignment.t,
+                   alignment.method + ("+level" if applied else ""),
+                   alignment.metric, {**alignment.info, "level": info})
+
+
 def _rotation_to_z(up, forward):
   """Rotation taking `up` to +z and `forward`'s horizontal part to +y."""
   z = up / np.linalg.norm(up)
@@ -163,23 +283,16 @@ def from_gravity(r_wc, centres, points, camera_height: float | None = None,
   r_wc = np.asarray(r_wc, np.float64)
   centres = np.asarray(centres, np.float64)
   points = np.asarray(points, np.float64).reshape(-1, 3)
-  ups = -r_wc[:, :, 1]  # image-up = minus the camera's y axis
-  cam_up = ups.mean(0)
-  if np.linalg.norm(cam_up) < 0.5:
-    raise AlignError("the cameras' up vectors do not agree (not a hand-held "
-                     "upright capture?); cannot find gravity")
-  cam_up /= np.linalg.norm(cam_up)
-  spread = np.median(np.linalg.norm(points - np.median(points, 0), axis=1)) \
-      if len(points) else 1.0
-  level = float(np.median(centres @ cam_up))
-  sway = float(np.std(centres @ cam_up))
-  ground = _fit_ground(points, cam_up, level, sway, spread)
-  info = {"camera_up_sfm": cam_up.tolist()}
-  up = cam_up
+  up, up_info = estimate_up(r_wc, centres, points, seed=seed)
+  spread = _spread(points)
+  camera_level = float(np.median(centres @ up))
+  sway = float(np.std(centres @ up))
+  ground = _fit_ground(points, up, camera_level, sway, spread)
+  info = {"up_sfm": up.tolist(), "up": up_info}
   height = None
   if ground is not None:
     d, count, tilt = ground
-    height = level - d
+    height = camera_level - d
     info.update({"ground_points": count, "ground_layer_tilt_deg": tilt,
                  "camera_height_sfm": height})
   rot = _rotation_to_z(up, r_wc[0][:, 2])

@@ -246,6 +246,70 @@ def apply_sim3(s, rot, t, r_wc, p):
   return rot @ xp.asarray(r_wc), s * (xp.asarray(p) @ rot.T) + xp.asarray(t)
 
 
+def rotation_between(a, b):
+  """The smallest rotation R [3, 3] with R @ a along b (a, b: [3], any length)."""
+  a = np.asarray(a, np.float64) / np.linalg.norm(a)
+  b = np.asarray(b, np.float64) / np.linalg.norm(b)
+  axis, cos = np.cross(a, b), float(np.clip(a @ b, -1.0, 1.0))
+  if np.linalg.norm(axis) < 1e-12:
+    if cos > 0:
+      return np.eye(3)
+    # Half a turn about any axis orthogonal to a.
+    other = np.eye(3)[int(np.argmin(np.abs(a)))]
+    axis = np.cross(a, other)
+    axis /= np.linalg.norm(axis)
+    return 2.0 * np.outer(axis, axis) - np.eye(3)
+  k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
+                [-axis[1], axis[0], 0.0]])
+  return np.eye(3) + k + k @ k / (1.0 + cos)
+
+
+def angle_between_deg(a, b):
+  """Angle in degrees between vectors [..., 3]."""
+  a, b = np.broadcast_arrays(np.asarray(a, np.float64),
+                             np.asarray(b, np.float64))
+  # atan2 of |a x b| and a.b: exact near 0 and 180, where arccos is not.
+  return np.rad2deg(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1),
+                               (a * b).sum(-1)))
+
+
+def gravity_from_cameras(r_wc, parallel_ratio: float = 0.15):
+  """World up as hand-held cameras [N, 3, 3] (R_WC) show it -> (up [3], info).
+
+  A hand-held camera's image-right axis stays close to level (roll is
+  small) however far it looks down, so up is the direction most orthogonal
+  to all the right axes: the least singular vector of their stack. The mean
+  image-up, which NeRF tools use, leans toward the object when the cameras
+  look down at it from one side, and shrinks to cos(pitch) of a unit vector
+  over a full orbit. When the right axes are nearly parallel (a walk in one
+  direction: second singular value under `parallel_ratio` of the first),
+  they only fix a plane; the mean image-up's projection into it is used.
+  The sign is the one the image-up axes agree with.
+  """
+  r_wc = np.asarray(r_wc, np.float64).reshape(-1, 3, 3)
+  right, image_up = r_wc[:, :, 0], -r_wc[:, :, 1]
+  mean_up = image_up.mean(0)
+  _, sv, vt = np.linalg.svd(right, full_matrices=True)
+  sv = np.concatenate([sv, np.zeros(3 - len(sv))])
+  parallel = len(r_wc) < 2 or sv[1] < parallel_ratio * sv[0]
+  if parallel:
+    plane = vt[1:]
+    up = plane.T @ (plane @ mean_up)
+  else:
+    up = vt[2] * np.sign(vt[2] @ mean_up or 1.0)
+  norm = np.linalg.norm(up)
+  if norm < 1e-9:
+    raise ValueError("the cameras give no up direction (image-up axes "
+                     "cancel out)")
+  up = up / norm
+  roll = 90.0 - angle_between_deg(right, up)  # each camera's right-axis tilt
+  return up, {"method": ("mean_image_up_in_plane" if parallel
+                         else "level_image_right"),
+              "singular_values": [float(v) for v in sv],
+              "mean_image_up_deg": float(angle_between_deg(mean_up, up)),
+              "roll_rms_deg": float(np.sqrt(np.mean(roll ** 2)))}
+
+
 def slerp(q0, q1, t):
   """Spherical interpolation between [..., 4] wxyz quaternions at t in [0, 1]."""
   xp = _xp(q0, q1, t)

@@ -50,6 +50,12 @@ def parse_args(argv=None):
   p.add_argument("--poses", "--transforms", dest="poses", default=None,
                  help="known poses: transforms.json, COLMAP model folder, "
                  "Cambridge dataset_*.txt or 7-Scenes folder")
+  p.add_argument("--level", default="auto", choices=["auto", "off"],
+                 help="with --poses: turn an imported frame whose z is not "
+                 "up to gravity-up (auto, the default) or keep it (off)")
+  p.add_argument("--path", default="walk", choices=["walk", "orbit"],
+                 help="--scene capture: a walk round the place, or an orbit "
+                 "looking down 30-60 deg at its centrepiece")
   p.add_argument("--camera_height", type=float, default=None,
                  help="metres of the camera above the ground (sets scale)")
   p.add_argument("--scale", type=float, default=None,
@@ -107,7 +113,8 @@ def _procedural(args, tmp: pathlib.Path, timings: dict):
   t0 = time.perf_counter()
   try:
     info = procedural.make_capture(args.scene, args.preset, tmp / "capture",
-                                   seed=args.seed, lighting=args.lighting)
+                                   seed=args.seed, lighting=args.lighting,
+                                   path=args.path)
   except ValueError as e:  # unknown scene or lighting
     raise video.InputError(f"--scene {args.scene}: {e}") from None
   timings["capture"] = time.perf_counter() - t0
@@ -193,6 +200,7 @@ def prepare(args) -> dict:
     if args.scene:
       video_path, true, capture_info = _procedural(args, tmp, timings)
       source = {"kind": "procedural", "scene": args.scene,
+                "path": args.path,
                 "lighting": args.lighting, "seed": args.seed,
                 "video": "capture/video.mp4"}
       t0 = time.perf_counter()
@@ -257,6 +265,15 @@ def prepare(args) -> dict:
           metric=bool(args.scene))
       if not args.scene:
         alignment.method = "sim3_imported_poses"
+        if args.level == "auto":
+          # An imported frame may not be z-up; the scene's frame is, and
+          # the true poses follow it (R_scene_from_imported in scene.json).
+          names = list(res["train"])
+          alignment = align.level(
+              alignment, [train_r[n] for n in names],
+              [train_c[n] for n in names], res["points_xyz"], args.seed)
+          lv = np.asarray(alignment.info["level"]["R_scene_from_imported"])
+          true_d = {n: (lv @ r, p @ lv.T) for n, (r, p) in true_d.items()}
     else:
       names = list(res["train"])
       alignment = align.from_gravity(

@@ -97,6 +97,90 @@ def test_true_pose_alignment_holds_rotation_on_a_straight_path():
   assert abs(a.scale - 1 / 0.37) < 0.01
 
 
+
+def _orbit(n=60, seed=0, arc_deg=360.0):
+  """Cameras circling an object 7 m away, looking down 30-60 deg, with hand
+  roll, over flat ground (z = 0) plus points on the object and a wall."""
+  rng = np.random.default_rng(seed)
+  phi = np.deg2rad(np.linspace(0, arc_deg, n, endpoint=False))
+  p = np.stack([7 * np.cos(phi), 7 * np.sin(phi),
+                rng.uniform(3, 5, n)], -1)
+  yaw = np.rad2deg(np.arctan2(np.cos(phi), -np.sin(phi)))  # at the centre
+  pyr = np.stack([rng.uniform(-60, -30, n), yaw, rng.normal(0, 1.5, n)], -1)
+  ground = np.concatenate([rng.uniform(-12, 12, (600, 2)),
+                           rng.normal(0, 0.005, (600, 1))], 1)
+  column = np.concatenate([rng.normal(0, 0.3, (300, 2)),
+                           rng.uniform(0, 3, (300, 1))], 1)
+  return geometry.matrix_from_euler(pyr), p, np.concatenate([ground, column])
+
+
+def test_gravity_from_cameras_holds_where_the_mean_image_up_fails():
+  """Half an orbit looking down 30-60 deg: the mean image-up leans ~25 deg
+  toward the object; the level image-right axes give up to a fraction of
+  a degree (the hand's 1.5 deg roll averages out)."""
+  r_wc, _, _ = _orbit(n=40, arc_deg=180.0)
+  mean_up = (-r_wc[:, :, 1]).mean(0)
+  assert geometry.angle_between_deg(mean_up, [0, 0, 1]) > 15.0
+  up, info = geometry.gravity_from_cameras(r_wc)
+  assert info["method"] == "level_image_right"
+  assert geometry.angle_between_deg(up, [0, 0, 1]) < 0.7
+  # A walk in one direction: the right axes are parallel, and the mean
+  # image-up is used within the plane they leave free (as good as the
+  # pitches average out: here +-5 deg, so exactly).
+  r_line = geometry.matrix_from_euler(np.stack(
+      [np.tile([-5.0, 5.0], 5), np.full(10, 30.0), np.zeros(10)], -1))
+  up, info = geometry.gravity_from_cameras(r_line)
+  assert info["method"] == "mean_image_up_in_plane"
+  assert geometry.angle_between_deg(up, [0, 0, 1]) < 1e-6
+
+
+def test_rotation_between_is_the_smallest_turn():
+  rng = np.random.default_rng(0)
+  for a, b in [*rng.normal(size=(5, 2, 3)), ([0, 0, 1], [0, 0, -1]),
+               ([1, 0, 0], [1, 0, 0])]:
+    rot = geometry.rotation_between(a, b)
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-9)
+    assert abs(np.linalg.det(rot) - 1) < 1e-9
+    assert geometry.angle_between_deg(rot @ np.asarray(a), b) < 1e-6
+    # Its angle is the angle between the two vectors (nothing more).
+    turn = np.rad2deg(np.arccos(np.clip((np.trace(rot) - 1) / 2, -1, 1)))
+    assert abs(turn - geometry.angle_between_deg(a, b)) < 1e-5
+
+
+def test_level_turns_an_imported_frame_to_gravity_up():
+  """The orbit's poses imported in a frame turned 90 deg about x (y up, as
+  NeRF tools write it): `level` finds the ground plane below the cameras,
+  checks it against their up, and rotates the frame back to z-up; a frame
+  that is already level is kept."""
+  r_wc, p, pts = _orbit()
+  turn = geometry.matrix_from_euler(np.array([90.0, 0.0, 0.0])) @ \
+      geometry.R0.T  # a pure 90 deg turn about x
+  np.testing.assert_allclose(turn @ [0, 0, 1], [0, -1, 0], atol=1e-12)
+  r_imp, p_imp = geometry.apply_sim3(1.0, turn, np.zeros(3), r_wc, p)
+  pts_imp = pts @ turn.T
+  r_s, p_s, pts_s = _to_sfm(r_imp, p_imp, pts_imp)
+  imported = align.from_true_poses(r_s, p_s, r_imp, p_imp)
+  got = align.level(imported, r_s, p_s, pts_s)
+  lv = got.info["level"]
+  assert lv["applied"] and abs(lv["imported_tilt_deg"] - 90.0) < 0.5
+  assert lv["source"] == "ground_plane"
+  r_w, p_w = got.apply(r_s, p_s)
+  # z-up again: heights and tilts match the truth; only yaw may differ.
+  np.testing.assert_allclose(p_w[:, 2], p[:, 2], atol=0.02)
+  np.testing.assert_allclose(geometry.euler_from_matrix(r_w)[:, 0],
+                             geometry.euler_from_matrix(r_wc)[:, 0], atol=0.2)
+  ground = align.ground_plane(got.points(pts_s), [0, 0, 1], p_w)
+  assert geometry.angle_between_deg(ground["normal"], [0, 0, 1]) < 0.2
+  # R_scene_from_imported takes the imported frame to the scene's.
+  rot = np.asarray(lv["R_scene_from_imported"])
+  np.testing.assert_allclose(p_imp @ rot.T, p_w, atol=1e-6)
+  # Already level: kept as is.
+  same = align.level(align.from_true_poses(r_s, p_s, r_wc, p), r_s, p_s, pts_s)
+  assert not same.info["level"]["applied"]
+  np.testing.assert_allclose(same.R, align.from_true_poses(
+      r_s, p_s, r_wc, p).R)
+
+
 # --- matching pairs, scene dir pieces ----------------------------------------
 
 def test_video_pairs_have_overlap_and_loop_closure():
@@ -245,6 +329,51 @@ def test_tiny_stadium(tmp_path):
   true_names, true = labels.read(out / "capture" / "poses_gt.csv")
   idx = [true_names.index(n) for n in gt_names]
   np.testing.assert_allclose(gt, true[idx], atol=1e-6)
+
+
+
+@pytest.mark.slow
+def test_orbit_imported_turned_90_about_x_comes_out_z_up(tmp_path):
+  """A procedural capture circling the courtyard's fountain, looking down
+  30-60 deg, imported as a transforms.json whose frame is turned 90 deg
+  about x (y up): the scene comes out z-up, its ground within 2 deg of
+  level, and the true poses follow the scene's frame."""
+  procedural = pytest.importorskip("posejax.procedural")
+  from posejax import formats  # pylint: disable=g-import-not-at-top
+  cap = tmp_path / "capture"
+  procedural.make_capture("courtyard", "tiny", cap, path="orbit",
+                          progress=False)
+  names, rows = labels.read(cap / "poses_gt.csv")
+  r_wc, p = geometry.pose_from_label(rows)
+  turn = geometry.rotation_between([0, 0, 1], [0, -1, 0])  # 90 about x
+  r_imp, p_imp = geometry.apply_sim3(1.0, turn, np.zeros(3), r_wc, p)
+  cam = json.loads((cap / "camera.json").read_text())
+  formats.write_transforms(tmp_path / "transforms.json", formats.Poses(
+      names, r_imp, p_imp, {"model": "PINHOLE", "width": cam["width"],
+                            "height": cam["height"], "params": [
+                                cam["fx"], cam["fy"], cam["cx"], cam["cy"]]}))
+  out = tmp_path / "scene"
+  res = _prepare("--video", str(cap / "video.mp4"), "--poses",
+                 str(tmp_path / "transforms.json"), "--preset", "tiny",
+                 "--fps", "6", "--out", str(out))  # 7.5 deg of orbit apart
+  assert res.returncode == 0, res.stderr[-3000:]
+  scene = _check_scene(out)
+  lv = scene.meta["alignment"]["level"]
+  assert lv["applied"] and abs(lv["imported_tilt_deg"] - 90.0) < 2.0, lv
+  # The scene's frame against the true z-up one: a turn about z only.
+  l_names, l_rows = scene.labels("train")
+  r_got, _ = geometry.pose_from_label(l_rows)
+  r_true = r_wc[[names.index(n) for n in l_names]]
+  u, _, vt = np.linalg.svd((r_got @ np.swapaxes(r_true, -1, -2)).sum(0))
+  frame = u @ vt
+  assert geometry.angle_between_deg(frame @ [0, 0, 1], [0, 0, 1]) < 2.0
+  xyz, _ = sd.read_ply(out / "points.ply")
+  ground = align.ground_plane(xyz, [0, 0, 1], geometry.pose_from_label(
+      l_rows)[1])
+  assert geometry.angle_between_deg(ground["normal"], [0, 0, 1]) < 2.0
+  # The *_gt labels are the true poses turned into the scene's frame too.
+  acc = scene.meta["label_accuracy"]["testA"]
+  assert acc["median_rotation_deg"] < 1.0, acc
 
 
 @pytest.mark.slow
