@@ -133,3 +133,27 @@ def test_yaw_window_keeps_yaws_near_the_walked_headings():
   yaw = geometry.euler_from_matrix(r_wc)[:, 1]
   _, nearest = cKDTree(p).query(pos, k=1)
   assert np.abs(geometry.wrap_deg(yaw - heading[nearest])).max() > 150.0
+
+
+def test_pitch_and_roll_follow_the_nearest_camera():
+  """An orbit-like capture that pitches from 30 down at one end of the line
+  to 60 down at the other, rolling 3 deg: the photos' pitch sits about the
+  nearest camera's (+-10 steps), not about one median for the scene, and
+  their roll is that camera's."""
+  n = 40
+  p = np.stack([np.linspace(0, 20, n), np.zeros(n), np.full(n, 3.0)], -1)
+  pyr = np.stack([np.linspace(-30, -60, n), np.zeros(n), np.full(n, 3.0)], -1)
+  train = geometry.label_from_pose(geometry.matrix_from_euler(pyr), p)
+  out = sampler.sample(train, CFG, seed=0)
+  for split in ("train", "testB"):
+    r_wc, pos = geometry.pose_from_label(out[split].labels)
+    got = geometry.euler_from_matrix(r_wc)
+    near = pyr[cKDTree(p).query(pos)[1]]
+    off = got[:, 0] - near[:, 0]
+    limit = 10.0 if split == "train" else CFG.pitch_range_deg
+    assert np.abs(off).max() <= limit + 1e-6
+    assert abs(np.median(off)) < 1.0
+    if split == "train":  # the fixed sphere's rolls (0) about the camera's
+      np.testing.assert_allclose(got[:, 2], near[:, 2], atol=1e-6)
+    # The photos span the capture's pitches, not one median's +-10.
+    assert got[:, 0].max() > -25 and got[:, 0].min() < -65

@@ -1,6 +1,7 @@
 """Captures of the procedural places: a phone video plus its true poses.
 
-    python -m posejax.procedural.capture --scene stadium --preset tiny --out DIR
+    python -m posejax.procedural.capture --scene stadium --preset tiny --out DIR \
+        [--path walk|orbit]
 
 writes DIR/video.mp4 (H.264, 30 fps: the kind of file a user brings),
 DIR/poses_gt.csv (posejax.labels rows, one per video frame, `frame_{i:06d}`)
@@ -94,11 +95,27 @@ def _view(scene: str, seed: int, lighting: str, cam: render.Pinhole):
   return _SCENES[key], _RENDERER[0]
 
 
-def walk_poses(scene: str, preset: str, seed: int = 0):
-  """True poses of the preset's walk: (R_WC [N, 3, 3], p [N, 3])."""
+PATHS = ("walk", "orbit")
+
+
+def walk_poses(scene: str, preset: str, seed: int = 0, path: str = "walk"):
+  """True poses of the preset's capture: (R_WC [N, 3, 3], p [N, 3]).
+
+  path "walk" goes round the place's loop; "orbit" circles its centrepiece
+  looking down (the scene module's ORBITS).
+  """
   _check(scene, preset)
-  return walkpath.walk(_MODULES[scene].LOOPS[preset], PRESETS[preset]["num_frames"],
-                       FPS, seed)
+  n = PRESETS[preset]["num_frames"]
+  if path == "walk":
+    return walkpath.walk(_MODULES[scene].LOOPS[preset], n, FPS, seed)
+  if path != "orbit":
+    raise ValueError(f"unknown path {path!r}; choose from {PATHS}")
+  orbits = getattr(_MODULES[scene], "ORBITS", None)
+  if not orbits:
+    scenes = sorted(k for k, m in _MODULES.items() if getattr(m, "ORBITS", 0))
+    raise ValueError(f"{scene} has no orbit capture; scenes with one: "
+                     f"{scenes}")
+  return walkpath.orbit(orbits[preset], n, FPS, seed)
 
 
 def render_views(scene: str, seed: int, lighting: str, cam: render.Pinhole,
@@ -154,7 +171,7 @@ def _encode(frames_iter, path: pathlib.Path, width: int, height: int, fps: int):
 
 def make_capture(scene: str, preset: str, out_dir, seed: int = 0,
                  lighting: str = "noon", progress: bool = True,
-                 num_frames: int | None = None) -> dict:
+                 num_frames: int | None = None, path: str = "walk") -> dict:
   """Renders the preset's walk through `scene` and writes the capture.
 
   Returns {"video", "poses", "camera"} paths, "num_frames", "fps", "width",
@@ -168,7 +185,7 @@ def make_capture(scene: str, preset: str, out_dir, seed: int = 0,
   t0 = time.perf_counter()
   spec = dict(PRESETS[preset])
   cam = phone_camera(spec["width"], spec["height"])
-  r_wc, p = walk_poses(scene, preset, seed)
+  r_wc, p = walk_poses(scene, preset, seed, path)
   if num_frames is not None:
     r_wc, p = r_wc[:num_frames], p[:num_frames]
   n = len(p)
@@ -183,7 +200,8 @@ def make_capture(scene: str, preset: str, out_dir, seed: int = 0,
     it = range(n)
     if progress:
       from tqdm import tqdm  # pylint: disable=g-import-not-at-top
-      it = tqdm(it, desc=f"capture {scene}/{preset}/{lighting}", unit="frame")
+      it = tqdm(it, desc=f"capture {scene}/{preset}/{path}/{lighting}",
+                unit="frame")
     for i in it:
       rgb, _ = render_views(scene, seed, lighting, cam, r_wc[i], p[i])
       yield rgb[0]
@@ -194,7 +212,8 @@ def make_capture(scene: str, preset: str, out_dir, seed: int = 0,
       raise RuntimeError(f"{tmp['video']}: encoded {written} of {n} frames")
     labels.write_poses(tmp["poses"], names, r_wc, p)
     meta = cam.to_dict()
-    meta.update(fps=FPS, num_frames=n, scene=scene, preset=preset, seed=int(seed),
+    meta.update(fps=FPS, num_frames=n, scene=scene, preset=preset, path=path,
+                seed=int(seed),
                 lighting=lighting, hfov_deg=HFOV_DEG,
                 note="true poses of every video frame are in poses_gt.csv")
     with open(tmp["camera"], "w") as f:
@@ -218,11 +237,13 @@ def main(argv=None) -> int:
   ap.add_argument("--scene", required=True, choices=sorted(SCENES))
   ap.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
   ap.add_argument("--lighting", default="noon", choices=sorted(lt.LIGHTINGS))
+  ap.add_argument("--path", default="walk", choices=PATHS)
   ap.add_argument("--seed", type=int, default=0)
   ap.add_argument("--out", required=True)
   args = ap.parse_args(argv)
   try:
-    info = make_capture(args.scene, args.preset, args.out, args.seed, args.lighting)
+    info = make_capture(args.scene, args.preset, args.out, args.seed,
+                        args.lighting, path=args.path)
   except (OSError, ValueError, RuntimeError) as e:
     print(f"error: {args.out}: {e}", file=sys.stderr)
     return 1

@@ -28,6 +28,14 @@ LOOPS = {
     "paper": pl.Loop((0.0, 0.0), (14.0, 9.5), (0.0, 0.0), laps=7, pitch_deg=6.0),
 }
 
+# Orbits round the fountain (basin radius 3.2 m, column to 3 m), above the
+# benches: an object-centred capture looking down 30-60 deg.
+ORBITS = {
+    "tiny": pl.Orbit((0.0, 0.0), 7.0, (3.0, 5.0)),
+    "demo": pl.Orbit((0.0, 0.0), 7.0, (3.0, 5.5), laps=2),
+    "paper": pl.Orbit((0.0, 0.0), 7.0, (3.0, 6.0), laps=6),
+}
+
 
 def _ground(seed: int) -> np.ndarray:
   rng = tx.rng_for(seed, "courtyard-ground")

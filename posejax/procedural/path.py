@@ -1,4 +1,4 @@
-"""A hand-held walking camera path that closes its loop.
+"""Hand-held camera paths that close their loop: a walk and an orbit.
 
 The walker goes round `place.Loop` at walking speed with a camera held at
 about 1.5 m: the centre line is a superellipse rescaled to the walk's
@@ -99,3 +99,38 @@ def walk(loop: pl.Loop, num_frames: int, fps: float, seed: int):
   r_wc = geometry.matrix_from_euler(pyr)
   p = np.concatenate([xy, z[:, None]], -1)
   return r_wc, p
+
+
+def orbit(spec: pl.Orbit, num_frames: int, fps: float, seed: int):
+  """Camera poses circling spec.center, looking down at it -> (R_WC, p).
+
+  The camera is raised and lowered twice per lap between spec.heights and
+  pitches down over spec.pitch_deg, out of phase with the height (so the
+  capture covers heights and pitches independently); its heading points at
+  the centre with a small pan, and it rolls and shakes like the walk's.
+  """
+  rng = np.random.default_rng([seed, 7178])
+  duration = num_frames / fps
+  tau = np.arange(num_frames) / num_frames
+  phi = 2 * np.pi * spec.laps * tau + rng.uniform(0, 2 * np.pi)
+
+  def wave(cycles, amp, phase=0.0):
+    return amp * np.sin(2 * np.pi * cycles * tau + phase)
+
+  # An off-centre orbit that breathes a little, so views are distinct.
+  radius = spec.radius * (1 + 0.08 * np.sin(3 * phi / spec.laps))
+  xy = np.asarray(spec.center) + radius[:, None] * np.stack(
+      [np.cos(phi), np.sin(phi)], -1)
+  lo, hi = spec.heights
+  z = (lo + hi) / 2 + (hi - lo) / 2 * np.sin(2 * phi)
+  z += wave(_cycles(duration, 1 / 1.1), 0.02)  # hand bob
+  p0, p1 = spec.pitch_deg
+  pitch = (p0 + p1) / 2 + (p1 - p0) / 2 * np.cos(3 * phi)
+  pitch += wave(_cycles(duration, 1 / 0.9), 0.6, rng.uniform(0, 6))
+  to_centre = np.asarray(spec.center) - xy
+  yaw = np.rad2deg(np.arctan2(-to_centre[:, 0], to_centre[:, 1]))
+  yaw += wave(_cycles(duration, 1 / 7.0), 6.0, rng.uniform(0, 6))
+  roll = wave(_cycles(duration, 1 / 5.0), 1.5, rng.uniform(0, 6))
+  roll += wave(_cycles(duration, 1 / 1.1), 0.5, rng.uniform(0, 6))
+  pyr = np.stack([pitch, geometry.wrap_deg(yaw), roll], -1)
+  return geometry.matrix_from_euler(pyr), np.concatenate([xy, z[:, None]], -1)

@@ -30,6 +30,19 @@ class Loop:
   pitch_deg: float = 0.5  # mean camera pitch: tilt up where walls are tall and near
 
 
+@dataclasses.dataclass(frozen=True)
+class Orbit:
+  """A capture that circles `center` looking down at it, the way object
+  captures (and ../shared/data/fox) are filmed: the camera goes round at
+  `radius`, is raised and lowered between the `heights` (metres), and
+  pitches down between `pitch_deg` (its two ends, both negative)."""
+  center: tuple[float, float]
+  radius: float
+  heights: tuple[float, float]
+  pitch_deg: tuple[float, float] = (-30.0, -60.0)
+  laps: int = 1
+
+
 @dataclasses.dataclass
 class Obstacles:
   boxes: list = dataclasses.field(default_factory=list)      # cx,cy,hx,hy,yaw,z0,z1
