@@ -10,8 +10,10 @@ scene and turns it through a "rotation sphere" at every node. Here:
   surface, or when the straight line from the nearest train camera to it
   passes through the surface (so nodes inside walls and objects, or behind
   them, are never used);
-- each node gets orientations: yaw all round, pitch and roll over ranges,
-  either fixed steps or uniform random, deterministic per seed;
+- each node gets orientations: yaw all round, pitch and roll over ranges
+  about the nearest train camera's (so the photos span the capture's own
+  pitches and rolls), either fixed steps or uniform random, deterministic
+  per seed;
 - testB uses the grid shifted by half a step in x and y, and random
   orientations offset from the train yaw steps, so no testB pose equals a
   train pose.
@@ -41,12 +43,12 @@ class SamplerConfig:
   clearance_m: float = 0.3        # min distance from any dense point
   height_offsets_m: tuple = (0.0,)
   yaw_step_deg: float = 30.0      # fixed mode: yaw every step, full circle
-  pitches_deg: tuple = (-10.0, 0.0, 10.0)   # about the train median pitch
+  pitches_deg: tuple = (-10.0, 0.0, 10.0)   # about the nearest camera's
   rolls_deg: tuple = (0.0,)
   random: bool = False            # uniform random orientations instead
   orientations: int = 36          # random mode: per node
-  pitch_range_deg: float = 15.0   # random mode: +- about the median pitch
-  roll_range_deg: float = 5.0     # random mode: +-
+  pitch_range_deg: float = 15.0   # random mode: +- about the nearest camera's
+  roll_range_deg: float = 5.0     # random mode: +- about the nearest camera's
   # Yaws squeezed into +- this of the nearest train camera's yaw: 180 keeps
   # the paper's all-round sphere; less spends the photos on the headings a
   # capture's queries come from (docs/evaluation.md measures 45 at demo).
@@ -227,7 +229,8 @@ def sample(train_labels: np.ndarray, cfg: SamplerConfig, seed: int,
   margin, clearance = cfg.margin_m * unit, cfg.clearance_m * unit
   offsets = np.asarray(cfg.height_offsets_m) * unit
   train_euler = geometry.euler_from_matrix(r_wc)
-  pitch0, train_yaw = float(np.median(train_euler[:, 0])), train_euler[:, 1]
+  train_yaw = train_euler[:, 1]
+  train_tree = cKDTree(train_p)
   # The footprint area: count the cells of a fine raster within the margin.
   fine = margin / 4.0
   area = len(grid_nodes(train_p, fine, margin, np.zeros(1))) * fine ** 2
@@ -249,14 +252,14 @@ def sample(train_labels: np.ndarray, cfg: SamplerConfig, seed: int,
       k = per_node(cfg)
       node_idx = np.arange(count) % len(nodes)
       if cfg.random:
-        pyr = orientations_random(cfg, pitch0, count, rng)
+        pyr = orientations_random(cfg, 0.0, count, rng)
       else:
-        sphere = orientations_fixed(cfg, pitch0)
+        sphere = orientations_fixed(cfg, 0.0)
         pyr = sphere[(np.arange(count) // len(nodes) +
                       rng.integers(0, k, len(nodes))[node_idx]) % k]
     else:
       node_idx = rng.integers(0, len(nodes), count)
-      pyr = orientations_random(cfg, pitch0, count, rng)
+      pyr = orientations_random(cfg, 0.0, count, rng)
       if not cfg.random:
         # Off the fixed yaw steps: half a step away at least a little.
         step, phase = cfg.yaw_step_deg, yaw_phase(cfg)
@@ -264,6 +267,13 @@ def sample(train_labels: np.ndarray, cfg: SamplerConfig, seed: int,
         pyr[:, 1] = geometry.wrap_deg(pyr[:, 1] - frac + step / 4
                                       + frac / 2)
     p = nodes[node_idx]
+    # Pitch and roll about the nearest train camera's, so the photos span
+    # the capture's own spread: a walk pitches a few degrees, an orbit
+    # 30-60 down, and a hand rolls a little (heights follow the nearest
+    # camera too, in grid_nodes).
+    nearest = train_euler[train_tree.query(p, k=1)[1]]
+    pyr[:, 0] = np.clip(pyr[:, 0] + nearest[:, 0], -90.0, 90.0)
+    pyr[:, 2] = geometry.wrap_deg(pyr[:, 2] + nearest[:, 2])
     if cfg.yaw_window_deg < 180.0:
       pyr[:, 1] = yaw_near_walk(pyr[:, 1], p, train_p, train_yaw,
                                 cfg.yaw_window_deg)
