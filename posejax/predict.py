@@ -1,7 +1,7 @@
 """Poses for new photos from a trained run: `python -m posejax.predict`.
 
     python -m posejax.predict --workdir runs/x IMAGES... --out poses.csv \
-        [--format csv|cambridge|colmap]
+        [--format csv|cambridge|colmap] [--frame scene|imported]
 
 Images of any size go through posejax.imaging.square_image at the run's
 shard size (the resize and crop every training photo went through); the
@@ -73,6 +73,27 @@ def predict_files(predictor, paths, batch_size: int = 16,
   return np.concatenate(rows)
 
 
+def to_imported_frame(rows: np.ndarray, scene_dir) -> np.ndarray:
+  """Label rows in the scene's frame -> the imported poses' frame.
+
+  prepare levels an imported frame whose z is not up by a rotation it
+  keeps in scene.json (alignment.level.R_scene_from_imported); a scene
+  without one was never turned, so its rows are returned as they are.
+  """
+  path = pathlib.Path(scene_dir) / "scene.json"
+  try:
+    meta = json.loads(path.read_text())
+  except (OSError, json.JSONDecodeError) as e:
+    raise PredictError(f"{path}: cannot read the scene's frame ({e})") from None
+  if meta.get("source", {}).get("poses") is None:
+    raise PredictError(f"{path}: the scene was not prepared with --poses, so "
+                       "it has no imported frame; use --frame scene")
+  rot = np.asarray(meta["alignment"].get("level", {}).get(
+      "R_scene_from_imported", np.eye(3)))
+  r_wc, p = geometry.pose_from_label(rows)
+  return geometry.label_from_pose(rot.T @ r_wc, p @ rot)
+
+
 def write_poses(path, names, rows: np.ndarray, fmt: str) -> None:
   """Writes label rows in `fmt` to a temporary name, then renames."""
   path = pathlib.Path(path)
@@ -112,6 +133,10 @@ def main(argv=None) -> int:
   parser.add_argument("--format", choices=FORMATS, default="csv")
   parser.add_argument("--step", type=int, default=None)
   parser.add_argument("--batch_size", type=int, default=16)
+  parser.add_argument("--frame", choices=("scene", "imported"),
+                      default="scene", help="poses in the scene's gravity-up "
+                      "frame, or in the frame of the poses it was prepared "
+                      "with (--poses; undoes prepare's levelling)")
   args = parser.parse_args(argv)
   workdir = pathlib.Path(args.workdir)
   for p in args.images:
@@ -129,6 +154,12 @@ def main(argv=None) -> int:
   except PredictError as e:
     print(f"error: {e}", file=sys.stderr)
     return 2
+  if args.frame == "imported":
+    try:
+      rows = to_imported_frame(rows, predictor.config.scene_dir)
+    except PredictError as e:
+      print(f"error: {e}", file=sys.stderr)
+      return 2
   names = [pathlib.Path(p).name for p in args.images]
   if len(set(names)) < len(names):  # same file name in two folders
     names = [str(p) for p in args.images]

@@ -329,3 +329,24 @@ def test_seeds_aggregate_to_median_and_spread_and_the_claim_uses_the_best_baseli
   ok, text = report.must_show(agg)
   # Against the stronger PoseNet* in each measure: 1.2 / 0.7 and 2.0 / 0.6.
   assert not ok and "position 1.71x" in text and "rotation 3.33x" in text
+
+
+def test_predict_goes_back_to_the_imported_frame(tmp_path):
+  """Rows in a levelled scene's frame -> the imported poses' frame, by the
+  rotation prepare kept; a scene with no imported poses says so."""
+  rng = np.random.default_rng(0)
+  turn = geometry.rotation_between([0, 0, 1], [0, -1, 0])  # imported: y up
+  r_imp = geometry.random_rotations(4, rng)
+  p_imp = rng.normal(size=(4, 3))
+  scene = geometry.label_from_pose(turn.T @ r_imp, p_imp @ turn)
+  (tmp_path / "scene.json").write_text(json.dumps({
+      "source": {"kind": "video", "poses": "t.json"},
+      "alignment": {"level": {"R_scene_from_imported": turn.T.tolist()}}}))
+  got = predict.to_imported_frame(scene, tmp_path)
+  r_got, p_got = geometry.pose_from_label(got)
+  np.testing.assert_allclose(p_got, p_imp, atol=1e-9)
+  assert geometry.rotation_error_deg(r_got, r_imp).max() < 1e-6
+  (tmp_path / "scene.json").write_text(json.dumps({
+      "source": {"kind": "video"}, "alignment": {}}))
+  with pytest.raises(predict.PredictError, match="not prepared with --poses"):
+    predict.to_imported_frame(scene, tmp_path)
