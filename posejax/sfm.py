@@ -167,7 +167,7 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
   timings["mapping"] = time.perf_counter() - t0
   if not models:
     raise SfMError(
-        "SfM found no initial pair among {len(train)} train "
+        f"SfM found no initial pair among {len(train)} train "
         "frames (too few matches: identical, textureless or unrelated "
         "frames?)")
   rec = max(models.values(), key=lambda r: r.num_reg_images())

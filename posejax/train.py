@@ -370,8 +370,19 @@ class MetricsLog:
     if not enabled:
       return
     if self.path.exists():  # drop lines logged after the checkpoint we resume
-      kept = [l for l in self.path.read_text().splitlines()
-              if l.strip() and json.loads(l)["step"] <= resume_step]
+      kept, torn = [], 0
+      for line in self.path.read_text().splitlines():
+        try:
+          row = json.loads(line) if line.strip() else None
+        except json.JSONDecodeError:  # a write cut short (full disk, power)
+          row, torn = None, torn + 1
+        if isinstance(row, dict) and row.get("step", resume_step + 1) <= \
+            resume_step:
+          kept.append(line)
+      if torn:
+        print(f"warning: {self.path}: dropped {torn} unreadable line(s) "
+              "(a write cut short); the run resumes from its checkpoint",
+              file=sys.stderr)
       tmp = self.path.with_name(self.path.name + ".tmp")
       tmp.write_text("".join(l + "\n" for l in kept))
       tmp.replace(self.path)
@@ -443,12 +454,14 @@ def train(config, workdir, allow_config_change: bool = False,
   pi, pc = jax.process_index(), jax.process_count()
   devices = jax.devices()
   _check_config(config, len(devices), pc)
+  # The data is opened before anything is written, so a run that cannot
+  # start (a wrong scene_dir) leaves no config.json to refuse its fix with.
+  sources = input_pipeline.train_sources(config)
+  evals = input_pipeline.eval_sources(config)
   workdir.mkdir(parents=True, exist_ok=True)
   if pi == 0:
     _write_config(workdir, config, allow_config_change)
 
-  sources = input_pipeline.train_sources(config)
-  evals = input_pipeline.eval_sources(config)
   num_train = sum(len(s) for s in sources.values())
   steps_per_epoch, total_steps = _steps(config, num_train)
   kind = losses.target_kind(config.loss)

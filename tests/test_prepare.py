@@ -270,8 +270,9 @@ def test_cli_identical_frames_fail_in_sfm(tmp_path, capsys):
   from PIL import Image  # pylint: disable=g-import-not-at-top
   for i in range(8):
     Image.fromarray(img).save(frames / f"{i:03d}.png")
-  _fails_cleanly(capsys, tmp_path / "s", "SfM found no initial pair",
-                 "--images", str(frames), "--preset", "tiny")
+  # The count is in the message, not the f-string's source (issue 17.5).
+  _fails_cleanly(capsys, tmp_path / "s", "SfM found no initial pair among "
+                 "8 train frames", "--images", str(frames), "--preset", "tiny")
 
 
 def test_cli_refuses_to_overwrite(tmp_path, capsys):

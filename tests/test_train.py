@@ -227,6 +227,35 @@ def test_first_logged_loss_survives_a_resume_and_a_torn_line(tmp_path):
   assert train.first_logged_loss(path, 0) is None  # a fresh start
 
 
+
+def test_a_torn_metrics_line_does_not_stop_a_resume(tmp_path, capsys):
+  """A line cut short by a full disk (issue 17.6): the resume keeps the
+  rows up to its checkpoint, drops the torn one and says so."""
+  from posejax import train  # pylint: disable=g-import-not-at-top
+  path = tmp_path / "metrics.jsonl"
+  path.write_text('{"step": 25, "train/loss": 4.5}\n'
+                  '{"step": 50, "train/loss": 3.0}\n{"step": 75, "tra')
+  log = train.MetricsLog(tmp_path, 50, True)
+  log.close()
+  assert [json.loads(l)["step"] for l in path.read_text().splitlines()] == \
+      [25, 50]
+  assert "dropped 1 unreadable line" in capsys.readouterr().err
+
+
+def test_a_wrong_scene_dir_writes_nothing_and_names_the_folder(tmp_path):
+  """A failed start must not poison the workdir (issue 17.4): no
+  config.json, so the corrected rerun is not refused."""
+  from posejax import configlib, input_pipeline, train  # pylint: disable=g-import-not-at-top
+  missing = tmp_path / "no_such_scene"
+  config = configlib.load(
+      str(REPO / f"configs/googlepose.py:preset=tiny,scene_dir={missing}"))
+  work = tmp_path / "work"
+  with pytest.raises(input_pipeline.DataError,
+                     match=f"{missing}: no such directory.*posejax.prepare"):
+    train.train(config, work, progress=False)
+  assert not (work / "config.json").exists()
+
+
 @pytest.mark.slow
 def test_a_diverging_run_stops_with_a_clear_message(scene, tmp_path):
   work = tmp_path / "diverge"
