@@ -419,11 +419,16 @@ def read_7scenes(folder) -> Poses:
 
 def write_7scenes(folder, poses: Poses) -> None:
   folder = pathlib.Path(folder)
-  for n, r, p in zip(poses.names, poses.r_wc, poses.p):
+  try:
+    files = [labels.file_for(folder, n, _SEVEN_SUFFIX, folder)
+             for n in poses.names]
+  except labels.LabelsError as e:
+    raise FormatError(str(e)) from None
+  for f, r, p in zip(files, poses.r_wc, poses.p):
     m = np.eye(4)
     m[:3, :3], m[:3, 3] = r, p
     text = "\n".join("\t".join(f"{v:.9e}" for v in row) for row in m) + "\n"
-    _atomic_text(folder / f"{n}{_SEVEN_SUFFIX}", text)
+    _atomic_text(f, text)
 
 
 # --- any of them -------------------------------------------------------------

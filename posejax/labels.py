@@ -21,6 +21,22 @@ class LabelsError(ValueError):
   """A labels file that is missing or malformed."""
 
 
+def file_for(folder, name: str, suffix: str, source) -> pathlib.Path:
+  """folder / (name + suffix), refusing a name that would leave folder.
+
+  Image names come from files a user brings (a labels CSV, a pose file);
+  "../x" or "/etc/x" must not become a path outside the output folder.
+  Sub-folders inside it are fine (7-Scenes names are "seq-01/frame-000000").
+  """
+  parts = pathlib.PurePosixPath(name).parts
+  if (not name or "\\" in name or "\0" in name or name.startswith("/")
+      or any(part in ("..", ".") for part in parts)):
+    raise LabelsError(f"{source}: image name {name!r} is not a relative "
+                      "name inside the output folder (no '..', no leading "
+                      "'/'); rename it")
+  return pathlib.Path(folder) / f"{name}{suffix}"
+
+
 def write(path, names, rows: np.ndarray) -> None:
   """Writes names and [N, 10] label rows (geometry.label_from_pose)."""
   path = pathlib.Path(path)

@@ -268,6 +268,7 @@ def render_poses(scene_dir, csv_path, out_dir, preset: str,
   if not csv_path.is_absolute() and not csv_path.exists():
     csv_path = scene.root / csv_path
   names, rows = labels.read(csv_path)
+  files = [labels.file_for(out_dir, n, ".png", csv_path) for n in names]
   if variant is not None:
     shaders.check([variant])
   out_dir = pathlib.Path(out_dir)
@@ -285,9 +286,10 @@ def render_poses(scene_dir, csv_path, out_dir, preset: str,
       if variant is not None:
         rgb = shaders.shade(variant, rgb, depth, scene.cam, r_wc,
                             np.random.default_rng([0, i]), scene.unit)
-      tmp = out_dir / f"{name}.tmp.png"
+      files[i].parent.mkdir(parents=True, exist_ok=True)
+      tmp = files[i].with_name(files[i].name + ".tmp.png")
       Image.fromarray(rgb).save(tmp)
-      tmp.replace(out_dir / f"{name}.png")
+      tmp.replace(files[i])
   finally:
     renderer.close()
   summary = {"labels": str(csv_path), "model": model, "variant": variant,

@@ -113,6 +113,15 @@ def test_7scenes_round_trip(tmp_path):
   _same(poses, back, 1e-7)
 
 
+@pytest.mark.parametrize("name", ["../escaped", "/tmp/abs", "a/../../b", ""])
+def test_7scenes_refuses_names_that_leave_the_folder(tmp_path, name):
+  """Names come from the user's files; none may write outside (issue 17.7)."""
+  poses = _poses(camera=False)
+  poses.names = [name] + poses.names[1:]
+  with pytest.raises(formats.FormatError, match="not a relative name"):
+    formats.write_7scenes(tmp_path / "scene", poses)
+  assert not list(tmp_path.rglob("*.pose.txt"))
+
 def test_read_poses_detects_the_format(tmp_path):
   poses = _poses()
   formats.write_transforms(tmp_path / "t.json", poses)

@@ -7,7 +7,7 @@ import shutil
 import numpy as np
 import pytest
 
-from posejax import geometry, shaders, shards, synthesize
+from posejax import geometry, labels, shaders, shards, synthesize
 from posejax.render import Pinhole
 from test_dense import room_with_dense  # pylint: disable=g-bad-import-order
 
@@ -76,6 +76,19 @@ def test_changed_config_is_refused_not_mixed(room, tiny_run):
   with pytest.raises(synthesize.SynthError, match="another config"):
     synthesize.run(room, "tiny", variants=["plain"], progress=False)
 
+
+def test_render_poses_refuses_names_that_leave_out(room, tmp_path, capsys):
+  """A labels row named ../x must not write outside --out (issue 17.7)."""
+  names, rows = labels.read(room / "labels" / "train.csv")
+  bad = tmp_path / "bad.csv"
+  labels.write(bad, ["../escaped"] + names[1:2], rows[:2])
+  out = tmp_path / "renders"
+  rc = synthesize.main(["--scene_dir", str(room), "--preset", "tiny",
+                        "--render_poses", str(bad), "--out", str(out)])
+  assert rc == 1
+  err = capsys.readouterr().err
+  assert "bad.csv" in err and "'../escaped'" in err, err
+  assert not (tmp_path / "escaped.png").exists() and not out.exists()
 
 def test_render_poses_lines_up_with_the_real_frames(room, tmp_path):
   out = tmp_path / "renders"
