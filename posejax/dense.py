@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
-from posejax import labels, stereo
+from posejax import atomic, labels, stereo
 from posejax.render import Pinhole
 from posejax.stereo import DenseError, Views
 
@@ -222,13 +222,13 @@ def read_points(path) -> tuple[np.ndarray, np.ndarray]:
 def write_points(path, xyz, rgb) -> None:
   import trimesh  # pylint: disable=g-import-not-at-top
   path = pathlib.Path(path)
-  tmp = path.with_name(path.name + ".tmp.ply")
+  tmp = atomic.tmp_path(path)
   cloud = trimesh.PointCloud(np.asarray(xyz, np.float64),
                              colors=np.concatenate(
                                  [rgb, np.full((len(rgb), 1), 255, np.uint8)],
                                  1))
   cloud.export(tmp)
-  tmp.replace(path)
+  atomic.commit(tmp, path)
 
 
 @dataclasses.dataclass
@@ -398,8 +398,8 @@ def load(scene_dir) -> DenseModel:
 def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
   """Builds <scene_dir>/dense/ from the train frames; returns the model.
 
-  Written into dense.tmp/ and renamed, so an interrupted build leaves
-  nothing that looks complete.
+  Written into a folder of this process (dense.tmp-<pid>-...) and renamed,
+  so an interrupted build leaves nothing that looks complete.
   """
   scene_dir = pathlib.Path(scene_dir)
   t0 = time.perf_counter()
@@ -416,9 +416,7 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
   meshes, stride = mesh_views(views, depths, keep, cfg)
   t_mesh = time.perf_counter()
 
-  tmp = scene_dir / "dense.tmp"
-  if tmp.exists():
-    shutil.rmtree(tmp)
+  tmp = atomic.tmp_path(scene_dir / "dense")
   (tmp / "textures").mkdir(parents=True)
   remap = stereo.frame_remap(scene_dir)
   for name, path in zip(views.names, views.frame_paths):
@@ -481,10 +479,20 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
 
 
 def ensure(scene_dir, preset: str, progress=True) -> DenseModel:
-  """The scene's dense model, built with the preset's settings if absent."""
+  """The scene's dense model, built with the preset's settings if absent.
+
+  Under a lock: `synthesize --shard i/n` starts n processes over one scene,
+  and only the first should build (the others wait and load it).
+  """
   if is_built(scene_dir):
     return load(scene_dir)
-  return build(scene_dir, PRESETS[preset], progress)
+  with atomic.locked(pathlib.Path(scene_dir) / "dense.lock"):
+    if is_built(scene_dir):
+      return load(scene_dir)
+    for stale in pathlib.Path(scene_dir).glob("dense.tmp-*"):
+      if atomic.owner_gone(stale):  # a build killed earlier
+        shutil.rmtree(stale, ignore_errors=True)
+    return build(scene_dir, PRESETS[preset], progress)
 
 
 def main(argv=None) -> int:

@@ -22,7 +22,7 @@ import struct
 
 import numpy as np
 
-from posejax import geometry, labels
+from posejax import atomic, geometry, labels
 
 
 class FormatError(ValueError):
@@ -53,10 +53,7 @@ def _stem(path: str) -> str:
 
 
 def _atomic_text(path: pathlib.Path, text: str) -> None:
-  path.parent.mkdir(parents=True, exist_ok=True)
-  tmp = path.with_name(path.name + ".tmp")
-  tmp.write_text(text)
-  os.replace(tmp, path)
+  atomic.write_text(path, text)
 
 
 def _check_rotations(path, r, names):
@@ -320,9 +317,7 @@ def write_colmap(model_dir, poses: Poses, binary: bool = False,
             for k in range(len(pts))),
     }
     for name, blob in blobs.items():
-      tmp = d / (name + ".tmp")
-      tmp.write_bytes(blob)
-      os.replace(tmp, d / name)
+      atomic.write_bytes(d / name, blob)
     return
   params = " ".join(f"{v:.17g}" for v in cam["params"])
   _atomic_text(d / "cameras.txt", "# Camera list: CAMERA_ID, MODEL, WIDTH, "

@@ -51,10 +51,9 @@ def _open(root: pathlib.Path, split: str) -> shards.ShardedSplit:
 def train_sources(config) -> dict[str, shards.ShardedSplit]:
   """{"real": ..., "synth": ...}: the train splits this run reads."""
   scene = pathlib.Path(config.scene_dir)
-  if not (scene / "scene.json").is_file():
-    what = "no such directory" if not scene.exists() else "no scene.json"
-    raise DataError(f"{scene}: {what}: config.scene_dir must be a scene made "
-                    "by python -m posejax.prepare")
+  if not scene.is_dir():
+    raise DataError(f"{scene}: no such directory: config.scene_dir must be a "
+                    "scene made by python -m posejax.prepare")
   sources = {}
   frac = config.data.real_fraction
   sdir = synth_dir(config)

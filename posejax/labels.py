@@ -7,11 +7,11 @@ World frame, camera centre, R_CW quaternion and the paper's Euler angles
 from __future__ import annotations
 
 import csv
-import os
 import pathlib
 
 import numpy as np
 
+from posejax import atomic
 from posejax import geometry
 
 HEADER = ("name",) + geometry.LABEL_COLUMNS
@@ -44,14 +44,11 @@ def write(path, names, rows: np.ndarray) -> None:
   names = list(names)
   if rows.shape != (len(names), len(geometry.LABEL_COLUMNS)):
     raise LabelsError(f"{path}: {len(names)} names but rows {rows.shape}")
-  path.parent.mkdir(parents=True, exist_ok=True)
-  tmp = path.with_name(path.name + ".tmp")
-  with open(tmp, "w", newline="") as f:
+  with atomic.writing(path, "w", newline="") as f:
     writer = csv.writer(f)
     writer.writerow(HEADER)
     for name, row in zip(names, rows):
       writer.writerow([name] + [f"{v:.9g}" for v in row])
-  os.replace(tmp, path)
 
 
 def write_poses(path, names, r_wc, p) -> None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
 
@@ -26,6 +25,7 @@ import numpy as np
 import tqdm
 from PIL import Image
 
+from posejax import atomic
 from posejax import geometry
 from posejax import imaging
 from posejax import labels
@@ -118,10 +118,7 @@ def write_poses(path, names, rows: np.ndarray, fmt: str) -> None:
     for i, (name, qi, ti) in enumerate(zip(names, q, t), start=1):
       values = " ".join(f"{v:.9g}" for v in (*qi, *ti))
       lines += [f"{i} {values} 1 {name}", ""]
-  path.parent.mkdir(parents=True, exist_ok=True)
-  tmp = path.with_name(path.name + ".tmp")
-  tmp.write_text("\n".join(lines) + "\n")
-  os.replace(tmp, path)
+  atomic.write_text(path, "\n".join(lines) + "\n")
 
 
 def main(argv=None) -> int:

@@ -19,7 +19,7 @@ from typing import Callable, Iterable
 import numpy as np
 from tqdm import tqdm
 
-from posejax import imaging, labels, shards
+from posejax import atomic, imaging, labels, shards
 from posejax.render import Pinhole
 
 SHARD_SIZES = {"tiny": 64, "demo": 128, "paper": 256}
@@ -67,12 +67,9 @@ def write_ply(path, xyz, rgb) -> None:
             "property float x\nproperty float y\nproperty float z\n"
             "property uchar red\nproperty uchar green\nproperty uchar blue\n"
             "end_header\n").encode()
-  path = pathlib.Path(path)
-  tmp = path.with_name(path.name + ".tmp")
-  with open(tmp, "wb") as f:
+  with atomic.writing(path) as f:
     f.write(header)
     f.write(rec.tobytes())
-  os.replace(tmp, path)
 
 
 def read_ply(path) -> tuple[np.ndarray, np.ndarray]:

@@ -8,8 +8,8 @@ A shard directory holds, per split, numbered shards of three arrays:
     <dir>/<split>/<index:05d>.json         count + sha256 of each file
 
 The per-shard JSON is written last, by rename, so a shard is complete exactly
-when its JSON exists: a killed writer leaves only `.tmp` files, which a rerun
-overwrites. `manifest.json` is assembled from the shard JSONs once every
+when its JSON exists: a killed writer leaves only temporary files of its own
+process (posejax.atomic), which a rerun sweeps. `manifest.json` is assembled from the shard JSONs once every
 shard of every split is there; readers only trust the manifest.
 """
 
@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import pathlib
 from typing import Any, Iterable
 
 import numpy as np
+
+from posejax import atomic
 
 FORMAT = "posejax-shards/1"
 POSE_WIDTH = 10  # x, y, z, qw, qx, qy, qz, pitch, yaw, roll
@@ -42,10 +43,8 @@ def _sha256(path: pathlib.Path) -> str:
 
 def write_json_atomic(path: pathlib.Path, data: Any) -> None:
   """Writes JSON to a temporary name, then renames it into place."""
-  path = pathlib.Path(path)
-  tmp = path.with_name(path.name + ".tmp")
-  tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str))
-  os.replace(tmp, path)
+  atomic.write_text(path, json.dumps(data, indent=2, sort_keys=True,
+                                     default=str))
 
 
 def shard_stem(root: pathlib.Path, split: str, index: int) -> pathlib.Path:
@@ -79,9 +78,8 @@ def write_shard(root, split: str, index: int, images: np.ndarray,
             **(extra or {})}
   for key, array in zip(_ARRAYS, (images, poses, names)):
     final = stem.parent / f"{stem.name}.{key}.npy"
-    tmp = stem.parent / f"{stem.name}.{key}.tmp.npy"
-    np.save(tmp, array)
-    os.replace(tmp, final)
+    with atomic.writing(final) as f:
+      np.save(f, array)
     record["files"][key] = final.name
     record["sha256"][key] = _sha256(final)
   write_json_atomic(stem.with_suffix(".json"), record)

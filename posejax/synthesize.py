@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from posejax import dense, geometry, labels, sampler, shaders, shards
+from posejax import atomic, dense, geometry, labels, sampler, shaders, shards
 from posejax.render import Pinhole, Renderer
 
 SHARD_IMAGES = {"tiny": 32, "demo": 500, "paper": 1000}
@@ -205,6 +205,7 @@ def run(scene_dir, preset: str, name: str | None = None, variants=None,
   else:
     out.mkdir(parents=True, exist_ok=True)
     shards.write_json_atomic(cfg_path, config)
+  atomic.sweep(out)  # half-written files of killed runs
 
   units = [(split, i) for split in ("train", "testB")
            for i in range(-(-len(poses[split].names) // shard_images))]

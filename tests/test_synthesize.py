@@ -72,6 +72,28 @@ def test_split_over_processes_writes_the_manifest_when_all_are_done(room):
   np.testing.assert_array_equal(a.all_poses(), b.all_poses())
 
 
+def test_shard_processes_at_once_and_the_same_shard_twice(room, tiny_run):
+  """Issue 17.8: `--shard 0/2` and `1/2` at the same time, plus a second
+  copy of 1/2, over one scene: each process writes under names of its own,
+  so the manifest ends complete and every shard byte-equal to the
+  one-process run's."""
+  import subprocess, sys  # pylint: disable=g-import-not-at-top,g-multiple-import
+  cmd = [sys.executable, "-m", "posejax.synthesize", "--scene_dir",
+         str(room), "--preset", "tiny", "--name", "race", "--num_shards", "2"]
+  procs = [subprocess.Popen(cmd + ["--shard", k], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+           for k in ("0", "1", "1")]
+  for proc in procs:
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-2000:]
+  race, one = room / "synth" / "race", room / "synth" / "tiny"
+  m_race, m_one = shards.read_manifest(race), shards.read_manifest(one)
+  for split in ("train", "testB"):
+    assert [r["sha256"] for r in m_race["splits"][split]["shards"]] == \
+        [r["sha256"] for r in m_one["splits"][split]["shards"]]
+    shards.ShardedSplit(race, split, verify=True)
+  assert not [p for p in race.rglob("*") if ".tmp" in p.name]
+
 def test_changed_config_is_refused_not_mixed(room, tiny_run):
   with pytest.raises(synthesize.SynthError, match="another config"):
     synthesize.run(room, "tiny", variants=["plain"], progress=False)
