@@ -67,10 +67,11 @@ def resolve_split(config, spec: str) -> tuple[pathlib.Path, str, str]:
   return path, split, eval_name(spec)
 
 
-def load_split(config, spec: str) -> tuple[shards.ShardedSplit, str]:
+def load_split(config, spec: str, verify: bool = False
+               ) -> tuple[shards.ShardedSplit, str]:
   root, split, name = resolve_split(config, spec)
   try:
-    return shards.ShardedSplit(root, split), name
+    return shards.ShardedSplit(root, split, verify=verify), name
   except shards.ShardError as e:
     raise EvalError(str(e)) from None
 
@@ -151,7 +152,7 @@ def read_frames_csv(path) -> dict[str, np.ndarray]:
 
 def evaluate(predictor, workdir, spec: str = "testA",
              batch_size: int | None = None, latency_runs: int = 0,
-             progress: bool = True) -> dict:
+             progress: bool = True, verify: bool = False) -> dict:
   """Scores `predictor` on split `spec`; writes and returns the summary.
 
   batch_size defaults to the predictor's own (it pads every call to it, so a
@@ -160,7 +161,7 @@ def evaluate(predictor, workdir, spec: str = "testA",
   workdir = pathlib.Path(workdir)
   batch_size = batch_size or int(getattr(predictor, "batch_size", 32))
   config = predictor.config
-  data, name = load_split(config, spec)
+  data, name = load_split(config, spec, verify)
   pred, timing = predict_split(predictor, data, batch_size, progress)
   true = data.all_poses().astype(np.float64)
   pos_err, rot_err = metrics.errors(pred, true)
@@ -214,6 +215,9 @@ def main(argv=None) -> int:
                       help="default: the run's eval batch size")
   parser.add_argument("--latency_runs", type=int, default=0,
                       help="also time this many batch-1 calls (p50, p99)")
+  parser.add_argument("--verify", action="store_true",
+                      help="check every shard's checksum before scoring (the "
+                      "sizes are always checked)")
   args = parser.parse_args(argv)
   workdir = pathlib.Path(args.workdir)
   from posejax import inference  # pylint: disable=g-import-not-at-top
@@ -233,7 +237,7 @@ def main(argv=None) -> int:
   for spec in args.split or ["testA"]:
     try:
       summary = evaluate(predictor, workdir, spec, args.batch_size,
-                         args.latency_runs)
+                         args.latency_runs, verify=args.verify)
     except (EvalError, shards.ShardError, ValueError) as e:
       print(f"error: {workdir}: split {spec}: {e}", file=sys.stderr)
       return 2

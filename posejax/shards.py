@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import pathlib
+import sys
 from typing import Any, Iterable
 
 import numpy as np
@@ -52,7 +53,40 @@ def shard_stem(root: pathlib.Path, split: str, index: int) -> pathlib.Path:
 
 
 def shard_done(root: pathlib.Path, split: str, index: int) -> bool:
-  return shard_stem(root, split, index).with_suffix(".json").exists()
+  """True when the shard is complete and intact, checked in full.
+
+  This is where a rerun first trusts a shard written before it, so the
+  record must parse and every file match its size and checksum; a shard
+  that does not is reported (one line naming the file) and redone.
+  """
+  path = shard_stem(root, split, index).with_suffix(".json")
+  if not path.exists():
+    return False
+  try:
+    record = json.loads(path.read_text())
+    for key in _ARRAYS:
+      _check_file(pathlib.Path(root) / split / record["files"][key], record,
+                  key, verify=True, advice="")
+  except (json.JSONDecodeError, KeyError, TypeError, ShardError) as e:
+    reason = e if isinstance(e, ShardError) else f"{path}: unreadable ({e})"
+    print(f"warning: {reason}; redoing shard {index} of {split}",
+          file=sys.stderr)
+    return False
+  return True
+
+
+def _check_file(path: pathlib.Path, record: dict, key: str, verify: bool,
+                advice: str) -> None:
+  """ShardError naming `path` unless it exists with the recorded size (and,
+  with verify, the recorded checksum)."""
+  if not path.exists():
+    raise ShardError(f"{path} listed in its shard record is missing{advice}")
+  size = record.get("bytes", {}).get(key)  # shards before 2026-12 lack it
+  if size is not None and path.stat().st_size != size:
+    raise ShardError(f"{path}: {path.stat().st_size} bytes, its record says "
+                     f"{size} (truncated or overwritten){advice}")
+  if verify and _sha256(path) != record["sha256"][key]:
+    raise ShardError(f"{path}: checksum does not match its record{advice}")
 
 
 def write_shard(root, split: str, index: int, images: np.ndarray,
@@ -82,6 +116,7 @@ def write_shard(root, split: str, index: int, images: np.ndarray,
       np.save(f, array)
     record["files"][key] = final.name
     record["sha256"][key] = _sha256(final)
+    record.setdefault("bytes", {})[key] = final.stat().st_size
   write_json_atomic(stem.with_suffix(".json"), record)
   return record
 
@@ -123,6 +158,14 @@ def read_manifest(root) -> dict:
   return manifest
 
 
+def redo_advice(manifest: dict, index: int, split: str) -> str:
+  """What a user runs to replace a bad shard, by who wrote it."""
+  if manifest.get("generator") == "posejax.synthesize":
+    return (f"rerun python -m posejax.synthesize with the same arguments; "
+            f"it redoes shard {index} of {split}")
+  return "rerun python -m posejax.prepare with --overwrite to rewrite the shards"
+
+
 class ShardedSplit:
   """One split of a shard directory as a random-access sequence.
 
@@ -140,16 +183,20 @@ class ShardedSplit:
     self.images, self.poses, self.names = [], [], []
     for record in self.manifest["splits"][split]["shards"]:
       arrays = []
+      advice = "; " + redo_advice(self.manifest, record["index"], split)
       for key in _ARRAYS:
         path = self.root / split / record["files"][key]
-        if not path.exists():
-          raise ShardError(f"{path} listed in the manifest is missing")
-        if verify and _sha256(path) != record["sha256"][key]:
-          raise ShardError(f"{path}: checksum does not match the manifest")
-        arrays.append(np.load(path, mmap_mode="r"))
+        # Size always (a stat), checksum on request: a truncated file must
+        # not reach np.load, whose error names no file.
+        _check_file(path, record, key, verify, advice)
+        try:
+          arrays.append(np.load(path, mmap_mode="r"))
+        except (ValueError, OSError, EOFError) as e:
+          raise ShardError(f"{path}: not a readable .npy ({e}){advice}") \
+              from None
       if any(len(a) != record["count"] for a in arrays):
         raise ShardError(f"{self.root / split}: shard {record['index']} "
-                         "has arrays of the wrong length")
+                         f"has arrays of the wrong length{advice}")
       for store, array in zip((self.images, self.poses, self.names), arrays):
         store.append(array)
     counts = [len(a) for a in self.images]

@@ -53,6 +53,44 @@ def test_a_corrupted_shard_fails_verification(tmp_path):
     shards.ShardedSplit(tmp_path, "train")
 
 
+def _one_shard(root, generator="posejax.synthesize"):
+  rng = np.random.default_rng(3)
+  shards.write_shard(root, "train", 0, rng.integers(0, 255, (6, 8, 8, 3),
+                                                    dtype=np.uint8),
+                     _rows(6, rng), list("abcdef"))
+  shards.write_manifest(root, {"train": 1}, {"generator": generator})
+  return root / "train" / "00000.images.npy"
+
+
+def test_a_truncated_shard_is_named_with_what_to_do(tmp_path):
+  """Issue 17.1: a .npy cut to 5,000 bytes is caught at open by its size
+  (np.load's own error names no file), without --verify."""
+  path = _one_shard(tmp_path)
+  with open(path, "r+b") as f:
+    f.truncate(500)
+  with pytest.raises(shards.ShardError, match=(
+      r"00000\.images\.npy: 500 bytes, its record says \d+ .*rerun python "
+      r"-m posejax\.synthesize .*redoes shard 0 of train")):
+    shards.ShardedSplit(tmp_path, "train")
+  assert not shards.shard_done(tmp_path, "train", 0)  # a rerun redoes it
+
+
+def test_flipped_bytes_fail_when_a_shard_is_trusted_again(tmp_path, capsys):
+  """Same size, one byte changed: open without verify cannot see it; a
+  rerun's shard_done (the first trust after a resume) and --verify do."""
+  path = _one_shard(tmp_path)
+  assert shards.shard_done(tmp_path, "train", 0)
+  data = bytearray(path.read_bytes())
+  data[-1] ^= 0xFF
+  path.write_bytes(bytes(data))
+  assert not shards.shard_done(tmp_path, "train", 0)
+  assert "checksum does not match" in capsys.readouterr().err
+  with pytest.raises(shards.ShardError, match="checksum"):
+    shards.ShardedSplit(tmp_path, "train", verify=True)
+  # A torn shard record is not done either.
+  (tmp_path / "train" / "00000.json").write_text('{"index": 0, "cou')
+  assert not shards.shard_done(tmp_path, "train", 0)
+
 def test_labels_csv_round_trip_and_errors(tmp_path):
   rng = np.random.default_rng(3)
   r_wc = geometry.random_rotations(5, rng)
