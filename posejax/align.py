@@ -139,9 +139,16 @@ def _fit_ground(points, up, camera_level, camera_sway, scale_hint):
   if layer.sum() < max(20, 0.03 * len(below)):
     return None
   pts = points[layer]
-  n = np.linalg.svd(pts - pts.mean(0))[2][-1]
+  n = plane_normal(pts)
   tilt = float(np.rad2deg(np.arccos(min(1.0, abs(n @ up)))))
   return float(np.median(h[layer])), int(layer.sum()), tilt
+
+
+def plane_normal(points) -> np.ndarray:
+  """Unit normal of the least-squares plane through [N, 3] points (the
+  covariance's least eigenvector: an SVD of the points would build N x N)."""
+  centred = points - points.mean(0)
+  return np.linalg.eigh(centred.T @ centred)[1][:, 0]
 
 
 def _spread(points) -> float:
@@ -191,7 +198,7 @@ def ground_plane(points, up, centres, max_tilt_deg: float = 15.0,
   for _ in range(2):  # refit to the support, twice (the support moves a bit)
     inliers = below[np.abs(below @ n - d) < thr]
     centre = inliers.mean(0)
-    n = np.linalg.svd(inliers - centre)[2][-1]
+    n = plane_normal(inliers)
     n *= np.sign(n @ up) or 1.0
     d = float(n @ centre)
   support = int((np.abs(below @ n - d) < thr).sum())

@@ -289,8 +289,11 @@ def gravity_from_cameras(r_wc, parallel_ratio: float = 0.15):
   r_wc = np.asarray(r_wc, np.float64).reshape(-1, 3, 3)
   right, image_up = r_wc[:, :, 0], -r_wc[:, :, 1]
   mean_up = image_up.mean(0)
-  _, sv, vt = np.linalg.svd(right, full_matrices=True)
-  sv = np.concatenate([sv, np.zeros(3 - len(sv))])
+  # Singular values and vectors of the [N, 3] stack from its 3x3 Gram
+  # matrix (an SVD of the stack itself would build an N x N U).
+  eig, vecs = np.linalg.eigh(right.T @ right)
+  sv = np.sqrt(np.clip(eig[::-1], 0.0, None))
+  vt = vecs[:, ::-1].T
   parallel = len(r_wc) < 2 or sv[1] < parallel_ratio * sv[0]
   if parallel:
     plane = vt[1:]

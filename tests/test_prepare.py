@@ -434,3 +434,14 @@ def test_cli_unknown_scene(tmp_path, capsys):
   pytest.importorskip("posejax.procedural")
   _fails_cleanly(capsys, tmp_path / "s", "--scene moon: unknown scene",
                  "--scene", "moon", "--preset", "tiny")
+
+
+def test_ground_plane_of_a_dense_cloud():
+  """200k points (a demo scene has ~80k): the plane fit works in 3x3 (an
+  SVD of the points asked for 47.6 GiB on the orbit's 79,890)."""
+  rng = np.random.default_rng(0)
+  pts = np.concatenate([rng.uniform(-5, 5, (200_000, 2)),
+                        rng.normal(0, 0.01, (200_000, 1))], 1)
+  plane = align.ground_plane(pts, [0.0, 0.05, 1.0], np.array([[0, 0, 1.5]]))
+  assert geometry.angle_between_deg(plane["normal"], [0, 0, 1]) < 0.05
+  assert plane["fraction"] > 0.9
