@@ -54,6 +54,11 @@ class Checkpointer:
 
   def save(self, step: int, variables, train_leaves, data_state: dict,
            force: bool = False) -> bool:
+    """Saves step (False if the policy skips it, or it is saved already:
+    the NaN stop re-saves the last good step, which a checkpoint every
+    step has just written, and orbax raises StepAlreadyExistsError)."""
+    if step in self.manager.all_steps():
+      return False
     train = {str(i): leaf for i, leaf in enumerate(train_leaves)}
     return self.manager.save(
         step, force=force,

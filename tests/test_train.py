@@ -195,12 +195,15 @@ def test_sigkill_and_resume_ends_bitwise_equal(scene, tmp_path):
 
 
 @pytest.mark.slow
-def test_nan_stops_with_message_and_keeps_last_good(scene, tmp_path):
+@pytest.mark.parametrize("every", [0, 1])
+def test_nan_stops_with_message_and_keeps_last_good(scene, tmp_path, every):
+  """every=1: the bad step follows a checkpoint of the same good state
+  (issue 17.2: orbax raised StepAlreadyExistsError over the message)."""
   work = tmp_path / "nan"
   r = run_train(["--config", f"configs/caffepose.py:preset=tiny,scene_dir={scene}",
                  "--workdir", str(work), "--config.optim.name=sgd",
                  "--config.optim.base_lr=1e12", "--config.total_steps=30",
-                 "--no_progress"])
+                 f"--config.checkpoint_every_steps={every}", "--no_progress"])
   assert r.returncode == 1, r.stderr[-2000:]
   assert "non-finite" in r.stderr
   import jax  # pylint: disable=g-import-not-at-top
