@@ -120,6 +120,25 @@ def owner_gone(path) -> bool:
   return pid != os.getpid() and not _alive(pid)
 
 
+def pid_alive(pid: int) -> bool:
+  return _alive(pid)
+
+
+def die_with_parent(parent_pid: int) -> None:
+  """In a child process: be killed when the parent dies (Linux prctl
+  PR_SET_PDEATHSIG), so a SIGKILL of the parent leaves no orphan blocked
+  on a pipe to it. Elsewhere a no-op."""
+  import signal  # pylint: disable=g-import-not-at-top
+  try:
+    import ctypes  # pylint: disable=g-import-not-at-top
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1: PR_SET_PDEATHSIG
+  except (OSError, AttributeError):
+    return
+  if os.getppid() != parent_pid:  # the parent died before the prctl
+    os._exit(1)
+
+
 def _alive(pid: int) -> bool:
   try:
     os.kill(pid, 0)

@@ -37,6 +37,11 @@ def staging(out, overwrite: bool = False):
   if out.exists() and any(out.iterdir()) and not overwrite:
     raise SceneError(f"{out}: exists and is not empty (pass --overwrite to "
                      "replace it)")
+  # Folders of earlier runs that were killed (SIGKILL runs no cleanup).
+  for stale in out.parent.glob(f"{out.name}.partial-*"):
+    pid = stale.name[len(out.name) + len(".partial-"):].split("-")[0]
+    if pid.isdigit() and not atomic.pid_alive(int(pid)):
+      shutil.rmtree(stale, ignore_errors=True)
   tmp = out.with_name(f"{out.name}.partial-{os.getpid()}")
   if tmp.exists():
     shutil.rmtree(tmp)
@@ -46,9 +51,15 @@ def staging(out, overwrite: bool = False):
   except BaseException:
     shutil.rmtree(tmp, ignore_errors=True)
     raise
+  # The old scene stays whole until the new one is in place: moved aside,
+  # not deleted, before the rename (only the two renames lie between).
+  old = None
   if out.exists():
-    shutil.rmtree(out)
+    old = out.with_name(f"{out.name}.partial-{os.getpid()}-old")
+    os.replace(out, old)
   os.replace(tmp, out)
+  if old is not None:
+    shutil.rmtree(old, ignore_errors=True)
 
 
 # --- points.ply --------------------------------------------------------------

@@ -17,11 +17,14 @@ from __future__ import annotations
 from concurrent import futures
 import dataclasses
 import multiprocessing
+import os
 import pathlib
 import time
 from typing import Any
 
 import numpy as np
+
+from posejax import atomic
 
 MIN_2D3D = 12  # fewer correspondences than this cannot give a reliable pose
 
@@ -78,7 +81,11 @@ def reconstruct(frames_dir, sfm_dir, train: list[str], test: list[str],
   ctx = multiprocessing.get_context("spawn")
   # An executor lets the child exit normally (a Pool terminates it, and
   # pycolmap's signal handler then prints a stack trace).
-  with futures.ProcessPoolExecutor(1, mp_context=ctx) as pool:
+  # The child dies with this process: a killed prepare must not leave SfM
+  # running, orphaned and blocked on the pipe back (issue 17.3).
+  with futures.ProcessPoolExecutor(
+      1, mp_context=ctx, initializer=atomic.die_with_parent,
+      initargs=(os.getpid(),)) as pool:
     return pool.submit(_reconstruct, str(frames_dir), str(sfm_dir), train,
                        test, camera, opts, order or train + test).result()
 

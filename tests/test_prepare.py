@@ -1,8 +1,11 @@
 """prepare: alignment, the scene directory, bad inputs, and whole runs."""
 
 import json
+import os
+import pathlib
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -285,6 +288,75 @@ def test_cli_refuses_to_overwrite(tmp_path, capsys):
   assert "--overwrite" in capsys.readouterr().err
   assert (out / "keep.txt").read_text() == "mine"
 
+
+
+def test_staging_sweeps_dead_runs_and_keeps_the_old_scene_whole(tmp_path):
+  """Issue 17.3: a killed run's `<out>.partial-<pid>` is removed by the
+  next run (a live one's is kept); --overwrite moves the old scene aside
+  only once the new one is complete, and a failed run keeps it."""
+  dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                            capture_output=True, text=True, check=True).stdout)
+  out = tmp_path / "s"
+  (tmp_path / f"s.partial-{dead}").mkdir()
+  (tmp_path / f"s.partial-{dead}-old").mkdir()
+  live = tmp_path / f"s.partial-{os.getppid()}"
+  live.mkdir()
+  out.mkdir()
+  (out / "scene.json").write_text("old")
+  with pytest.raises(RuntimeError):
+    with sd.staging(out, overwrite=True) as tmp:
+      (tmp / "scene.json").write_text("half")
+      raise RuntimeError("killed")
+  assert (out / "scene.json").read_text() == "old"
+  with sd.staging(out, overwrite=True) as tmp:
+    (tmp / "scene.json").write_text("new")
+  assert (out / "scene.json").read_text() == "new"
+  assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["s", live.name])
+
+
+def _children(pid: int) -> list[int]:
+  """Every descendant of pid (Linux /proc)."""
+  out, todo = [], [pid]
+  while todo:
+    p = todo.pop()
+    for task in pathlib.Path(f"/proc/{p}/task").glob("*"):
+      kids = (task / "children").read_text().split()
+      out += [int(k) for k in kids]
+      todo += [int(k) for k in kids]
+  return out
+
+
+@pytest.mark.slow
+def test_sigkill_during_sfm_leaves_no_orphan_and_a_clean_rerun(tmp_path):
+  """Issue 17.3: prepare killed while SfM runs in its child: the child dies
+  too, and the rerun succeeds with no stale folder beside the scene."""
+  pytest.importorskip("posejax.procedural")
+  out = tmp_path / "stadium"
+  args = [sys.executable, "-m", "posejax.prepare", "--scene", "stadium",
+          "--preset", "tiny", "--out", str(out)]
+  proc = subprocess.Popen(args, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.DEVNULL)
+  db = tmp_path / f"stadium.partial-{proc.pid}" / "sfm" / "database.db"
+  deadline = time.time() + 300
+  while not db.exists() and proc.poll() is None and time.time() < deadline:
+    time.sleep(0.1)
+  assert proc.poll() is None, "prepare ended before SfM started"
+  time.sleep(1.0)  # well inside SIFT / matching
+  children = _children(proc.pid)
+  assert children, "SfM runs in a child process"
+  proc.kill()
+  proc.wait()
+  deadline = time.time() + 10
+  while any(pathlib.Path(f"/proc/{c}").exists() for c in children) and \
+      time.time() < deadline:
+    time.sleep(0.1)
+  alive = [c for c in children if pathlib.Path(f"/proc/{c}/status").exists()
+           and "zombie" not in pathlib.Path(f"/proc/{c}/status").read_text()]
+  assert not alive, f"orphaned SfM processes {alive}"
+  res = _prepare("--scene", "stadium", "--preset", "tiny", "--out", str(out))
+  assert res.returncode == 0, res.stderr[-3000:]
+  _check_scene(out)
+  assert [p.name for p in tmp_path.iterdir()] == ["stadium"]
 
 # --- whole runs --------------------------------------------------------------
 
