@@ -17,11 +17,15 @@ every checkpoint saved without metrics unless
 keep_checkpoints_without_metrics=False (so with LatestN nothing would ever
 be deleted). orbax writes each step to a temporary directory and renames it
 when complete, so a run killed mid-save resumes from the last complete one.
+A complete checkpoint whose files were damaged later (a truncated file, a
+bad disk) is moved to <workdir>/corrupt_checkpoints by `quarantine`, and the
+run resumes from the one before (posejax.train).
 """
 
 from __future__ import annotations
 
 import pathlib
+import shutil
 
 import jax
 import numpy as np
@@ -35,6 +39,10 @@ class Checkpointer:
   def __init__(self, directory, every_steps: int = 0, keep: int = 3,
                read_only: bool = False):
     self.directory = pathlib.Path(directory).absolute()
+    self._args = (every_steps, keep, read_only)
+    self.manager = self._open(every_steps, keep, read_only)
+
+  def _open(self, every_steps, keep, read_only):
     save_policy = (_POLICIES.FixedIntervalPolicy(every_steps)
                    if every_steps > 0 else _POLICIES.SpecificStepsPolicy([]))
     options = ocp.CheckpointManagerOptions(
@@ -43,8 +51,19 @@ class Checkpointer:
         cleanup_tmp_directories=not read_only,
         read_only=read_only,
         create=not read_only)
-    self.manager = ocp.CheckpointManager(
+    return ocp.CheckpointManager(
         self.directory, options=options, item_names=("params", "train", "data"))
+
+  def quarantine(self, step: int) -> pathlib.Path:
+    """Moves an unreadable step out of the manager's sight; returns where."""
+    self.manager.close()
+    dest = self.directory.parent / "corrupt_checkpoints" / str(step)
+    if dest.exists():
+      shutil.rmtree(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.move(str(self.directory / str(step)), dest)
+    self.manager = self._open(*self._args)
+    return dest
 
   def latest_step(self) -> int | None:
     return self.manager.latest_step()

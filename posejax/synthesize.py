@@ -59,8 +59,12 @@ def load_scene(scene_dir) -> Scene:
     raise SynthError(f"{path}: missing; run python -m posejax.prepare first")
   try:
     meta = json.loads(path.read_text())
+  except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    raise SynthError(f"{path}: not valid JSON ({e}); rerun python -m "
+                     "posejax.prepare --overwrite") from None
+  try:
     cam = Pinhole.from_dict(meta["shard_camera"])
-  except (json.JSONDecodeError, KeyError, TypeError) as e:
+  except (KeyError, TypeError) as e:
     raise SynthError(f"{path}: no usable 'shard_camera' ({e})") from None
   _, rows = labels.read(root / "labels" / "train.csv")
   metric = bool(meta.get("alignment", {}).get("metric", False))
@@ -327,11 +331,9 @@ def main(argv=None) -> int:
                       help="pixels per point for --model sparse")
   args = parser.parse_args(argv)
   try:
-    meta_path = pathlib.Path(args.scene_dir) / "scene.json"
     preset = args.preset
     if preset is None:
-      scene_preset = (json.loads(meta_path.read_text()).get("preset")
-                      if meta_path.exists() else None)
+      scene_preset = load_scene(args.scene_dir).meta.get("preset")
       preset = scene_preset if scene_preset in SHARD_IMAGES else "demo"
     if args.render_poses:
       if not args.out:

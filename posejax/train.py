@@ -488,10 +488,21 @@ def train(config, workdir, allow_config_change: bool = False,
        "opt_state": state["opt_state"], "bad_step": state["bad_step"]})
   variables = {"params": state["params"]["model"], **state["model_state"]}
   start = 0
-  latest = ckpt.latest_step()
-  if latest is not None:
-    variables, leaves, data_state = ckpt.restore(latest, variables,
-                                                 train_leaves)
+  latest, restored = ckpt.latest_step(), None
+  while latest is not None and restored is None:
+    try:
+      restored = ckpt.restore(latest, variables, train_leaves)
+    except Exception as e:  # pylint: disable=broad-except
+      # orbax and TensorStore raise many types for a damaged file; the
+      # first line names it, the rest is a spec dump.
+      why = f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"
+      moved = ckpt.quarantine(latest)
+      print(f"warning: {ckpt.directory}/{latest} cannot be read ({why}); "
+            f"moved to {moved}; resuming from the checkpoint before it",
+            file=sys.stderr)
+      latest = ckpt.latest_step()
+  if restored is not None:
+    variables, leaves, data_state = restored
     rest = jax.tree.unflatten(train_def, leaves)
     state = {"step": rest["step"],
              "params": {"model": variables["params"],
