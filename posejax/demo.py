@@ -1,14 +1,21 @@
 """The main job (`make demo`): video to a Table-2-style result in one command.
 
     python -m posejax.demo --out runs/demo [--preset demo]
+    python -m posejax.demo --video my.mp4 --out runs/mine      # your capture
+    python -m posejax.demo --images DIR [--poses transforms.json] --out runs/x
 
-prepare the procedural stadium -> synthesize its photos -> train PoseNet*
+prepare the capture (the procedural stadium by default) -> synthesize its
+photos -> train PoseNet*
 (real train frames only) and GoogLePose† (synthesized photos + real train
 frames) -> evaluate both on testsetA (real held-out frames) and testsetB
 (synthesized) -> print the table and write `<out>/report.md` with figures,
-`<out>/results.json` and `<out>/timings.json` (wall time per stage). Every
-stage is a subprocess of the stage's own CLI and is skipped when its output
-is already complete, so an interrupted demo resumes where it stopped.
+`<out>/results.json` and `<out>/timings.json` (wall time per stage), and
+the command that localizes new photos with the trained GoogLePose†, tried
+on held-out frames of the capture. Every stage is a subprocess of the
+stage's own CLI and is skipped when its output is already complete, so an
+interrupted demo resumes where it stopped. A stage that fails with its own
+one-line error (exit 2: a capture that cannot work) ends the demo with that
+line and its exit code, before any report is written.
 """
 
 from __future__ import annotations
@@ -63,6 +70,8 @@ class Demo:
     rc = subprocess.run(cmd, check=False).returncode
     if rc:
       self.record(stage, time.time() - t0, f"failed (exit {rc})")
+      if rc == 2:  # the stage's own one-line error said what is wrong
+        raise SystemExit(2)
       raise SystemExit(f"error: {stage}: `{' '.join(cmd)}` exited {rc}")
     self.record(stage, time.time() - t0, "ok")
 
@@ -75,7 +84,7 @@ def run(args) -> int:
   demo = Demo(out)
   py = sys.executable
   demo.command(
-      "prepare", [py, "-m", "posejax.prepare", "--scene", args.scene,
+      "prepare", [py, "-m", "posejax.prepare", *prepare_args(args),
                   "--preset", args.preset, "--out", str(scene_dir)],
       done=((scene_dir / "scene.json").exists() and
             (scene_dir / "shards" / "manifest.json").exists()))
@@ -113,10 +122,16 @@ def run(args) -> int:
                                         synth_name))
   demo.record("retrieval baselines", time.time() - t0, "ok")
 
+  demo.banner("localize held-out photos with posejax.predict")
+  t0 = time.time()
+  takeaway = try_predict(out, scene_dir, args.models)
+  demo.record("predict held-out frames", time.time() - t0, "ok")
+
   demo.banner("figures + report")
   t0 = time.time()
   figs = write_figures(out, scene_dir, args.models, synth_name)
-  markdown = write_report(out, scene_dir, results, records, demo, figs, args)
+  markdown = write_report(out, scene_dir, results, records, demo, figs, args,
+                          takeaway)
   demo.record("figures + report", time.time() - t0, "ok")
   print("\n" + markdown.split("\n## Figures")[0])
   print(f"\nreport: {out / 'report.md'}  "
@@ -124,12 +139,70 @@ def run(args) -> int:
   return 0
 
 
+# prepare's options that the demo passes through when given.
+PASS_THROUGH = ("poses", "fps", "max_size", "matching", "camera_height",
+                "scale", "test_every", "path")
+
+
+def prepare_args(args) -> list[str]:
+  """The source and options of `posejax.prepare` for this demo."""
+  if args.video:
+    src = ["--video", args.video, "--name", pathlib.Path(args.video).stem]
+  elif args.images:
+    folder = pathlib.Path(args.images).resolve()
+    # NeRF-style captures keep their photos in <capture>/images.
+    name = folder.parent.name if folder.name in ("images", "frames") else \
+        folder.name
+    src = ["--images", args.images, "--name", name]
+  else:
+    src = ["--scene", args.scene]
+  for name in PASS_THROUGH:
+    value = getattr(args, name)
+    if value is not None:
+      src += [f"--{name}", str(value)]
+  return src
+
+
+def try_predict(out: pathlib.Path, scene_dir: pathlib.Path, models,
+                count: int = 8) -> dict | None:
+  """Runs the take-away command on held-out testA frames (the raw frame
+  files, as a user would pass photos) and scores it against their labels."""
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from posejax import labels, metrics  # pylint: disable=g-import-not-at-top
+  key = "googlepose_dagger" if "googlepose_dagger" in models else models[-1]
+  names, rows = labels.read(scene_dir / "labels" / "testA.csv")
+  if not names:
+    return None
+  pick = np.unique(np.linspace(0, len(names) - 1, min(count, len(names)))
+                   .astype(int))
+  files = [scene_dir / "frames" / f"{names[i]}.jpg" for i in pick]
+  files = [f for f in files if f.exists()]
+  if not files:
+    return None
+  dest = out / key / "predict_testA_frames.csv"
+  cmd = [sys.executable, "-m", "posejax.predict", "--workdir", str(out / key),
+         *map(str, files), "--out", str(dest)]
+  res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+  if res.returncode:
+    print(f"warning: posejax.predict failed: {res.stderr.strip()[-500:]}",
+          file=sys.stderr)
+    return {"model": key, "error": res.stderr.strip()[-500:]}
+  got_names, got = labels.read(dest)
+  true = rows[[names.index(pathlib.Path(n).stem) for n in got_names]]
+  pos, rot = metrics.errors(got, true)
+  return {"model": key, "count": len(got_names),
+          "median_position": float(np.median(pos)),
+          "median_rotation_deg": float(np.median(rot)),
+          "command": (f"python -m posejax.predict --workdir "
+                      f"{out / key} IMAGES... --out poses.csv")}
+
+
 def stage_order(item):
   """Pipeline order for the timings table (the JSON keeps keys sorted)."""
   stage = item[0]
   head = stage.split(" ")[0]
   rank = {"prepare": 0, "synthesize": 1, "train": 2, "evaluate": 2,
-          "figures": 4}.get(head, 3)
+          "predict": 3.5, "figures": 4}.get(head, 3)
   model = stage.split(" ", 1)[1] if head in ("train", "evaluate") else ""
   keys = list(report.MODELS)
   return (rank, keys.index(model) if model in keys else -1,
@@ -213,23 +286,47 @@ def coverage_lines(scene_dir: pathlib.Path, synth_name: str) -> str:
       [f"- {coverage.format_line(split, v)}" for split, v in measured.items()])
 
 
-def write_report(out, scene_dir, results, records, demo, figs, args) -> str:
+def capture_lines(scene: dict, scene_dir, out) -> list[str]:
+  """What the capture is: name, source, frames, scale and units."""
+  src = scene.get("source", {})
+  where = src.get("path") or f"procedural {src.get('scene', '?')}"
+  if src.get("poses"):
+    where += f", poses from {src['poses']}"
+  c = scene.get("counts", {})
+  align = scene.get("alignment", {})
+  level = align.get("level", {})
+  lines = [
+      f"- Capture **{scene.get('name', '?')}**: {src.get('kind', '?')} "
+      f"({where}).",
+      f"- Frames: {c.get('frames', '?')} sampled; train "
+      f"{c.get('train_registered', '?')}/{c.get('train', '?')} and testA "
+      f"{c.get('testA_registered', '?')}/{c.get('testA', '?')} registered by "
+      f"SfM; {c.get('points', '?')} points.",
+      f"- Scale: {'metric' if align.get('metric') else 'unknown'}; units "
+      f"**{scene.get('units', '?')}** ({align.get('method', '?')}"
+      + (f", imported frame turned {level['imported_tilt_deg']:.1f}° to "
+         "gravity-up" if level.get("applied") else "") + ").",
+      f"- Scene directory {report.relative(scene_dir, out)}, shard size "
+      f"{scene.get('shard_size', '?')}."]
+  return lines
+
+
+def write_report(out, scene_dir, results, records, demo, figs, args,
+                 takeaway=None) -> str:
   ok, claim = report.must_show(results)
   scene = {}
   if (scene_dir / "scene.json").exists():
     scene = json.loads((scene_dir / "scene.json").read_text())
+  metric = scene.get("alignment", {}).get("metric", True)
+  units = "m" if metric else "SfM units"
   lines = [
       f"# posejax demo: {scene.get('name', args.scene)}, preset {args.preset}",
       "",
       f"Command: `{args.command}` on {report.machine_description()}, "
       f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
-      "", "## Table 2 (median errors)", "",
-      report.table2_markdown(results), "", claim, "",
-      "## Data", "",
-      f"Scene {report.relative(scene_dir, out)}: counts "
-      f"{json.dumps(scene.get('counts', {}))}, shard size "
-      f"{scene.get('shard_size', '?')}, alignment metric: "
-      f"{scene.get('alignment', {}).get('metric', '?')}.", "",
+      "", f"## Table 2 (median errors, positions in {units})", "",
+      report.table2_markdown(results, units=units), "", claim, "",
+      "## Data", "", *capture_lines(scene, scene_dir, out), "",
       coverage_lines(scene_dir, args.synth_name or args.preset), "",
       "## Wall time per stage", "", "| stage | seconds | status |",
       "|---|---|---|"]
@@ -239,7 +336,16 @@ def write_report(out, scene_dir, results, records, demo, figs, args) -> str:
   lines += ["", "## Commands", "", "```"]
   for key, rec in records.items():
     lines += [rec["train_command"]] + rec["eval_commands"]
-  lines += ["```", "", "## Figures", ""]
+  lines += ["```", ""]
+  if takeaway and "command" in takeaway:
+    lines += [
+        "## Localize new photos", "", "```", takeaway["command"], "```", "",
+        f"Tried on {takeaway['count']} held-out testA frames of this capture "
+        "(the frame files themselves, any size): median "
+        f"{takeaway['median_position']:.2f} {units} / "
+        f"{takeaway['median_rotation_deg']:.2f}° against their labels "
+        f"({takeaway['model']}).", ""]
+  lines += ["## Figures", ""]
   for title, path in figs.items():
     lines += [f"### {title}", "", f"![{title}]({report.relative(path, out)})",
               ""]
@@ -259,7 +365,18 @@ def main(argv=None) -> int:
   parser.add_argument("--out", default="runs/demo")
   parser.add_argument("--preset", default="demo",
                       choices=("tiny", "demo", "paper"))
-  parser.add_argument("--scene", default="stadium")
+  src = parser.add_mutually_exclusive_group()
+  src.add_argument("--scene", default="stadium",
+                   help="built-in procedural place (default stadium)")
+  src.add_argument("--video", help="your capture: a video file")
+  src.add_argument("--images", help="your capture: a folder of photos")
+  parser.add_argument("--poses", "--transforms", dest="poses", default=None,
+                      help="known poses for --video/--images (prepare)")
+  for name, kind in (("fps", float), ("max_size", int), ("matching", str),
+                     ("camera_height", float), ("scale", float),
+                     ("test_every", int), ("path", str)):
+    parser.add_argument(f"--{name}", type=kind, default=None,
+                        help="passed to posejax.prepare")
   parser.add_argument("--scene_dir", default=None,
                       help="use (or make) the scene here (default OUT/scene)")
   parser.add_argument("--synth_name", default="",

@@ -29,6 +29,9 @@ from posejax.render import Pinhole
 # SIFT image size and feature budget per preset: demo frames are small
 # enough to keep at full resolution, which the label accuracy needs.
 SIFT = {"tiny": (640, 2048), "demo": (1024, 4096), "paper": (1600, 8192)}
+# Fewer frames than this cannot give a model, a testA and a regressor to
+# train: the tiny captures have 24.
+MIN_FRAMES = 10
 
 
 def parse_args(argv=None):
@@ -40,6 +43,8 @@ def parse_args(argv=None):
   src.add_argument("--video", help="a video file (mp4, mov, ...)")
   src.add_argument("--images", help="a folder of images (one camera)")
   p.add_argument("--out", required=True, help="scene directory to write")
+  p.add_argument("--name", default=None, help="the scene's name in reports "
+                 "(default: --scene, else the --out folder's name)")
   p.add_argument("--preset", default="demo", choices=sorted(sd.SHARD_SIZES))
   p.add_argument("--fps", type=float, default=3.0,
                  help="sampling rate for --video/--scene (default 3)")
@@ -228,6 +233,13 @@ def prepare(args) -> dict:
         # Procedural intrinsics are exact; imported ones are estimates.
         fixed = bool(args.scene)
 
+    if len(frames.names) < MIN_FRAMES:
+      what = (f"{len(frames.names)} frames at --fps {args.fps}"
+              if not args.images else f"{len(frames.names)} images")
+      raise video.InputError(
+          f"{args.video or args.images or args.scene}: only {what}; "
+          f"posejax needs at least {MIN_FRAMES} (record a longer video, "
+          "20 s or more of slow walking, or raise --fps)")
     split = video.split_names(frames.names, args.test_every)
     sd.write_json(tmp / "split.json", split)
     sift_size, sift_features = SIFT[args.preset]
@@ -303,7 +315,7 @@ def prepare(args) -> dict:
         tmp / "shards",
         {s: sd.names_rows(rows[s], split[s]) for s in ("train", "testA")},
         lambda n: sfm.undistort(video.load_frame(frames_dir, n), umap),
-        size, shard_cam, {"scene": args.scene or out.name,
+        size, shard_cam, {"scene": args.name or args.scene or out.name,
                           "preset": args.preset})
     timings["shards"] = time.perf_counter() - t0
 
@@ -316,7 +328,7 @@ def prepare(args) -> dict:
           s: _accuracy(rows[s], true_d, extent) for s in ("train", "testA")}}
     timings["total"] = time.perf_counter() - t_start
     meta = {
-        "name": args.scene or out.name, "source": source,
+        "name": args.name or args.scene or out.name, "source": source,
         "preset": args.preset,
         "camera": res["camera"], "camera_fixed": fixed,
         "pinhole": pinhole.to_dict(),

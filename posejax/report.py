@@ -123,7 +123,8 @@ def _cell(summary, key, fmt):
   return cell
 
 
-def table2_markdown(results: dict, paper: bool = True) -> str:
+def table2_markdown(results: dict, paper: bool = True, units: str = "m"
+                    ) -> str:
   """{row key: {split: evaluate summary}} -> the Table-2 layout.
 
   Median position (m) / median rotation (deg) per test set, plus the
@@ -133,7 +134,8 @@ def table2_markdown(results: dict, paper: bool = True) -> str:
   """
   head = ["method"]
   for _, split_label in SPLITS:
-    head += [f"{split_label} median m", "median °", "0.5m/5°"]
+    head += [f"{split_label} median {units}", "median °",
+             "0.5m/5°" if units == "m" else "0.5/5°"]
   if paper:
     head += ["paper A (m, °)", "paper B (m, °)"]
   lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

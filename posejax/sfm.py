@@ -93,7 +93,9 @@ def reconstruct(frames_dir, sfm_dir, train: list[str], test: list[str],
 def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
   import pycolmap  # pylint: disable=g-import-not-at-top
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
-  pycolmap.logging.minloglevel = 2  # warnings and errors only
+  # Fatal only: a failure is explained by SfMError's one line, and COLMAP's
+  # own "Failed to create any sparse model" beside it only confused.
+  pycolmap.logging.minloglevel = 3
   pycolmap.set_random_seed(opts.seed)
   sfm_dir = pathlib.Path(sfm_dir)
   sfm_dir.mkdir(parents=True, exist_ok=True)
@@ -176,7 +178,8 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
     raise SfMError(
         f"SfM found no initial pair among {len(train)} train "
         "frames (too few matches: identical, textureless or unrelated "
-        "frames?)")
+        "frames?); record the place moving slowly, so that each view "
+        "overlaps the next by more than half, past textured surfaces")
   rec = max(models.values(), key=lambda r: r.num_reg_images())
   reg = {rec.image(i).name[:-4]: rec.image(i) for i in rec.reg_image_ids()}
   reg = {n: im for n, im in reg.items() if n in set(train)}

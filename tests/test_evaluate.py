@@ -185,6 +185,63 @@ def test_predict_cli_bad_image(tmp_path, capsys):
     predict.read_image(bad, 16)
 
 
+def _demo(*args, timeout=1200):
+  return subprocess.run([sys.executable, "-m", "posejax.demo", *args],
+                        capture_output=True, text=True, check=False,
+                        timeout=timeout)
+
+
+@pytest.mark.slow
+def test_own_capture_in_one_command(tmp_path):
+  """Issue 21: `demo --video` on a user's file (here a procedural walk,
+  renamed): every stage runs, the report names the capture and its units,
+  and the take-away predict command is tried on held-out frames."""
+  procedural = pytest.importorskip("posejax.procedural")
+  import shutil  # pylint: disable=g-import-not-at-top
+  cap = tmp_path / "cap"
+  procedural.make_capture("courtyard", "tiny", cap, progress=False)
+  video = tmp_path / "plaza.mp4"
+  shutil.copy(cap / "video.mp4", video)
+  out = tmp_path / "r"
+  res = _demo("--video", str(video), "--preset", "tiny", "--out", str(out))
+  assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+  md = (out / "report.md").read_text()
+  assert md.startswith("# posejax demo: plaza, preset tiny")
+  assert f"video ({video.resolve()})" in md
+  scene = json.loads((out / "scene" / "scene.json").read_text())
+  units = "m" if scene["alignment"]["metric"] else "SfM units"
+  assert f"positions in {units}" in md and f"units **{scene['units']}**" in md
+  assert "## Localize new photos" in md and "posejax.predict --workdir" in md
+  took = json.loads((out / "results.json").read_text())
+  assert took["results"]["googlepose_dagger"]["testA"]["count"] > 0
+  assert (out / "googlepose_dagger" / "predict_testA_frames.csv").exists()
+
+
+@pytest.mark.slow
+def test_captures_that_cannot_work_end_in_one_line(tmp_path):
+  """A 2-second video and a folder of 3 unrelated photos: one line that
+  says what to record differently, exit 2, no report."""
+  from test_video import write_video  # pylint: disable=g-import-not-at-top
+  write_video(tmp_path / "short.mp4", 60)
+  photos = tmp_path / "three"
+  photos.mkdir()
+  for i in range(3):
+    rng = np.random.default_rng(i)
+    Image.fromarray(np.kron(rng.integers(0, 256, (48, 64, 3), np.uint8),
+                            np.ones((4, 4, 1), np.uint8))).save(
+                                photos / f"{i}.png")
+  for src, says in ((["--video", str(tmp_path / "short.mp4")],
+                     "record a longer video"),
+                    (["--images", str(photos)], "posejax needs at least 10")):
+    out = tmp_path / ("r" + src[0])
+    res = _demo(*src, "--preset", "tiny", "--out", str(out))
+    assert res.returncode == 2, res.stderr[-2000:]
+    errors = [l for l in res.stderr.splitlines() if l.startswith("error")]
+    assert len(errors) == 1 and says in errors[0], res.stderr[-2000:]
+    assert "Traceback" not in res.stderr
+    assert not (out / "report.md").exists()
+    assert not (out / "results.json").exists()
+
 @pytest.mark.slow
 def test_tiny_demo_end_to_end(tmp_path):
   """The main job at the tiny preset: every stage's real CLI, then the

@@ -271,11 +271,21 @@ def test_cli_identical_frames_fail_in_sfm(tmp_path, capsys):
   frames = tmp_path / "same"
   frames.mkdir()
   from PIL import Image  # pylint: disable=g-import-not-at-top
-  for i in range(8):
+  for i in range(12):
     Image.fromarray(img).save(frames / f"{i:03d}.png")
-  # The count is in the message, not the f-string's source (issue 17.5).
+  # The count is in the message, not the f-string's source (issue 17.5),
+  # and it says what to record differently.
   _fails_cleanly(capsys, tmp_path / "s", "SfM found no initial pair among "
-                 "8 train frames", "--images", str(frames), "--preset", "tiny")
+                 "11 train frames (too few matches: identical, textureless or "
+                 "unrelated frames?); record the place moving slowly",
+                 "--images", str(frames), "--preset", "tiny")
+
+
+def test_cli_too_short_a_video_says_what_to_record(tmp_path, capsys):
+  write_video(tmp_path / "short.mp4", 60)  # 2 s: 6 frames at 3 Hz
+  _fails_cleanly(capsys, tmp_path / "s", "only 6 frames at --fps 3.0; "
+                 "posejax needs at least 10 (record a longer video",
+                 "--video", str(tmp_path / "short.mp4"))
 
 
 def test_cli_refuses_to_overwrite(tmp_path, capsys):
