@@ -16,7 +16,12 @@ f445929 on a 2-core AMD EPYC, 2026-12-17): GoogLePose-dagger testA median
 deg on testA and 2.77 m / 6.17 deg on testB. The paper's form:
 --config.model.norm=none --config.loss.units=raw --config.loss.rotation=euler
 --config.optim.decay=step (at 300 steps on the old all-round synthesis:
-11.4 m / 19.2 deg, docs/training.md). The tiny preset runs in CI.
+11.4 m / 19.2 deg, docs/training.md). The paper's loss alone
+(--config.loss.units=raw --config.loss.rotation=euler, the demo's recipe
+otherwise) at its best w, --config.loss.w=1,1,1,0.1,0.1,0.1:
+GoogLePose-dagger testA 0.654 m / 2.93 deg against the default's 0.523 m /
+2.42 deg on the same scene and seed (docs/training.md). The tiny preset
+runs in CI.
 """
 
 from posejax import configlib, train
