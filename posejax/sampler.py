@@ -51,7 +51,7 @@ class SamplerConfig:
   roll_range_deg: float = 5.0     # random mode: +- about the nearest camera's
   # Yaws squeezed into +- this of the nearest train camera's yaw: 180 keeps
   # the paper's all-round sphere; less spends the photos on the headings a
-  # capture's queries come from (docs/evaluation.md measures 45 at demo).
+  # capture's queries come from (docs/training.md measures 15 and 45).
   yaw_window_deg: float = 180.0
   # A rendered photo that shows less of the model than this (the fraction of
   # its pixels with depth) is re-drawn at the same position, up to
@@ -64,10 +64,11 @@ class SamplerConfig:
 PRESETS = {
     "tiny": SamplerConfig(num_photos=48, yaw_step_deg=90.0,
                           pitches_deg=(0.0,), testb_fraction=0.34),
-    # The walk's headings +- 45 and re-draws below half coverage: with the
+    # The walk's headings +- 15 and re-draws below half coverage: with the
     # full circle, 28% of the demo's photos showed under 2% of the model
-    # (sky and horizon) and taught no position (docs/synthesis.md).
-    "demo": SamplerConfig(num_photos=3000, yaw_window_deg=45.0,
+    # (sky and horizon) and taught no position; +- 15 beat +- 45 over
+    # three seeds in both position and rotation on testA (docs/training.md).
+    "demo": SamplerConfig(num_photos=3000, yaw_window_deg=15.0,
                           min_coverage=0.5, redraws=4),
     "paper": SamplerConfig(num_photos=100_000, yaw_step_deg=15.0,
                            pitches_deg=(-20.0, -10.0, 0.0, 10.0, 20.0),
