@@ -8,12 +8,14 @@ Command:
   python -m posejax.train --config configs/googlepose.py:preset=demo,scene_dir=data/x \
       --workdir runs/googlepose
 Result (demo preset: GroupNorm, standardized residuals with yaw as
-(sin, cos), warm-up + cosine, 1000 steps; make demo from a fresh clone at
-f445929 on a 2-core AMD EPYC, 2026-12-17): GoogLePose-dagger testA median
-0.52 m / 2.42 deg, testB 2.94 m / 6.37 deg, against PoseNet* 1.93 m /
-1.63 deg. Over 3 seeds (experiments/results/table2.md) GoogLePose-dagger
-1.00 m / 2.72 deg on testA, GoogLePose (synthesized only) 2.39 m / 5.38
-deg on testA and 2.77 m / 6.17 deg on testB. The paper's form:
+(sin, cos), warm-up + cosine, 1000 steps, photos within +-15 deg of the
+capture's headings with its pitch and roll; make demo from a fresh clone
+at 0ad4adc on a 2-core AMD EPYC, 2026-12-17): GoogLePose-dagger testA
+median 0.77 m / 1.75 deg, testB 2.17 m / 5.68 deg, against PoseNet*
+1.29 m / 2.02 deg. Over 3 seeds on Table 2's scene (docs/training.md)
+GoogLePose-dagger 0.649 m / 1.64 deg on testA. With the photos of f445929
+(experiments/results/table2.md) GoogLePose (synthesized only) gave 2.39 m
+/ 5.38 deg on testA and 2.77 m / 6.17 deg on testB. The paper's form:
 --config.model.norm=none --config.loss.units=raw --config.loss.rotation=euler
 --config.optim.decay=step (at 300 steps on the old all-round synthesis:
 11.4 m / 19.2 deg, docs/training.md). The paper's loss alone
