@@ -488,19 +488,27 @@ def train(config, workdir, allow_config_change: bool = False,
        "opt_state": state["opt_state"], "bad_step": state["bad_step"]})
   variables = {"params": state["params"]["model"], **state["model_state"]}
   start = 0
-  latest, restored = ckpt.latest_step(), None
-  while latest is not None and restored is None:
+  latest, restored, failed = None, None, {}
+  for step in sorted(ckpt.all_steps(), reverse=True):
     try:
-      restored = ckpt.restore(latest, variables, train_leaves)
+      restored = ckpt.restore(step, variables, train_leaves)
+      latest = step
+      break
     except Exception as e:  # pylint: disable=broad-except
       # orbax and TensorStore raise many types for a damaged file; the
       # first line names it, the rest is a spec dump.
-      why = f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"
-      moved = ckpt.quarantine(latest)
-      print(f"warning: {ckpt.directory}/{latest} cannot be read ({why}); "
-            f"moved to {moved}; resuming from the checkpoint before it",
-            file=sys.stderr)
-      latest = ckpt.latest_step()
+      failed[step] = f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"
+  if failed and restored is None:
+    # Every checkpoint fails alike: not a damaged file but a run that does
+    # not fit them (another model or optimizer); nothing is moved.
+    step, why = max(failed.items())
+    raise TrainError(f"{ckpt.directory}/{step}: cannot restore ({why}); no "
+                     "checkpoint of this workdir fits this config: use a new "
+                     "--workdir")
+  for step, why in sorted(failed.items()):
+    moved = ckpt.quarantine(step)  # damaged: newer than a good one
+    print(f"warning: {ckpt.directory}/{step} cannot be read ({why}); moved "
+          f"to {moved}; resuming from step {latest}", file=sys.stderr)
   if restored is not None:
     variables, leaves, data_state = restored
     rest = jax.tree.unflatten(train_def, leaves)

@@ -251,3 +251,23 @@ def test_prepare_killed_anywhere_reruns_clean(prepare_ref, tmp_path, seed):
     np.testing.assert_allclose(rows[:, :3], ref_rows[:, :3], atol=0.05)
   acc = json.loads((out / "scene.json").read_text())["label_accuracy"]
   assert acc["testA"]["median_position"] < 0.05
+
+
+@pytest.mark.slow
+def test_checkpoints_of_another_model_are_refused_not_moved(train_ref,
+                                                            train_scene,
+                                                            tmp_path):
+  """Every checkpoint failing alike is a config that does not fit them,
+  not damage: the run stops with one message and moves nothing."""
+  spec, _, _ = train_ref
+  work = tmp_path / "w"
+  r = run_train(["--config", spec, "--workdir", str(work), *_TRAIN])
+  assert r.returncode == 0
+  before = sorted(p.name for p in (work / "checkpoints").iterdir())
+  other = f"configs/posenet.py:preset=tiny,scene_dir={train_scene}"
+  r = run_train(["--config", other, "--workdir", str(work), *_TRAIN,
+                 "--config_changed_ok"])
+  assert r.returncode == 1, r.stderr[-2000:]
+  assert "no checkpoint of this workdir fits this config" in r.stderr
+  assert sorted(p.name for p in (work / "checkpoints").iterdir()) == before
+  assert not (work / "corrupt_checkpoints").exists()
