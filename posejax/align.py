@@ -220,8 +220,7 @@ def estimate_up(r_wc, centres, points, agree_deg: float = 3.0,
     cam_up, info = geometry.gravity_from_cameras(r_wc)
   except ValueError as e:
     raise AlignError(f"cannot find gravity: {e}") from None
-  info = {"cameras": {k: v for k, v in info.items()},
-          "camera_up": cam_up.tolist()}
+  info = {"cameras": info, "camera_up": cam_up.tolist()}
   plane = ground_plane(points, cam_up, centres, seed=seed)
   up, source = cam_up, "cameras"
   if plane is not None:

@@ -117,11 +117,7 @@ def owner_gone(path) -> bool:
     pid = int(name.split(_TAG, 1)[1].split("-", 1)[0])
   except ValueError:
     return False
-  return pid != os.getpid() and not _alive(pid)
-
-
-def pid_alive(pid: int) -> bool:
-  return _alive(pid)
+  return pid != os.getpid() and not pid_alive(pid)
 
 
 def die_with_parent(parent_pid: int) -> None:
@@ -139,7 +135,7 @@ def die_with_parent(parent_pid: int) -> None:
     os._exit(1)
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
   try:
     os.kill(pid, 0)
   except ProcessLookupError:

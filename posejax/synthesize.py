@@ -245,7 +245,10 @@ def run(scene_dir, preset: str, name: str | None = None, variants=None,
       renderer.close()
   elapsed = time.perf_counter() - t0
   counts = {s: -(-len(poses[s].names) // shard_images) for s in poses}
-  missing = [u for u in units if not shards.shard_done(out, *u)]
+  # This process's shards are checked already (skipped) or just written;
+  # only the other processes' are read and hashed.
+  missing = [u for u in units if u not in mine
+             and not shards.shard_done(out, *u)]
   manifest = None
   if not missing:
     manifest = shards.write_manifest(out, counts, {
