@@ -28,6 +28,7 @@ meets the preset's photo count.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -49,6 +50,13 @@ class SamplerConfig:
   orientations: int = 36          # random mode: per node
   pitch_range_deg: float = 15.0   # random mode: +- about the nearest camera's
   roll_range_deg: float = 5.0     # random mode: +- about the nearest camera's
+  # Fixed mode: each train photo's pitch and roll moved by a uniform draw
+  # within +- these, so the photos vary in roll (and pitch) apart from
+  # where they stand; with roll only the nearest camera's, roll is a
+  # function of position and the nets answered the mean roll
+  # (docs/training.md, "Roll").
+  pitch_jitter_deg: float = 0.0
+  roll_jitter_deg: float = 0.0
   # Yaws squeezed into +- this of the nearest train camera's yaw: 180 keeps
   # the paper's all-round sphere; less spends the photos on the headings a
   # capture's queries come from (docs/training.md measures 15 and 45).
@@ -80,6 +88,38 @@ PRESETS = {
 
 class SamplerError(ValueError):
   """No usable pose could be sampled."""
+
+
+def override(cfg: SamplerConfig, text: str) -> SamplerConfig:
+  """cfg with "field=value,field=value" applied (synthesize --sampler).
+
+  Tuple fields take values joined by ':' ("pitches_deg=-10:0:10"). An
+  unknown field or a value of the wrong type is a SamplerError that names it.
+  """
+  fields = {f.name: f for f in dataclasses.fields(cfg)}
+  changes = {}
+  for item in filter(None, (t.strip() for t in text.split(","))):
+    key, eq, value = item.partition("=")
+    key = key.strip()
+    if not eq or key not in fields:
+      close = difflib.get_close_matches(key, fields, n=1)
+      hint = f" (did you mean {close[0]}?)" if close else ""
+      raise SamplerError(f"--sampler {item!r}: not a field=value of the "
+                         f"sampler{hint}; fields: {', '.join(fields)}")
+    default = getattr(cfg, key)
+    try:
+      if isinstance(default, tuple):
+        changes[key] = tuple(float(v) for v in value.split(":"))
+      elif isinstance(default, bool):
+        if value.lower() not in ("true", "false", "1", "0"):
+          raise ValueError(value)
+        changes[key] = value.lower() in ("true", "1")
+      else:
+        changes[key] = type(default)(value)
+    except ValueError:
+      raise SamplerError(f"--sampler {item!r}: {value!r} is not a "
+                         f"{type(default).__name__}") from None
+  return dataclasses.replace(cfg, **changes)
 
 
 def metre(train_p: np.ndarray, metric: bool) -> float:
@@ -267,6 +307,11 @@ def sample(train_labels: np.ndarray, cfg: SamplerConfig, seed: int,
         frac = np.mod(pyr[:, 1] - phase, step)
         pyr[:, 1] = geometry.wrap_deg(pyr[:, 1] - frac + step / 4
                                       + frac / 2)
+    if split == "train" and not cfg.random and (cfg.pitch_jitter_deg or
+                                                  cfg.roll_jitter_deg):
+      jitter = rng.uniform(-1.0, 1.0, (count, 2))
+      pyr[:, 0] += jitter[:, 0] * cfg.pitch_jitter_deg
+      pyr[:, 2] += jitter[:, 1] * cfg.roll_jitter_deg
     p = nodes[node_idx]
     # Pitch and roll about the nearest train camera's, so the photos span
     # the capture's own spread: a walk pitches a few degrees, an orbit

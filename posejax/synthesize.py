@@ -159,12 +159,10 @@ def render_covered(renderer, gl_scene, scene: Scene, row, variant, rng,
 
 
 def plan(scene: Scene, preset: str, name: str, variants, seed: int,
-         shard_images: int, yaw_window_deg: float | None = None):
+         shard_images: int, sampler_overrides: str = ""):
   """The run's config (compared on resume) and its poses per split."""
   model = dense.ensure(scene.root, preset)
-  scfg = sampler.PRESETS[preset]
-  if yaw_window_deg is not None:
-    scfg = dataclasses.replace(scfg, yaw_window_deg=float(yaw_window_deg))
+  scfg = sampler.override(sampler.PRESETS[preset], sampler_overrides)
   poses = sampler.sample(scene.train_labels, scfg, seed, model.points,
                          metric=scene.metric)
   config = {
@@ -183,8 +181,11 @@ def plan(scene: Scene, preset: str, name: str, variants, seed: int,
 def run(scene_dir, preset: str, name: str | None = None, variants=None,
         seed: int = 0, shard: int = 0, num_shards: int = 1,
         shard_images: int | None = None, progress: bool = True,
-        yaw_window_deg: float | None = None) -> dict:
-  """Synthesizes this process's shards; returns a summary."""
+        sampler_overrides: str = "") -> dict:
+  """Synthesizes this process's shards; returns a summary.
+
+  sampler_overrides: "field=value,..." over the preset's SamplerConfig.
+  """
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
   scene = load_scene(scene_dir)
   name = name or preset
@@ -195,7 +196,7 @@ def run(scene_dir, preset: str, name: str | None = None, variants=None,
   shard_images = shard_images or SHARD_IMAGES[preset]
   out = scene.root / "synth" / name
   config, poses = plan(scene, preset, name, variants, seed, shard_images,
-                       yaw_window_deg)
+                       sampler_overrides)
   scfg = sampler.SamplerConfig(**{
       k: tuple(v) if isinstance(v, list) else v
       for k, v in config["sampler"].items()})
@@ -307,6 +308,14 @@ def render_poses(scene_dir, csv_path, out_dir, preset: str,
   return summary
 
 
+def sampler_args(args) -> str:
+  """--sampler, with --yaw_window as its shorthand."""
+  items = [args.sampler] if args.sampler else []
+  if args.yaw_window is not None:
+    items.append(f"yaw_window_deg={args.yaw_window}")
+  return ",".join(items)
+
+
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(prog="python -m posejax.synthesize",
                                    description=__doc__.splitlines()[0])
@@ -321,6 +330,9 @@ def main(argv=None) -> int:
                       help="yaws within +- this many degrees of the nearest "
                       "train camera's (default: the preset's, 180 = all "
                       "round as the paper)")
+  parser.add_argument("--sampler", default="",
+                      help="field=value,... over the preset's sampler "
+                      "(sampler.SamplerConfig), e.g. roll_jitter_deg=5")
   parser.add_argument("--shard", type=int, default=0)
   parser.add_argument("--num_shards", type=int, default=1)
   parser.add_argument("--shard_images", type=int,
@@ -350,7 +362,7 @@ def main(argv=None) -> int:
     summary = run(args.scene_dir, preset, args.name,
                   args.variants.split(",") if args.variants else None,
                   args.seed, args.shard, args.num_shards, args.shard_images,
-                  yaw_window_deg=args.yaw_window)
+                  sampler_overrides=sampler_args(args))
   except (SynthError, dense.DenseError, labels.LabelsError,
           shaders.ShaderError, sampler.SamplerError, shards.ShardError) as e:
     print(f"error: {e}", file=sys.stderr)

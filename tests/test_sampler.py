@@ -157,3 +157,37 @@ def test_pitch_and_roll_follow_the_nearest_camera():
       np.testing.assert_allclose(got[:, 2], near[:, 2], atol=1e-6)
     # The photos span the capture's pitches, not one median's +-10.
     assert got[:, 0].max() > -25 and got[:, 0].min() < -65
+
+
+def test_roll_jitter_spreads_train_rolls_apart_from_position():
+  """roll_jitter_deg=5: a walk held level gives train rolls over +-5,
+  spread at each node (not a function of where the photo stands), while
+  the grid, yaws and testB stay the ones without jitter."""
+  plain = sampler.sample(walk_labels(), CFG, seed=0)
+  jittered = sampler.sample(walk_labels(),
+                            dataclasses.replace(CFG, roll_jitter_deg=5.0), 0)
+  r_wc, p = geometry.pose_from_label(jittered["train"].labels)
+  roll = geometry.euler_from_matrix(r_wc)[:, 2]
+  assert np.abs(roll).max() <= 5.0 + 1e-6 and roll.std() > 2.0
+  node = np.unique(p, axis=0, return_inverse=True)[1].ravel()
+  assert np.median([roll[node == k].std() for k in range(node.max() + 1)]) > 2
+  np.testing.assert_array_equal(plain["train"].nodes, jittered["train"].nodes)
+  np.testing.assert_array_equal(plain["testB"].labels,
+                                jittered["testB"].labels)
+  yaw = lambda s: geometry.euler_from_matrix(  # pylint: disable=g-long-lambda
+      geometry.pose_from_label(s["train"].labels)[0])[:, 1]
+  np.testing.assert_allclose(yaw(plain), yaw(jittered), atol=1e-6)
+
+
+def test_override_sets_fields_and_names_the_bad_one():
+  cfg = sampler.override(CFG, "roll_jitter_deg=5, pitches_deg=-5:0:5,"
+                         "random=true,orientations=12")
+  assert cfg.roll_jitter_deg == 5.0 and cfg.pitches_deg == (-5.0, 0.0, 5.0)
+  assert cfg.random is True and cfg.orientations == 12
+  assert sampler.override(CFG, "") == CFG
+  with pytest.raises(sampler.SamplerError, match="did you mean roll_jitter_deg"):
+    sampler.override(CFG, "roll_jiter_deg=5")
+  with pytest.raises(sampler.SamplerError, match="'x' is not a float"):
+    sampler.override(CFG, "roll_jitter_deg=x")
+  with pytest.raises(sampler.SamplerError, match="not a field=value"):
+    sampler.override(CFG, "roll_jitter_deg")
