@@ -167,7 +167,8 @@ def evaluate(predictor, workdir, spec: str = "testA",
   pos_err, rot_err = metrics.errors(pred, true)
   num_params = int(getattr(predictor, "num_params", 0))
   summary = {
-      **metrics.summarize(pos_err, rot_err), **timing,
+      **metrics.summarize(pos_err, rot_err),
+      **metrics.summarize_angles(pred, true), **timing,
       "split": spec, "shard_dir": str(data.root), "shard_split": data.split,
       "image_size": list(data.image_shape),
       "model": str(config.model.name), "preset": str(config.get("preset", "")),
@@ -190,7 +191,10 @@ def format_summary(s: dict) -> str:
   return (f"{s['split']} ({s['count']} frames): median {s['median_position_m']:.3f} m"
           f" / {s['median_rotation_deg']:.2f} deg, mean "
           f"{s['mean_position_m']:.3f} m / {s['mean_rotation_deg']:.2f} deg; "
-          f"recall {recalls}; {s['inference_ms_per_image']:.2f} ms/image, "
+          f"recall {recalls}; median |error| pitch "
+          f"{s['median_abs_pitch_deg']:.2f}, yaw {s['median_abs_yaw_deg']:.2f}, "
+          f"roll {s['median_abs_roll_deg']:.2f} deg; "
+          f"{s['inference_ms_per_image']:.2f} ms/image, "
           f"{s['model_size_mb']:.1f} MB")
 
 

@@ -4,7 +4,9 @@ Position error is the distance between camera centres in metres; rotation
 error is the geodesic angle between the two rotations, taken from the label
 rows' quaternions (never from Euler differences, which are wrong near the
 poles and at the +-180 wrap). A summary holds median and mean of both and
-the recall at the thresholds the relocalization literature reports.
+the recall at the thresholds the relocalization literature reports, and,
+as a diagnosis of which angle a model misses, the median |difference| of
+each Euler angle (`angle_errors`).
 """
 
 from __future__ import annotations
@@ -36,6 +38,24 @@ def errors(pred_rows, true_rows) -> tuple[np.ndarray, np.ndarray]:
   r_true, p_true = geometry.pose_from_label(true)
   return (geometry.position_error_m(p_pred, p_true),
           geometry.rotation_error_deg(r_pred, r_true))
+
+
+def angle_errors(pred_rows, true_rows) -> np.ndarray:
+  """[N, 3] |pitch|, |yaw|, |roll| differences in degrees, wrapped.
+
+  A diagnosis only (which angle is missed, e.g. a model answering the mean
+  roll); the rotation error stays the geodesic angle of `errors`.
+  """
+  pyr = [geometry.euler_from_matrix(geometry.pose_from_label(
+      np.asarray(rows, np.float64))[0]) for rows in (pred_rows, true_rows)]
+  return np.abs(geometry.wrap_deg(pyr[0] - pyr[1]))
+
+
+def summarize_angles(pred_rows, true_rows) -> dict:
+  """{"median_abs_pitch_deg": ..., "median_abs_yaw_deg": ..., ...}."""
+  med = np.median(angle_errors(pred_rows, true_rows), axis=0)
+  return {f"median_abs_{name}_deg": float(v)
+          for name, v in zip(("pitch", "yaw", "roll"), med)}
 
 
 def summarize(position_m, rotation_deg) -> dict:

@@ -97,3 +97,18 @@ def test_cdf_is_monotone_and_ends_at_one():
   v, f = metrics.cdf([3.0, 1.0, 2.0])
   np.testing.assert_array_equal(v, [1, 2, 3])
   np.testing.assert_allclose(f, [1 / 3, 2 / 3, 1])
+
+
+def test_angle_errors_name_the_angle_that_is_off():
+  """Roll 3 deg off (and yaw across the +-180 wrap, 2 deg) is read as such,
+  where the geodesic error alone cannot tell which angle was missed."""
+  true_pyr = np.array([[5.0, 179.0, 1.0], [-10.0, 30.0, 0.0]])
+  pred_pyr = true_pyr + [[0.0, 2.0, 0.0], [0.0, 0.0, 3.0]]
+  rows = [geometry.label_from_pose(geometry.matrix_from_euler(pyr),
+                                   np.zeros((2, 3)))
+          for pyr in (pred_pyr, true_pyr)]
+  np.testing.assert_allclose(metrics.angle_errors(*rows),
+                             [[0, 2, 0], [0, 0, 3]], atol=1e-9)
+  s = metrics.summarize_angles(*rows)
+  assert s["median_abs_roll_deg"] == pytest.approx(1.5)
+  assert s["median_abs_yaw_deg"] == pytest.approx(1.0)
