@@ -104,8 +104,19 @@ class Checkpointer:
       raise FileNotFoundError(f"{self.directory}: no checkpoint at step "
                               f"{step}; there are {self.all_steps()}")
     out = self.manager.restore(step, args=ocp.args.Composite(
-        params=ocp.args.StandardRestore()))
+        params=ocp.args.StandardRestore(self._local_target(step))))
     return jax.tree.map(np.asarray, out["params"]), step
+
+  def _local_target(self, step: int):
+    """The params item's shapes and dtypes, placed on this process's first
+    device: without a target orbax restores onto the devices it was saved
+    from, and a run trained on 2 devices or hosts would not read on 1."""
+    with ocp.StandardCheckpointer() as reader:
+      meta = reader.metadata(self.directory / str(step) / "params")
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return jax.tree.map(
+        lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=device),
+        meta.item_metadata)
 
   def wait(self) -> None:
     self.manager.wait_until_finished()

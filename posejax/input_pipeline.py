@@ -3,8 +3,9 @@
 The training stream is a pure function of (seed, batch index): each source
 is shuffled per epoch by grain (a fresh permutation each pass), mixed
 (GoogLePose-dagger: real train frames and synthesized photos at
-config.data.real_fraction), cut per process (ds[process_index::count]) and
-batched. So the iterator state is one integer, the next batch index, which
+config.data.real_fraction) and batched; with several processes each
+reads its own contiguous rows of every global batch (`ProcessRows`), so the
+global batch they assemble is row for row the one a single process reads. So the iterator state is one integer, the next batch index, which
 the checkpoint stores beside the model and which resumes the stream exactly.
 
 Preprocessing is the paper's: centre crop to config.data.crop (224 in the
@@ -182,14 +183,12 @@ def train_dataset(config, sources, mean, process_index: int = 0,
   else:
     raise DataError(f"data.real_fraction={frac}: use -1 (pool), 0 (synth "
                     "only), 1 (real only) or a fraction in (0, 1)")
-  if process_count > 1:
-    ds = ds[process_index::process_count]
   crop, std = config.data.crop, tuple(config.data.std)
   strength = config.data.photometric
 
   def prep(index, record):
     image = center_crop(record["image"], crop)
-    if strength > 0:
+    if strength > 0:  # seeded by the global stream index: any process count
       rng = np.random.default_rng([seed, 7, index])
       image = photometric(image, strength, rng)
     return {"image": normalize(image, mean, std),
@@ -199,7 +198,39 @@ def train_dataset(config, sources, mean, process_index: int = 0,
   if config.batch_size % process_count:
     raise DataError(f"batch_size {config.batch_size} does not split over "
                     f"{process_count} processes")
-  return ds.batch(config.batch_size // process_count, drop_remainder=True)
+  local = config.batch_size // process_count
+  if process_count > 1:
+    ds = ProcessRows(ds, config.batch_size, process_index, process_count)
+  return ds.batch(local, drop_remainder=True)
+
+
+class ProcessRows(grain.MapDataset):
+  """Process p's rows [p*b, (p+1)*b) of each global batch of B = b*count.
+
+  Local index j is row j % b of local batch j // b, so batch i of this
+  dataset is process p's slice of global batch i; a strided cut
+  (ds[p::count]) would give the same rows in another order, and the
+  micro-batches and dropout masks would differ from a 1-process run.
+  """
+
+  def __init__(self, parent: grain.MapDataset, global_batch: int,
+               process_index: int, process_count: int):
+    super().__init__(parent)
+    self._b = global_batch // process_count
+    self._global, self._offset = global_batch, process_index * self._b
+    self._length = len(parent) // global_batch * self._b
+
+  def __len__(self) -> int:
+    return self._length
+
+  def __str__(self) -> str:
+    return f"ProcessRows(offset={self._offset}, rows={self._b})"
+
+  def __getitem__(self, index):
+    if isinstance(index, slice):
+      return self.slice(index)
+    batch, row = divmod(index, self._b)
+    return self._parent[batch * self._global + self._offset + row]
 
 
 def iterate(ds: grain.MapDataset, start: int, num_threads: int):

@@ -523,6 +523,10 @@ def train(config, workdir, allow_config_change: bool = False,
       raise TrainError(f"{ckpt.directory}/{latest}: data state "
                        f"{start} != step {int(state['step'])}")
     print(f"resuming {workdir} at step {start}", file=sys.stderr)
+    # As host values, placed below like a fresh state: orbax commits them
+    # to this process's device, and jax will not move a committed array
+    # onto another process's devices.
+    state = jax.device_get(state)
   state = jax.device_put(state, repl)
   base_rng = jax.device_put(jax.random.key_data(jax.random.key(config.seed)),
                             repl)
@@ -540,9 +544,11 @@ def train(config, workdir, allow_config_change: bool = False,
 
   def run_eval():
     nonlocal predictor
-    if not evals:
+    if not evals or pi != 0:  # process 0 logs, so it alone evaluates
       return {}
     variables = {"params": state["params"]["model"], **state["model_state"]}
+    if pc > 1:  # its own replica, so the forward runs on its devices alone
+      variables = jax.tree.map(lambda x: x.addressable_data(0), variables)
     if predictor is None:  # one predictor, so its forward compiles once
       predictor = inference.Predictor(config, variables, stats)
     predictor.variables = variables
@@ -654,7 +660,13 @@ def main(argv=None) -> int:
   parser.add_argument("--workdir", required=True)
   parser.add_argument("--distributed", action="store_true",
                       help="call jax.distributed.initialize() first (one "
-                      "process per host; see docs/training.md)")
+                      "process per host; see docs/training.md); on a "
+                      "cluster jax finds the rest itself, elsewhere give "
+                      "the three flags below")
+  parser.add_argument("--coordinator_address",
+                      help="host:port of process 0 (with --distributed)")
+  parser.add_argument("--num_processes", type=int)
+  parser.add_argument("--process_id", type=int)
   parser.add_argument("--config_changed_ok", action="store_true",
                       help="resume a workdir whose config.json differs")
   parser.add_argument("--no_progress", action="store_true")
@@ -668,7 +680,11 @@ def main(argv=None) -> int:
     return 2
   add_xla_flags(config.get("xla_flags", ""))
   if args.distributed:
-    jax.distributed.initialize()
+    jax.distributed.initialize(args.coordinator_address, args.num_processes,
+                               args.process_id)
+  elif args.coordinator_address or args.num_processes or args.process_id:
+    parser.error("--coordinator_address, --num_processes and --process_id "
+                 "need --distributed")
   try:
     train(config, args.workdir, args.config_changed_ok,
           progress=not args.no_progress)

@@ -61,10 +61,26 @@ def test_mixing_ratio_and_process_shards(scene):
   poses = np.concatenate([ds[b]["pose"] for b in range(16)])
   frac = np.mean([tuple(p) in real for p in poses.round(5)])
   assert frac == pytest.approx(0.25, abs=0.05)
-  halves = [input_pipeline.train_dataset(c, sources, [0.0] * 3, i, 2)[0]["pose"]
-            for i in (0, 1)]
-  assert halves[0].shape[0] == 4
-  assert not np.array_equal(halves[0], halves[1])
+
+
+def test_process_parts_assemble_the_one_process_batch(scene):
+  """Each process reads its contiguous rows of every global batch, with the
+  photometric jitter seeded as in one process, so the global batch the
+  processes assemble equals the 1-process batch row for row."""
+  c = _config(scene, **{"data.real_fraction": 0.25, "data.photometric": 0.3})
+  sources = input_pipeline.train_sources(c)
+  whole = input_pipeline.train_dataset(c, sources, [0.0] * 3)
+  parts = [input_pipeline.train_dataset(c, sources, [0.0] * 3, i, 2)
+           for i in (0, 1)]
+  for b in (0, 5, 37):
+    assert parts[0][b]["image"].shape[0] == c.batch_size // 2
+    for key in ("image", "pose"):
+      np.testing.assert_array_equal(
+          np.concatenate([parts[0][b][key], parts[1][b][key]]), whole[b][key])
+  resumed = input_pipeline.iterate(parts[1], 5, 1)
+  np.testing.assert_array_equal(next(resumed)["pose"], parts[1][5]["pose"])
+  with pytest.raises(input_pipeline.DataError, match="does not split"):
+    input_pipeline.train_dataset(c, sources, [0.0] * 3, 0, 3)
 
 
 def test_center_crop_and_mean_subtraction():

@@ -93,6 +93,10 @@ def test_shard_processes_at_once_and_the_same_shard_twice(room, tiny_run):
         [r["sha256"] for r in m_one["splits"][split]["shards"]]
     shards.ShardedSplit(race, split, verify=True)
   assert not [p for p in race.rglob("*") if ".tmp" in p.name]
+  # The whole manifest is the 1-process one, but for the folder's name.
+  unnamed = lambda m: {**m, "config": {  # pylint: disable=g-long-lambda
+      k: v for k, v in m["config"].items() if k != "name"}}
+  assert unnamed(m_race) == unnamed(m_one)
 
 def test_changed_config_is_refused_not_mixed(room, tiny_run):
   with pytest.raises(synthesize.SynthError, match="another config"):
