@@ -22,7 +22,8 @@ import warnings
 
 import numpy as np
 
-from posejax import align, formats, geometry, imaging, labels, sfm, video
+from posejax import align, formats, geometry, imaging, labels, pairing, sfm
+from posejax import video
 from posejax import scene_dir as sd
 from posejax.render import Pinhole
 
@@ -67,8 +68,11 @@ def parse_args(argv=None):
                  help="metres per SfM unit (sets scale)")
   p.add_argument("--shard_size", type=int, default=None,
                  help="square shard image size (default by preset)")
-  p.add_argument("--matching", default="auto",
-                 choices=["auto", "sequential", "exhaustive"])
+  p.add_argument("--matching", default="auto", choices=pairing.METHODS,
+                 help="image pairs SfM matches (posejax.pairing); auto: "
+                 "all for <= 30 train frames, else the sequence for a "
+                 "video or numbered images, the poses with --poses, "
+                 "retrieval otherwise")
   p.add_argument("--max_features", type=int, default=None,
                  help="SIFT features per frame (default by preset)")
   p.add_argument("--sift_size", type=int, default=None,
@@ -243,20 +247,24 @@ def prepare(args) -> dict:
     split = video.split_names(frames.names, args.test_every)
     sd.write_json(tmp / "split.json", split)
     sift_size, sift_features = SIFT[args.preset]
-    # auto: a video is a sequence, an image folder may not be.
-    ordered = args.matching == "sequential" or (
-        args.matching == "auto" and not args.images)
+    # auto (posejax.pairing): a video is a sequence; an image folder is one
+    # when its names are numbered, and is matched by its poses when they
+    # come with it, else by retrieval.
+    order, priors = frames.names, None
+    if args.images:
+      order = pairing.sequence_order(frames.names)
+      if true is not None and set(true.names) >= set(frames.names):
+        priors = true.as_dict()
     opts = sfm.Options(
         max_image_size=args.sift_size or sift_size,
         max_num_features=args.max_features or sift_features,
-        overlap=args.overlap, ordered=ordered,
-        exhaustive_max=(0 if args.matching == "sequential" else
-                        sfm.Options.exhaustive_max),
+        overlap=args.overlap, pairing=args.matching,
+        ordered=not args.images or pairing.is_sequence(frames.names),
         fix_intrinsics=fixed, seed=args.seed)
     t0 = time.perf_counter()
     try:
       res = sfm.reconstruct(frames_dir, tmp / "sfm", split["train"],
-                            split["testA"], camera, opts, frames.names)
+                            split["testA"], camera, opts, order, priors)
     except sfm.SfMError as e:
       where = args.video or args.images or f"--scene {args.scene}"
       raise sfm.SfMError(f"{where}: {e}") from None
@@ -344,6 +352,7 @@ def prepare(args) -> dict:
             "testA": len(split["testA"]), "testA_registered": len(res["testA"]),
             "points": int(len(xyz_w)), "sfm_models": res["num_models"],
             "matched_pairs": res["num_pairs"]},
+        "pairing": res["pairing"],
         "train_unregistered": res["unregistered"],
         "testA_dropped": res["testA_dropped"],
         "testA_inliers": {n: {"inliers": v[2], "matches": v[3]}

@@ -5,11 +5,10 @@ that has imported pycolmap crashed in zlib when Pillow wrote a PNG
 (DESIGN.md), so the parent, which writes images, never imports it. The child
 returns plain numpy arrays.
 
-Matching for a video: each train frame against the next `overlap` frames,
-plus loop closure by matching every `loop_every`-th frame against all other
-such keyframes (no vocabulary tree can be downloaded, and a keyframe
-subsample makes the quadratic part small). Small captures (<= exhaustive_max
-train frames, or unordered image folders) are matched exhaustively.
+Which pairs are matched is `posejax.pairing`'s: every pair for small
+captures (<= exhaustive_max train frames), else pose priors, the sequence
+(a video, numbered file names) or retrieval by descriptors pooled from the
+frames' own SIFT features, with loop closure: O(n) pairs.
 """
 
 from __future__ import annotations
@@ -25,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from posejax import atomic
+from posejax import pairing
 
 MIN_2D3D = 12  # fewer correspondences than this cannot give a reliable pose
 
@@ -40,7 +40,10 @@ class Options:
   overlap: int = 8             # sequential neighbours matched per frame
   loop_every: int = 10         # keyframe stride for loop-closure matching
   exhaustive_max: int = 30     # match all pairs up to this many train frames
-  ordered: bool = True         # frames are a video sequence (names in order)
+  ordered: bool = True         # frames are a sequence (`order` is theirs)
+  pairing: str = "auto"        # pairing.METHODS
+  neighbours: int = 12         # pairs per image for poses / retrieval
+  loop_k: int = 5              # loop closure: similar keyframes per keyframe
   fix_intrinsics: bool = False  # given intrinsics are exact (procedural)
   min_registered: float = 0.5  # fail below this fraction of train frames
   num_threads: int = -1
@@ -48,36 +51,26 @@ class Options:
 
 
 def pairs_for(train: list[str], test: list[str], order: list[str],
-              opts: Options) -> list[tuple[str, str]]:
-  """Image pairs to match: train-train for mapping, test-train to register."""
-  n = len(train)
-  pairs = set()
-  exhaustive = (not opts.ordered) or n <= opts.exhaustive_max
-  if exhaustive:
-    pairs |= {(train[i], train[j]) for i in range(n) for j in range(i + 1, n)}
-  else:
-    for i in range(n):
-      for j in range(i + 1, min(n, i + opts.overlap + 1)):
-        pairs.add((train[i], train[j]))
-    keys = train[::max(1, opts.loop_every)]
-    pairs |= {(a, b) for k, a in enumerate(keys) for b in keys[k + 1:]}
-  pos = {name: k for k, name in enumerate(order)}
-  train_pos = np.array([pos[t] for t in train])
-  for name in test:
-    if exhaustive:
-      near = train
-    else:
-      # The train frames nearest in time see the same part of the scene.
-      idx = np.argsort(np.abs(train_pos - pos[name]), kind="stable")
-      near = [train[k] for k in idx[:2 * opts.overlap]]
-    pairs |= {(name, t) for t in near}
-  return sorted(pairs)
+              opts: Options, poses: dict | None = None,
+              descriptors=None) -> tuple[list[tuple[str, str]], str]:
+  """(image pairs to match, the method used): train-train for mapping,
+  test-train to register (posejax.pairing)."""
+  method = pairing.choose(len(train), opts.pairing, opts.ordered,
+                          poses is not None, opts.exhaustive_max)
+  return pairing.select(train, test, order, method, opts.overlap,
+                        opts.neighbours, opts.loop_every, opts.loop_k,
+                        poses, descriptors), method
 
 
 def reconstruct(frames_dir, sfm_dir, train: list[str], test: list[str],
                 camera: dict | None, opts: Options,
-                order: list[str] | None = None) -> dict[str, Any]:
-  """Runs `_reconstruct` in a spawned child; raises SfMError on failure."""
+                order: list[str] | None = None,
+                poses: dict | None = None) -> dict[str, Any]:
+  """Runs `_reconstruct` in a spawned child; raises SfMError on failure.
+
+  poses: {name: (R_WC, centre)} priors for the "poses" pairing (any frame,
+  any scale: only who is near whom is used).
+  """
   ctx = multiprocessing.get_context("spawn")
   # An executor lets the child exit normally (a Pool terminates it, and
   # pycolmap's signal handler then prints a stack trace).
@@ -87,10 +80,26 @@ def reconstruct(frames_dir, sfm_dir, train: list[str], test: list[str],
       1, mp_context=ctx, initializer=atomic.die_with_parent,
       initargs=(os.getpid(),)) as pool:
     return pool.submit(_reconstruct, str(frames_dir), str(sfm_dir), train,
-                       test, camera, opts, order or train + test).result()
+                       test, camera, opts, order or train + test,
+                       poses).result()
 
 
-def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
+def _descriptors(pycolmap, db_path, seed: int):
+  """A callable {name: VLAD descriptor} over the database's SIFT features
+  (pairing.vlad), for the names asked, one vocabulary for all of them."""
+  def table(names):
+    db = pycolmap.Database.open(db_path)
+    try:
+      ids = {im.name[:-4]: im.image_id for im in db.read_all_images()}
+      desc = [np.asarray(db.read_descriptors(ids[n]).data) for n in names]
+    finally:
+      db.close()
+    return dict(zip(names, pairing.vlad(desc, seed=seed)))
+  return table
+
+
+def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order,
+                 poses=None):
   import pycolmap  # pylint: disable=g-import-not-at-top
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
   # Fatal only: a failure is explained by SfMError's one line, and COLMAP's
@@ -135,7 +144,13 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
   timings["features"] = time.perf_counter() - t0
 
   t0 = time.perf_counter()
-  pairs = pairs_for(train, test, order, opts)
+  try:
+    pairs, method = pairs_for(train, test, order, opts, poses,
+                              _descriptors(pycolmap, db_path, opts.seed))
+  except pairing.PairingError as e:
+    raise SfMError(str(e)) from None
+  timings["pairing"] = time.perf_counter() - t0
+  t0 = time.perf_counter()
   (sfm_dir / "pairs.txt").write_text(
       "".join(f"{a}.jpg {b}.jpg\n" for a, b in pairs))
   matching = pycolmap.FeatureMatchingOptions()
@@ -213,6 +228,7 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order):
                  "width": cam.width, "height": cam.height},
       "num_models": len(models),
       "num_pairs": len(pairs),
+      "pairing": method,
       "mean_reprojection_error_px":
           float(rec.compute_mean_reprojection_error()),
       "mean_track_length": float(rec.compute_mean_track_length()),

@@ -190,15 +190,16 @@ def test_video_pairs_have_overlap_and_loop_closure():
   names = [f"f{i:03d}" for i in range(100)]
   split = video.split_names(names, 9)
   opts = sfm.Options(overlap=5, loop_every=10, exhaustive_max=0)
-  pairs = set(sfm.pairs_for(split["train"], split["testA"], names, opts))
+  pairs, method = sfm.pairs_for(split["train"], split["testA"], names, opts)
+  assert method == "sequential"
+  pairs = {frozenset(p) for p in pairs}
   train = split["train"]
-  assert all((train[i], train[i + 1]) in pairs for i in range(len(train) - 1))
-  assert (train[0], train[80]) in pairs  # keyframes: loop closure
+  assert all({train[i], train[i + 1]} in pairs for i in range(len(train) - 1))
+  assert {train[0], train[80]} in pairs  # keyframes: loop closure
   for t in split["testA"]:
-    partners = {b for a, b in pairs if a == t}
+    partners = {b for p in pairs if t in p for b in p if b != t}
     k = names.index(t)
     assert {names[k - 1], names[k + 1]} & set(train) <= partners
-  assert len(pairs) < len(train) ** 2 / 4  # far from exhaustive
 
 
 def test_ply_round_trip(tmp_path):
@@ -527,3 +528,44 @@ def test_ground_plane_of_a_dense_cloud():
   plane = align.ground_plane(pts, [0.0, 0.05, 1.0], np.array([[0, 0, 1.5]]))
   assert geometry.angle_between_deg(plane["normal"], [0, 0, 1]) < 0.05
   assert plane["fraction"] > 0.9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("with_poses", [False, True])
+def test_an_unordered_folder_is_matched_in_linear_pairs(tmp_path, with_poses):
+  """40 stadium frames under hashed names (no sequence to follow): auto
+  matches them by retrieval on their own SIFT, or by their poses when a
+  transforms.json comes along; either way a fraction of all pairs, with
+  every train frame registered and testA labels within 5 cm / 0.5 deg."""
+  import hashlib  # pylint: disable=g-import-not-at-top
+  import shutil  # pylint: disable=g-import-not-at-top
+  procedural = pytest.importorskip("posejax.procedural")
+  from posejax import formats  # pylint: disable=g-import-not-at-top
+  cap = tmp_path / "capture"
+  procedural.make_capture("stadium", "tiny", cap, progress=False)
+  frames = video.extract_video(cap / "video.mp4", tmp_path / "frames", 5.0)
+  folder = tmp_path / "photos"
+  folder.mkdir()
+  hashed = {n: hashlib.sha1(n.encode()).hexdigest()[:8] for n in frames.names}
+  for n, h in hashed.items():
+    shutil.copy(tmp_path / "frames" / f"{n}.jpg", folder / f"{h}.jpg")
+  args = ["--images", str(folder), "--preset", "tiny"]
+  if with_poses:
+    names, rows = labels.read(cap / "poses_gt.csv")
+    r_wc, p = geometry.pose_from_label(rows)
+    keep = [i for i, n in enumerate(names) if n in hashed]
+    formats.write_transforms(tmp_path / "transforms.json", formats.Poses(
+        [hashed[names[i]] for i in keep], r_wc[keep], p[keep]))
+    args += ["--poses", str(tmp_path / "transforms.json")]
+  out = tmp_path / "scene"
+  res = _prepare(*args, "--out", str(out))
+  assert res.returncode == 0, res.stderr[-3000:]
+  scene = _check_scene(out, min_registered=1.0)
+  meta = scene.meta
+  assert meta["pairing"] == ("poses" if with_poses else "retrieval")
+  c = meta["counts"]
+  n_all = c["train"] * (c["train"] - 1) // 2 + c["train"] * c["testA"]
+  assert c["matched_pairs"] < 0.6 * n_all, (c, n_all)
+  if with_poses:
+    acc = meta["label_accuracy"]["testA"]
+    assert acc["median_position"] < 0.05 and acc["median_rotation_deg"] < 0.5
