@@ -93,3 +93,22 @@ def test_profile_step_names_the_ops_of_a_traced_step(tmp_path):
   assert ops and all(v >= 0 for v in ops.values())
   # Named XLA ops (fusions, convolutions), not the executor's own spans.
   assert any("fusion" in name or "convolution" in name for name in ops)
+
+
+@pytest.mark.slow
+def test_prepare_scaling_fits_an_exponent_over_tiny_captures(tmp_path):
+  """Two tiny stadium captures (12 and 24 frames): the rows carry the
+  stages, pairs and label error, and the exponent is their slope."""
+  from benchmarks import prepare_scaling  # pylint: disable=g-import-not-at-top
+  out = tmp_path / "scaling.json"
+  assert prepare_scaling.main(["--workdir", str(tmp_path / "w"), "--preset",
+                               "tiny", "--frames", "12,24", "--json",
+                               str(out)]) == 0
+  data = json.loads(out.read_text())
+  rows = data["video"]["rows"]
+  assert [r["frames"] for r in rows] == [12, 24]
+  assert all(r["pairs"] > 0 and r["registered"] > 0.5 for r in rows)
+  assert {"sfm_features", "sfm_matching", "sfm_mapping"} <= set(
+      rows[0]["stages_s"])
+  assert data["video"]["exponent"] == pytest.approx(prepare_scaling.exponent(
+      [12, 24], [r["prepare_s"] for r in rows]))
