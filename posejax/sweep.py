@@ -218,6 +218,8 @@ def run_points(points, root, parallel: int = 1, train_module="posejax.train",
                eval_module="posejax.evaluate", dry_run=False) -> list[dict]:
   root = pathlib.Path(root)
   records = [None] * len(points)
+  t0 = time.time()
+  worked = 0  # points that trained now (skipped ones cost nothing)
   with concurrent.futures.ThreadPoolExecutor(max(1, parallel)) as pool:
     futures = {pool.submit(run_point, p, root, train_module, eval_module,
                            dry_run): i for i, p in enumerate(points)}
@@ -225,11 +227,26 @@ def run_points(points, root, parallel: int = 1, train_module="posejax.train",
       i = futures[fut]
       records[i] = fut.result()
       r = records[i]
+      worked += bool(r.get("trained_now"))
       print(f"[{k}/{len(points)}] {r['name']}: {r['status']}"
             + "".join(f"; {s} {e['median_position_m']:.3f} m "
                       f"{e['median_rotation_deg']:.2f} deg"
-                      for s, e in r["eval"].items()), flush=True)
+                      for s, e in r["eval"].items())
+            + progress(k, len(points), worked, time.time() - t0, parallel),
+            flush=True)
   return records
+
+
+def progress(done: int, total: int, trained: int, elapsed_s: float,
+             parallel: int = 1) -> str:
+  """"; 3 done, 5 left, ETA 12 min": the points left at the mean time of
+  those that trained in this invocation (a resumed sweep skips the rest)."""
+  left = total - done
+  text = f" | {done} done, {left} left"
+  if left and trained:
+    eta = elapsed_s / trained * left / max(1, min(parallel, left))
+    text += f", ETA {eta / 60:.0f} min"
+  return text
 
 
 # -- results ------------------------------------------------------------------

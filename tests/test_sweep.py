@@ -94,12 +94,23 @@ def test_sweep_runs_collects_and_skips_finished(stand_ins, capsys):
   assert "fake_train" in md  # the commands that made it
   calls = tmp_path / "runs" / "exp" / "train_calls.txt"
   assert sorted(calls.read_text().split()) == ["w=0.5", "w=2.0"]
+  out = capsys.readouterr().out
+  assert "[1/2]" in out and "1 done, 1 left, ETA" in out
+  assert "2 done, 0 left" in out
   # A second invocation trains nothing and re-evaluates nothing.
   evals = tmp_path / "runs" / "exp" / "w=0.5" / "eval" / "testA.json"
   mtime = evals.stat().st_mtime_ns
   assert _main(tmp_path, exp) == 0
   assert len(calls.read_text().split()) == 2
   assert evals.stat().st_mtime_ns == mtime
+  assert "ETA" not in capsys.readouterr().out  # nothing trained: no guess
+
+
+def test_progress_counts_points_and_guesses_from_the_trained_ones():
+  assert sweep.progress(2, 6, 2, 600.0) == " | 2 done, 4 left, ETA 20 min"
+  assert sweep.progress(2, 6, 2, 600.0, parallel=2).endswith("ETA 10 min")
+  assert sweep.progress(3, 6, 0, 5.0) == " | 3 done, 3 left"
+  assert sweep.progress(6, 6, 6, 60.0) == " | 6 done, 0 left"
 
 
 def test_failed_run_is_reported_and_others_finish(stand_ins, capsys):
