@@ -76,24 +76,20 @@ def sequential(order: list[str], overlap: int) -> set[tuple[str, str]]:
           for j in range(i + 1, min(len(order), i + overlap + 1))}
 
 
-def pose_distance(centers: np.ndarray, directions: np.ndarray,
-                  centers_b: np.ndarray | None = None,
-                  directions_b: np.ndarray | None = None) -> np.ndarray:
-  """[N, M] distance between cameras: the centre distance in units of the
+def pose_distance(centers: np.ndarray, directions: np.ndarray) -> np.ndarray:
+  """[N, N] distance between cameras: the centre distance in units of the
   median spacing between neighbouring cameras, plus the angle between the
   viewing directions in radians times 4 (two cameras a spacing apart
   looking the same way are as near as two at one place 15 deg apart)."""
+  from scipy.spatial import cKDTree  # pylint: disable=g-import-not-at-top
   centers = np.asarray(centers, np.float64)
   directions = np.asarray(directions, np.float64)
-  cb = centers if centers_b is None else np.asarray(centers_b, np.float64)
-  db = directions if directions_b is None else np.asarray(directions_b,
-                                                          np.float64)
-  gap = np.linalg.norm(centers[:, None] - centers[None], axis=-1)
-  np.fill_diagonal(gap, np.inf)
-  spacing = float(np.median(gap.min(axis=1))) if len(centers) > 1 else 1.0
-  spacing = spacing if np.isfinite(spacing) and spacing > 0 else 1.0
-  dist = np.linalg.norm(centers[:, None] - cb[None], axis=-1) / spacing
-  cos = np.clip(directions @ db.T, -1.0, 1.0)
+  spacing = 1.0
+  if len(centers) > 1:  # k=2: the nearest camera other than itself
+    spacing = float(np.median(cKDTree(centers).query(centers, k=2)[0][:, 1]))
+    spacing = spacing if np.isfinite(spacing) and spacing > 0 else 1.0
+  dist = np.linalg.norm(centers[:, None] - centers[None], axis=-1) / spacing
+  cos = np.clip(directions @ directions.T, -1.0, 1.0)
   return dist + 4.0 * np.arccos(cos)
 
 

@@ -7,20 +7,15 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import sys
 import textwrap
 
 from posejax import sweep
 
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+from test_sweep import TRAIN  # pylint: disable=wrong-import-position
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
-TRAIN = textwrap.dedent("""
-    import json, pathlib, sys
-    args = sys.argv[1:]
-    workdir = pathlib.Path(args[args.index("--workdir") + 1])
-    over = dict(a[len("--config."):].split("=", 1) for a in args
-                if a.startswith("--config."))
-    workdir.mkdir(parents=True, exist_ok=True)
-    (workdir / "config.json").write_text(json.dumps(over))
-""")
 # Position best at w = 1 (1 + |log10 w|) and rotation best at large w, each
 # moved by the seed: 0.1 per seed, so w = 1 against w = 30 is beyond the
 # spread in position.
