@@ -200,7 +200,7 @@ def update_if(good, tx, grads, params, opt_state, conditional=None):
     return optax.apply_updates(params, updates), opt_state
 
   if conditional is None:
-    conditional = jax.default_backend() == "cpu"
+    conditional = layers.cpu_tricks()
   if conditional:
     return jax.lax.cond(good, update, lambda operands: operands[:2],
                         (params, opt_state, grads))

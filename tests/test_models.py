@@ -316,3 +316,38 @@ def test_folded_frozen_batchnorm_matches_flax_batchnorm():
     np.testing.assert_allclose(np.asarray(ours[path[0]][path[1]]),
                                np.asarray(ref[path[0]][path[1]]),
                                rtol=1e-4, atol=1e-5, err_msg="/".join(path))
+
+
+@pytest.mark.parametrize("name,norm", [("caffenet", "none"),
+                                       ("googlenet", "group"),
+                                       ("vgg16", "none")])
+def test_plain_path_computes_what_the_cpu_tricks_do(name, norm, monkeypatch):
+  """Off XLA:CPU (a GPU) the layers take their plain forms (cpu_tricks):
+  reduce_window pools, jnp.sum, nn.relu, no conditionals. Forced here with
+  POSEJAX_PLAIN_XLA=1, that path gives the loss and every gradient of the
+  CPU path, and its lowered step has none of the CPU path's conditionals."""
+  model = get_model_cls(name)(width=0.125, norm=norm)
+  variables = layers.init_params(model, (1, 56, 56, 3), 0)
+  rng = np.random.default_rng(0)
+  x = jnp.asarray(rng.normal(size=(2, 56, 56, 3)), jnp.float32)
+
+  def loss(params):
+    pose, _ = model.apply({**variables, "params": params}, x)
+    return jnp.sum(jnp.square(pose - 1.0))
+
+  step = lambda: jax.jit(jax.value_and_grad(loss))
+  conds = lambda: (lambda t: t.count("stablehlo.case") + t.count(
+      "stablehlo.if"))(step().lower(variables["params"]).as_text())
+  assert layers.cpu_tricks()
+  tricks_loss, tricks_grad = step()(variables["params"])
+  assert conds() > 0
+  monkeypatch.setenv("POSEJAX_PLAIN_XLA", "1")
+  assert not layers.cpu_tricks()
+  plain_loss, plain_grad = step()(variables["params"])
+  assert conds() == 0
+  np.testing.assert_allclose(float(plain_loss), float(tricks_loss), rtol=1e-5)
+  for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(plain_grad),
+                          jax.tree.leaves(tricks_grad)):
+    scale = float(jnp.max(jnp.abs(b))) + 1e-12
+    np.testing.assert_allclose(np.asarray(a) / scale, np.asarray(b) / scale,
+                               atol=1e-4, err_msg=jax.tree_util.keystr(path))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from typing import Sequence
 
 import flax.linen as nn
@@ -21,6 +22,20 @@ conv_init = nn.initializers.variance_scaling(2.0, "fan_in", "normal")
 # The final regressor starts near zero so the first steps do not fling the
 # prediction (and the loss) far from the targets' scale.
 out_init = nn.initializers.normal(0.01)
+
+
+def cpu_tricks() -> bool:
+  """Whether the XLA:CPU workarounds in this module apply (read at trace time).
+
+  They exist for XLA's CPU backend alone (each says why below). On a GPU or
+  TPU every one of them is its plain form: nn.max_pool's reduce_window,
+  jnp.sum, nn.relu, y + bias and no conditional, because a conditional
+  there syncs with the host and cuDNN and XLA:GPU fuse the plain ops well.
+  POSEJAX_PLAIN_XLA=1 takes the plain path on the CPU too, so a test can
+  check that both paths compute the same thing.
+  """
+  return (jax.default_backend() == "cpu"
+          and os.environ.get("POSEJAX_PLAIN_XLA", "") != "1")
 
 
 def scaled(channels: int, width: float, multiple: int = 1) -> int:
@@ -64,6 +79,10 @@ def max_pool(x, window: int, stride: int, pad: int = 0, ceil: bool = True):
   if top or bottom or left or right:
     x = jnp.pad(x, ((0, 0), (top, bottom), (left, right), (0, 0)),
                 constant_values=-jnp.inf)
+  if not cpu_tricks():
+    return jax.lax.reduce_window(x, -jnp.inf, jax.lax.max,
+                                 (1, window, window, 1),
+                                 (1, stride, stride, 1), "VALID")
   return _max_pool_valid(x, window, stride)
 
 
@@ -207,6 +226,8 @@ def sum_rows(x: jax.Array) -> jax.Array:
   float64 sum (docs/performance.md).
   """
   x = x.reshape(-1, x.shape[-1])
+  if not cpu_tricks():
+    return x.sum(0)
   while x.shape[0] > 32:
     if x.shape[0] % 32:
       x = jnp.pad(x, ((0, -x.shape[0] % 32), (0, 0)))
@@ -231,7 +252,7 @@ def _through_conditional(x: jax.Array, token) -> jax.Array:
   compile time. Other backends get x: a GPU conditional would sync with
   the host.
   """
-  if jax.default_backend() != "cpu":
+  if not cpu_tricks():
     return x
   value = token()
   return jax.lax.cond(value == value, _same, _plus_zero, x)
@@ -274,8 +295,13 @@ def after(x: jax.Array, tree) -> jax.Array:
       for leaf in jax.tree.leaves(tree)))
 
 
-@jax.custom_vjp
 def relu_stored(x: jax.Array) -> jax.Array:
+  """nn.relu, through _relu_stored on XLA:CPU (cpu_tricks)."""
+  return _relu_stored(x) if cpu_tricks() else nn.relu(x)
+
+
+@jax.custom_vjp
+def _relu_stored(x: jax.Array) -> jax.Array:
   """ReLU; under differentiation its output and its input's gradient each
   go through materialize (a conv's activation, and the gradient at its
   output, are what XLA:CPU recomputed in the weight-gradient transposes and
@@ -294,12 +320,16 @@ def _relu_stored_bwd(y, g):
   return (materialize(jnp.where(y > 0, g, jnp.zeros((), g.dtype))),)
 
 
-relu_stored.defvjp(_relu_stored_fwd, _relu_stored_bwd)
+_relu_stored.defvjp(_relu_stored_fwd, _relu_stored_bwd)
+
+
+def add_bias(y: jax.Array, bias: jax.Array) -> jax.Array:
+  """y + bias over the last axis; on XLA:CPU its bias gradient is sum_rows's."""
+  return _add_bias(y, bias) if cpu_tricks() else y + bias
 
 
 @jax.custom_vjp
-def add_bias(y: jax.Array, bias: jax.Array) -> jax.Array:
-  """y + bias over the last axis, with the bias gradient from sum_rows."""
+def _add_bias(y: jax.Array, bias: jax.Array) -> jax.Array:
   return y + bias
 
 
@@ -311,7 +341,7 @@ def _add_bias_bwd(bias_like, g):
   return g, sum_rows(g).astype(bias_like.dtype)
 
 
-add_bias.defvjp(_add_bias_fwd, _add_bias_bwd)
+_add_bias.defvjp(_add_bias_fwd, _add_bias_bwd)
 
 
 class Conv(nn.Module):
