@@ -75,6 +75,7 @@ PRESETS = {
                         check_views=4, max_faces=20_000, texture_short=128,
                         fill_px=3, max_points=50_000),
     "demo": DenseConfig(),
+    "gpu": DenseConfig(),  # the gpu preset renders the demo capture's model
     "paper": DenseConfig(long_side=320, num_depths=128, ground_planes=64,
                          num_sources=6,
                          check_views=8, min_consistent=2, max_faces=300_000,

@@ -78,6 +78,9 @@ PRESETS = {
     # three seeds in both position and rotation on testA (docs/training.md).
     "demo": SamplerConfig(num_photos=3000, yaw_window_deg=15.0,
                           min_coverage=0.5, redraws=4),
+    # The demo's sampler with 20k photos (scripts/accelerator_run.sh).
+    "gpu": SamplerConfig(num_photos=20_000, yaw_window_deg=15.0,
+                         min_coverage=0.5, redraws=4),
     "paper": SamplerConfig(num_photos=100_000, yaw_step_deg=15.0,
                            pitches_deg=(-20.0, -10.0, 0.0, 10.0, 20.0),
                            rolls_deg=(-5.0, 0.0, 5.0),

@@ -29,7 +29,7 @@ import numpy as np
 from posejax import atomic, dense, geometry, labels, sampler, shaders, shards
 from posejax.render import Pinhole, Renderer
 
-SHARD_IMAGES = {"tiny": 32, "demo": 500, "paper": 1000}
+SHARD_IMAGES = {"tiny": 32, "demo": 500, "gpu": 1000, "paper": 1000}
 DEFAULT_VARIANTS = ("plain", "noon", "dusk", "overcast", "clouds", "storm",
                     "jitter")
 
