@@ -69,7 +69,7 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
   c.model = dict(name=model, width={"tiny": 0.125, "demo": 0.25,
                                      "gpu": 1.0, "paper": 1.0}[preset],
                  head_dim=2048, dropout=preset == "paper", variant="caffe",
-                 norm="none",
+                 norm="none", pool=1,
                  # Off in the paper preset: the paper regresses raw units.
                  normalize_targets=preset != "paper")
   c.loss = dict(name="euclidean", kind="squared", w=(1.0,) * 6,

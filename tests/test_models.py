@@ -28,6 +28,34 @@ def test_models_return_pose_and_named_aux_heads(name, extras):
     assert out[k].shape == pose.shape
 
 
+def test_spatial_pool_head_sees_where_things_are():
+  """model.pool=2: the head reads the last map as a 2 x 2 grid of means
+  (where things are), whose average is the paper's global mean (pool=1)."""
+  import ml_collections  # pylint: disable=g-import-not-at-top
+  from posejax import models  # pylint: disable=g-import-not-at-top
+  config = ml_collections.ConfigDict(dict(
+      name="googlenet", width=0.125, head_dim=64, dropout=False,
+      variant="caffe", norm="group", pool=2))
+  model = models.build(config, "pose6")
+  variables = layers.init_params(model, (1, 64, 64, 3), 0)
+  image = jax.random.normal(jax.random.key(0), (1, 64, 64, 3))
+  _, out = model.apply(variables, image)
+  # The same weights with the head cut to the global mean's width.
+  flat_variables = jax.tree_util.tree_map(lambda v: v, variables)
+  fc_new = flat_variables["params"]["head"]["fc_new"]
+  fc_new["kernel"] = fc_new["kernel"][:out["pre_logits"].shape[1] // 4]
+  _, flat_out = model.clone(pool=1).apply(flat_variables, image)
+  assert out["pre_logits"].shape[1] == 4 * flat_out["pre_logits"].shape[1]
+  # Each of the four bins is a mean over its quarter; their mean is the
+  # global mean the paper's head reads (the 64 px map is 2 x 2).
+  bins = out["pre_logits"].reshape(1, -1, 4)
+  np.testing.assert_allclose(bins.mean(-1), flat_out["pre_logits"],
+                             rtol=1e-5, atol=1e-6)
+  config.name = "caffenet"
+  with pytest.raises(ValueError, match="model.pool=2 applies to googlenet"):
+    models.build(config, "pose6")
+
+
 @pytest.mark.parametrize("name", ["caffenet", "googlenet", "vgg16"])
 def test_group_norm_variant_normalizes_every_conv(name):
   """norm="group": a GroupNorm after every conv (no conv bias, no LRN), so

@@ -30,11 +30,19 @@ def get_model_cls(name: str):
 def build(model_config: ml_collections.ConfigDict, target: str):
   """The Flax module for config.model and the loss's target kind."""
   cls = get_model_cls(model_config.name)
+  kwargs = {}
+  pool = model_config.get("pool", 1)  # workdirs from before have none
+  if pool != 1:
+    if not hasattr(cls, "pool"):
+      raise ValueError(f"model.pool={pool} applies to googlenet and posenet "
+                       f"only; {model_config.name}'s FCs already read a "
+                       "spatial map")
+    kwargs["pool"] = pool
   return cls(num_outputs=TARGET_WIDTH[target], width=model_config.width,
              head_dim=model_config.head_dim, dropout=model_config.dropout,
              variant=model_config.variant,
              # Workdirs written before the option existed have no norm.
-             norm=model_config.get("norm", "none"))
+             norm=model_config.get("norm", "none"), **kwargs)
 
 
 def scale_outputs(pose, extras, shift, scale):

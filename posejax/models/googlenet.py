@@ -112,10 +112,17 @@ class Model(nn.Module):
   dropout: bool = True
   variant: str = "caffe"
   norm: str = "none"
+  # The main head's input: 1 is the paper's global average pool; s > 1 pools
+  # the last map to s x s bins and flattens them, so the head sees where
+  # things are in the frame and not only what is there (yaw and pitch move
+  # the scene across the image; a global mean is blind to that shift).
+  pool: int = 1
 
   @nn.compact
   def __call__(self, x, train: bool = False):
     layers.check_variant("googlenet", self.variant)
+    if self.pool < 1:
+      raise ValueError(f"model.pool must be >= 1, got {self.pool}")
     layers.check_norm(self.norm)
     bn = self.variant == "torchvision"
     lrn = not bn and self.norm == "none"  # GroupNorm takes LRN's place
@@ -141,7 +148,10 @@ class Model(nn.Module):
         extras[aux] = AuxHead(self.num_outputs, w, head_dim,
                               0.7 if self.dropout else 0.0, bn, self.norm,
                               name=aux)(x, train)
-    x = jnp.mean(x, axis=(1, 2))
+    if self.pool == 1:
+      x = jnp.mean(x, axis=(1, 2))
+    else:
+      x = layers.flatten_chw(layers.adaptive_avg_pool(x, (self.pool,) * 2))
     extras["pre_logits"] = x
     x = nn.Dropout((0.2 if bn else 0.4) if self.dropout else 0.0,
                    deterministic=not train)(x)
