@@ -10,7 +10,7 @@ Two ways to find it, as in the paper's pipeline:
   horizontal layer of points below the cameras is the ground, and the
   cameras' height above it sets the scale from `camera_height`. Yaw is free:
   the first mapped camera looks along +y. The origin is the centroid of the
-  mapping cameras (DESIGN.md).
+  mapping cameras (docs/conventions.md).
 
 `level` turns an imported frame whose z is not up (NeRF tools set "up" from
 the mean image-up, which fails for cameras looking down at an object) into

@@ -1,4 +1,4 @@
-"""Localization errors and their summaries (DESIGN.md, "Errors").
+"""Localization errors and their summaries (docs/evaluation.md, "Metrics").
 
 Position error is the distance between camera centres in metres; rotation
 error is the geodesic angle between the two rotations, taken from the label

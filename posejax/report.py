@@ -92,7 +92,7 @@ def aggregate_seeds(per_seed: dict) -> dict:
   return out
 
 
-# Median errors (m, deg) that DESIGN.md quotes from the paper (school
+# Median errors (m, deg) of the paper's own Table 2 (school
 # stadium); only these are known here, so other cells stay empty.
 PAPER = {
     ("posenet_star", "testA"): (3.03, 8.15),

@@ -1,4 +1,4 @@
-"""The scene directory (DESIGN.md): writing it atomically, and reading it.
+"""The scene directory (docs/scenes.md): writing it atomically, and reading it.
 
 prepare builds the whole directory under `<out>.partial-<pid>` and renames
 it into place last, so a failed run never leaves a scene.json behind and a

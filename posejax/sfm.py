@@ -2,7 +2,7 @@
 
 Everything here runs in a spawned child process (`reconstruct`): a process
 that has imported pycolmap crashed in zlib when Pillow wrote a PNG
-(DESIGN.md), so the parent, which writes images, never imports it. The child
+(docs/decisions.md, "Pitfalls"), so the parent, which writes images, never imports it. The child
 returns plain numpy arrays.
 
 Which pairs are matched is `posejax.pairing`'s: every pair for small

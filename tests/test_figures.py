@@ -46,7 +46,7 @@ def test_map_draws_points_path_and_predictions(tmp_path):
 
 
 def test_headings_follow_yaw():
-  # yaw 0 looks along +y, yaw 90 along -x (DESIGN.md conventions).
+  # yaw 0 looks along +y, yaw 90 along -x (docs/conventions.md).
   pyr = np.array([[0.0, 0.0, 0.0], [0.0, 90.0, 0.0], [30.0, 180.0, 5.0]])
   rows = geometry.label_from_pose(geometry.matrix_from_euler(pyr),
                                   np.zeros((3, 3)))

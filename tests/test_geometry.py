@@ -1,4 +1,4 @@
-"""The pose conventions of DESIGN.md, checked against scipy and by round trips."""
+"""The pose conventions of docs/conventions.md, checked against scipy and by round trips."""
 
 import hypothesis
 import hypothesis.extra.numpy as hnp
@@ -20,7 +20,7 @@ pyr_strategy = st.tuples(pitch, edge_angle, edge_angle).map(np.array)
 
 
 def scipy_matrix(pyr):
-  """DESIGN.md's formula, verbatim."""
+  """The Euler formula of docs/conventions.md, verbatim."""
   pyr = np.asarray(pyr)
   ypr = pyr[..., [1, 0, 2]]
   return Rotation.from_euler("ZXY", ypr, degrees=True).as_matrix() @ geometry.R0

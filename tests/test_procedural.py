@@ -214,7 +214,7 @@ print(json.dumps({
 @pytest.mark.parametrize("scene", ["stadium", "courtyard"])
 def test_tiny_capture_is_matchable_by_sfm(scene, tmp_path):
   """SIFT + sequential matching + incremental mapping (pycolmap, in its own
-  process: DESIGN.md's zlib pitfall) registers the whole tiny capture, and
+  process: the zlib pitfall of docs/decisions.md) registers the whole tiny capture, and
   the reconstructed camera centres match the true ones up to Sim(3)."""
   info = procedural.make_capture(scene, "tiny", tmp_path / "cap", progress=False)
   res = subprocess.run([sys.executable, "-c", _SFM, str(tmp_path / "cap"),
