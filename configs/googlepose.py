@@ -9,21 +9,15 @@ Command:
       --workdir runs/googlepose
 Result (demo preset: GroupNorm, standardized residuals with yaw as
 (sin, cos), warm-up + cosine, 1000 steps, photos within +-15 deg of the
-capture's headings with its pitch and roll; make demo from a fresh clone
-at 0ad4adc on a 2-core AMD EPYC, 2026-12-17): GoogLePose-dagger testA
-median 0.77 m / 1.75 deg, testB 2.17 m / 5.68 deg, against PoseNet*
-1.29 m / 2.02 deg. Over 3 seeds on Table 2's scene (docs/training.md)
-GoogLePose-dagger 0.649 m / 1.64 deg on testA. With the photos of f445929
-(experiments/results/table2.md) GoogLePose (synthesized only) gave 2.39 m
-/ 5.38 deg on testA and 2.77 m / 6.17 deg on testB. The paper's form:
---config.model.norm=none --config.loss.units=raw --config.loss.rotation=euler
---config.optim.decay=step (at 300 steps on the old all-round synthesis:
-11.4 m / 19.2 deg, docs/training.md). The paper's loss alone
-(--config.loss.units=raw --config.loss.rotation=euler, the demo's recipe
-otherwise) at its best w, --config.loss.w=1,1,1,0.1,0.1,0.1:
-GoogLePose-dagger testA 0.654 m / 2.93 deg against the default's 0.523 m /
-2.42 deg on the same scene and seed (docs/training.md). The tiny preset
-runs in CI.
+capture's headings with its pitch and roll), Table 2 over 3 seeds
+(experiments/results/table2.md): GoogLePose-dagger testA median 0.81 m /
+1.75 deg, testB 2.00 m / 5.70 deg, against PoseNet* 1.53 m / 1.87 deg;
+GoogLePose (synthesized only) 1.45 m / 2.65 deg and 2.07 m / 5.92 deg.
+The paper's form: --config.model.norm=none --config.loss.units=raw
+--config.loss.rotation=euler --config.optim.decay=step. The paper's loss
+alone (--config.loss.units=raw --config.loss.rotation=euler, the demo's
+recipe otherwise) is swept over w in experiments/results/w_ablation.md.
+The tiny preset runs in CI.
 """
 
 from posejax import configlib, train

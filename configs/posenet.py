@@ -7,11 +7,11 @@ learn_weights=true swaps beta for Kendall 2017's learned weighting.
 Command:
   python -m posejax.train --config configs/posenet.py:preset=demo,scene_dir=data/x \
       --workdir runs/posenet
-Result (demo preset, 1000 steps, the published layout at a constant rate;
-make demo from a fresh clone at f445929, 2-core AMD EPYC, 2026-12-17):
-testA median 1.93 m / 1.63 deg, testB 8.45 m / 25.14 deg; over 3 seeds
-1.33 m / 1.67 deg, and with norm=group (the GoogLePose recipe) 2.15 m /
-1.76 deg (experiments/results/table2.md);
+Result (demo preset, 1000 steps, the published layout at a constant
+rate), Table 2 over 3 seeds (experiments/results/table2.md): testA median
+1.53 m / 1.87 deg, testB 7.45 m / 23.50 deg. With norm=group (the
+GoogLePose recipe) it was behind in both testA measures at the first
+pass (docs/evaluation.md);
 single-seed A/Bs in docs/training.md.
 """
 
