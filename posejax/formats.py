@@ -6,8 +6,8 @@
 - Cambridge Landmarks `dataset_*.txt`: image, camera centre, R_CW wxyz.
 - 7-Scenes `frame-XXXXXX.pose.txt`: camera-to-world 4x4, OpenCV axes.
 
-Every reader returns `Poses` in the conventions of docs/conventions.md (R_WC, camera
-centre); names are file paths without their suffix, relative to the images
+Every reader returns `Poses` in the conventions of docs/conventions.md
+(R_WC, camera centre); names are file paths without their suffix, relative to the images
 root, so they match frame names. Rotations are converted only through
 posejax.geometry.
 """

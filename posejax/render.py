@@ -1,8 +1,8 @@
 """Headless rendering with pyrender: one camera model for every stage.
 
 Procedural captures, synthesized photos and fidelity checks all render
-through `Renderer`, so a pose in the conventions of docs/conventions.md (R_WC, camera
-centre p, OpenCV camera axes) and pinhole intrinsics mean the same pixels
+through `Renderer`, so a pose in the conventions of docs/conventions.md
+(R_WC, camera centre p, OpenCV camera axes) and pinhole intrinsics mean the same pixels
 everywhere. EGL is the default platform: Mesa's llvmpipe on a CPU machine,
 the NVIDIA driver on a GPU one.
 """

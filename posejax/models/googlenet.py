@@ -115,7 +115,8 @@ class Model(nn.Module):
   # The main head's input: 1 is the paper's global average pool; s > 1 pools
   # the last map to s x s bins and flattens them, so the head sees where
   # things are in the frame and not only what is there (yaw and pitch move
-  # the scene across the image; a global mean is blind to that shift).
+  # the scene across the image; a global mean is blind to that shift). At
+  # the demo budget it generalized worse (docs/training.md), hence 1.
   pool: int = 1
 
   @nn.compact

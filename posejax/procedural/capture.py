@@ -122,8 +122,8 @@ def render_views(scene: str, seed: int, lighting: str, cam: render.Pinhole,
                  r_wc, p, progress: bool = False):
   """Renders the true scene -> (rgb uint8 [N, H, W, 3], depth float32 [N, H, W]).
 
-  Poses follow docs/conventions.md (R_WC, camera centre, OpenCV axes). Depth is the
-  camera-z distance to the scene's surfaces; sky pixels get 0, like
+  Poses follow docs/conventions.md (R_WC, camera centre, OpenCV axes).
+  Depth is the camera-z distance to the scene's surfaces; sky pixels get 0, like
   render.Renderer's "nothing drawn".
   """
   _check(scene, lighting=lighting)
