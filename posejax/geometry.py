@@ -345,6 +345,41 @@ def random_rotations(n, rng: np.random.Generator):
   return matrix_from_quat(random_quats(n, rng))
 
 
+def camera_turn(angles_deg):
+  """[..., 3] (tilt, pan, roll) degrees -> [..., 3, 3] turn in the camera frame.
+
+  Turns about the camera's own x (right), y (down) and z (forward) axes:
+  R = Ry(pan) @ Rx(tilt) @ Rz(roll). With
+  R_WC' = R_WC @ R the camera stays where it is and looks elsewhere: tilt > 0
+  looks up, pan > 0 looks right, roll > 0 turns the image clockwise.
+  """
+  xp = _xp(angles_deg)
+  a = xp.deg2rad(xp.asarray(angles_deg, dtype=xp.float64 if xp is np else None))
+  return _rot_y(a[..., 1], xp) @ _rot_x(a[..., 0], xp) @ _rot_z(a[..., 2], xp)
+
+
+def turn_label(label, turn):
+  """[..., 10] label rows, [..., 3, 3] camera_turn -> the turned camera's rows.
+
+  The position stays; the rotation becomes R_WC @ turn, with quaternion and
+  Euler columns both recomputed from it.
+  """
+  r_wc, p = pose_from_label(label)
+  return label_from_pose(r_wc @ turn, p)
+
+
+def turn_homography(k, turn):
+  """[3, 3] intrinsics K, [..., 3, 3] turn -> [..., 3, 3] pixel map H.
+
+  A camera turned about its centre sees a homography of what it saw: the
+  turned image's pixel u shows the original's pixel H u (homogeneous, in
+  the intrinsics' own pixel frame), H = K turn K^-1. Exact for every point
+  the original saw, whatever its depth.
+  """
+  k = np.asarray(k, np.float64)
+  return k @ np.asarray(turn) @ np.linalg.inv(k)
+
+
 # The label rows every stage shares: name,x,y,z,qw,qx,qy,qz,pitch,yaw,roll.
 LABEL_COLUMNS = ("x", "y", "z", "qw", "qx", "qy", "qz", "pitch", "yaw", "roll")
 

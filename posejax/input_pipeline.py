@@ -15,6 +15,10 @@ inference), no mirroring. config.data.std divides afterwards (torchvision's
 ImageNet weights expect it; 1 = Caffe's plain mean subtraction). Optional
 photometric jitter (config.data.photometric > 0) changes brightness,
 contrast and colour balance per image, seeded by the image's stream index.
+Optional turns (config.data.rotate_deg) show each train photo as its camera
+would see it turned about its own centre, with the label turned to match:
+exact for a pinhole, so it adds orientations at every position without
+label noise (a shifted crop would be a pan whose label did not move).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import pathlib
 import grain
 import numpy as np
 
+from posejax import geometry
 from posejax import shards
 
 
@@ -146,6 +151,36 @@ def center_crop(images: np.ndarray, crop: int) -> np.ndarray:
   return images[..., top:top + crop, left:left + crop, :]
 
 
+def turned_crop(image: np.ndarray, k, turn, crop: int) -> np.ndarray:
+  """The centre crop that `image`'s camera (intrinsics k) sees turned by `turn`.
+
+  uint8 [S, S, 3] -> float32 [crop, crop, 3], bilinear. Each crop pixel
+  reads the source at geometry.turn_homography; the margin the centre crop
+  leaves (8 px a side at 128 -> 112, about 3 degrees of pan) holds what the
+  turned view brings into frame, and anything beyond it repeats the edge.
+  """
+  h, w = image.shape[:2]
+  top, left = (h - crop) // 2, (w - crop) // 2
+  m = geometry.turn_homography(k, turn)
+  # Pixel centres at integer + 0.5 of the intrinsics' frame (render.Pinhole).
+  u = np.arange(crop, dtype=np.float64)[None, :] + left + 0.5
+  v = np.arange(crop, dtype=np.float64)[:, None] + top + 0.5
+  den = m[2, 0] * u + m[2, 1] * v + m[2, 2]
+  x = (m[0, 0] * u + m[0, 1] * v + m[0, 2]) / den - 0.5
+  y = (m[1, 0] * u + m[1, 1] * v + m[1, 2]) / den - 0.5
+  x = np.clip(x, 0, w - 1).astype(np.float32)
+  y = np.clip(y, 0, h - 1).astype(np.float32)
+  x0 = np.minimum(x.astype(np.int32), w - 2)
+  y0 = np.minimum(y.astype(np.int32), h - 2)
+  fx, fy = (x - x0)[..., None], (y - y0)[..., None]
+  # Gathers from the flat image: half the time of 2-D fancy indexing.
+  flat = np.asarray(image).reshape(-1, image.shape[-1]).astype(np.float32)
+  i = y0 * w + x0
+  a, b, c, d = flat[i], flat[i + 1], flat[i + w], flat[i + w + 1]
+  upper, lower = a + (b - a) * fx, c + (d - c) * fx
+  return upper + (lower - upper) * fy
+
+
 def normalize(images, mean, std) -> np.ndarray:
   """uint8 crops -> float32 (x - mean) / std."""
   x = np.asarray(images, np.float32) - np.asarray(mean, np.float32)
@@ -162,6 +197,30 @@ def photometric(image: np.ndarray, strength: float,
   contrast = 1.0 + rng.uniform(-strength, strength)
   x = (x - mean) * contrast + mean
   return np.clip(x * gain * color, 0.0, 255.0)
+
+
+def shard_intrinsics(sources) -> np.ndarray:
+  """The one 3x3 K of the train splits' photos (their manifests' camera).
+
+  Real frames and synthesized photos share the scene's shard camera; a
+  turn is exact only with the K the photo was taken with, so splits that
+  disagree are an error, not an average.
+  """
+  ks = {}
+  for split in sources.values():
+    cam = split.manifest.get("camera")
+    if not cam:
+      raise DataError(f"{split.root}/manifest.json has no camera: "
+                      "data.rotate_deg needs the photos' intrinsics")
+    ks[str(split.root)] = np.array([[cam["fx"], 0, cam["cx"]],
+                                    [0, cam["fy"], cam["cy"]], [0, 0, 1]])
+  first = next(iter(ks.values()))
+  for root, kk in ks.items():
+    if not np.allclose(kk, first, rtol=1e-6):
+      raise DataError(f"{root}: camera {kk.tolist()} differs from "
+                      f"{next(iter(ks))}'s {first.tolist()}; data.rotate_deg "
+                      "needs one camera for all train photos")
+  return first
 
 
 def train_dataset(config, sources, mean, process_index: int = 0,
@@ -185,14 +244,23 @@ def train_dataset(config, sources, mean, process_index: int = 0,
                     "only), 1 (real only) or a fraction in (0, 1)")
   crop, std = config.data.crop, tuple(config.data.std)
   strength = config.data.photometric
+  turn_max = np.asarray(config.data.rotate_deg, np.float64)
+  k = shard_intrinsics(sources) if turn_max.any() else None
 
   def prep(index, record):
-    image = center_crop(record["image"], crop)
+    pose = np.asarray(record["pose"], np.float64)
+    if k is not None:  # seeded by the global stream index, as below
+      turn = geometry.camera_turn(np.random.default_rng(
+          [seed, 11, index]).uniform(-turn_max, turn_max))
+      image = turned_crop(record["image"], k, turn, crop)
+      pose = geometry.turn_label(pose, turn)
+    else:
+      image = center_crop(record["image"], crop)
     if strength > 0:  # seeded by the global stream index: any process count
       rng = np.random.default_rng([seed, 7, index])
       image = photometric(image, strength, rng)
     return {"image": normalize(image, mean, std),
-            "pose": np.asarray(record["pose"], np.float32)}
+            "pose": pose.astype(np.float32)}
 
   ds = ds.map_with_index(prep)
   if config.batch_size % process_count:

@@ -69,7 +69,7 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
   c.model = dict(name=model, width={"tiny": 0.125, "demo": 0.25,
                                      "gpu": 1.0, "paper": 1.0}[preset],
                  head_dim=2048, dropout=preset == "paper", variant="caffe",
-                 norm="none", pool=1,
+                 norm="none", pool=1, coords=False,
                  # Off in the paper preset: the paper regresses raw units.
                  normalize_targets=preset != "paper")
   c.loss = dict(name="euclidean", kind="squared", w=(1.0,) * 6,
@@ -85,6 +85,10 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
   c.data = dict(crop={"tiny": 56, "demo": 112, "gpu": 224,
                       "paper": 224}[preset],
                 std=(1.0, 1.0, 1.0), real_fraction=0.0, photometric=0.0,
+                # Max |tilt, pan, roll| (degrees) of the label-consistent
+                # turn each train photo gets (input_pipeline.turned_crop);
+                # 0 = the paper's plain centre crop.
+                rotate_deg=(0.0, 0.0, 0.0),
                 num_threads=8 if preset == "gpu" else 2)
   c.batch_size = {"tiny": 8, "demo": 32, "gpu": 64, "paper": 90}[preset]
   c.accum_steps = 1

@@ -97,3 +97,83 @@ def test_missing_shards_name_the_file(tmp_path):
   c = _config(tmp_path)
   with pytest.raises(input_pipeline.DataError, match="manifest.json"):
     input_pipeline.train_sources(c)
+
+
+def _textured_room():
+  """A sphere of smooth colour bands around the origin, unlit."""
+  import pyrender  # pylint: disable=g-import-not-at-top
+  import trimesh  # pylint: disable=g-import-not-at-top
+  room = trimesh.creation.icosphere(subdivisions=6, radius=20.0)
+  room.invert()  # seen from inside: pyrender culls back faces
+  d = room.vertices / 20.0
+  bands = np.stack([np.sin(9 * d[:, 0] + 3 * d[:, 2]), np.sin(11 * d[:, 1]),
+                    np.cos(7 * d[:, 2] - 5 * d[:, 0])], -1)
+  room.visual.vertex_colors = np.c_[(127 + 120 * bands).astype(np.uint8),
+                                    np.full(len(d), 255, np.uint8)]
+  scene = pyrender.Scene(ambient_light=np.ones(3))
+  scene.add(pyrender.Mesh.from_trimesh(room, smooth=True))
+  return scene
+
+
+def test_turned_crop_is_what_the_turned_camera_renders():
+  from posejax import geometry, render  # pylint: disable=g-import-not-at-top
+  cam = render.Pinhole(128, 128, 134.2, 133.9, 64.5, 64.0)
+  r_wc, p = geometry.matrix_from_euler([4.0, 30.0, 1.0]), np.array([1.0, 2, 1])
+  turn = geometry.camera_turn(np.array([1.5, -2.5, 2.0]))
+  scene = _textured_room()
+  with render.Renderer(cam) as renderer:
+    seen, _ = renderer.render(scene, r_wc, p, flat=True)
+    truth, _ = renderer.render(scene, r_wc @ turn, p, flat=True)
+  warped = input_pipeline.turned_crop(seen, cam.K, turn, 112)
+  target = input_pipeline.center_crop(truth, 112).astype(np.float32)
+  unturned = input_pipeline.center_crop(seen, 112).astype(np.float32)
+  err = np.abs(warped - target).mean()
+  # Bilinear resampling of a rendered image: a few levels of 255, against
+  # tens for the same crop not turned.
+  assert err < 1.0, err
+  assert np.abs(unturned - target).mean() > 8 * err
+  # The identity turn is the plain centre crop.
+  np.testing.assert_allclose(
+      input_pipeline.turned_crop(seen, cam.K, np.eye(3), 112), unturned,
+      atol=1e-3)
+
+
+def test_turned_stream_turns_labels_with_the_photos(scene):
+  from posejax import geometry  # pylint: disable=g-import-not-at-top
+  c = _config(scene, **{"data.real_fraction": 1.0,
+                        "data.rotate_deg": "2,3,4"})
+  sources = input_pipeline.train_sources(c)
+  ds = input_pipeline.train_dataset(c, sources, [0.0, 0.0, 0.0])
+  plain = input_pipeline.train_dataset(
+      _config(scene, **{"data.real_fraction": 1.0}), sources, [0.0, 0.0, 0.0])
+  turned, base = ds[0]["pose"].astype(np.float64), plain[0]["pose"]
+  np.testing.assert_allclose(turned[:, :3], base[:, :3], atol=1e-5)
+  r_t, _ = geometry.pose_from_label(turned)
+  r_b, _ = geometry.pose_from_label(base)
+  # The relative rotation in the camera frame is one turn within the bounds.
+  rel = np.swapaxes(r_b, -1, -2) @ r_t
+  angle = geometry.rotation_error_deg(r_b, r_t)
+  assert 0.1 < angle.max() < np.linalg.norm([2, 3, 4]) + 0.1
+  np.testing.assert_allclose(np.swapaxes(rel, -1, -2) @ rel,
+                             np.broadcast_to(np.eye(3), rel.shape), atol=1e-5)
+  # Euler and quaternion columns agree (both recomputed from the turn).
+  np.testing.assert_allclose(geometry.matrix_from_euler(turned[:, 7:10]), r_t,
+                             atol=1e-5)
+  assert not np.array_equal(ds[0]["image"], plain[0]["image"])
+  np.testing.assert_array_equal(ds[0]["image"], ds[0]["image"])  # seeded
+
+
+def test_turns_need_one_camera(scene, tmp_path):
+  import shutil  # pylint: disable=g-import-not-at-top
+  import json  # pylint: disable=g-import-not-at-top
+  c = _config(scene, **{"data.real_fraction": 0.5})
+  sources = input_pipeline.train_sources(c)
+  other = tmp_path / "synth"
+  shutil.copytree(sources["synth"].root, other)
+  manifest = json.loads((other / "manifest.json").read_text())
+  manifest["camera"]["fx"] *= 1.1
+  (other / "manifest.json").write_text(json.dumps(manifest))
+  mixed = {"real": sources["real"],
+           "synth": input_pipeline.shards.ShardedSplit(other, "train")}
+  with pytest.raises(input_pipeline.DataError, match="differs"):
+    input_pipeline.shard_intrinsics(mixed)

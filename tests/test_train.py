@@ -65,12 +65,17 @@ def make_scene(root: pathlib.Path, n_train=32, n_test=16, size=64,
   real = root / "shards"
   counts = {"train": write_split(real, "train", n_train, size, 1),
             "testA": write_split(real, "testA", n_test, size, 2)}
-  shards.write_manifest(real, counts, {"image_size": size, "seed": 1})
+  # As prepare writes it: the square shard camera (render.Pinhole fields).
+  camera = {"width": size, "height": size, "fx": 1.05 * size,
+            "fy": 1.05 * size, "cx": size / 2, "cy": size / 2}
+  shards.write_manifest(real, counts, {"image_size": size, "seed": 1,
+                                       "camera": camera})
   if synth_name:
     synth = root / "synth" / synth_name
     counts = {"train": write_split(synth, "train", n_train, size, 3),
               "testB": write_split(synth, "testB", n_test, size, 4)}
-    shards.write_manifest(synth, counts, {"image_size": size, "seed": 3})
+    shards.write_manifest(synth, counts, {"image_size": size, "seed": 3,
+                                          "camera": camera})
   return root
 
 
