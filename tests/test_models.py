@@ -56,6 +56,40 @@ def test_spatial_pool_head_sees_where_things_are():
     models.build(config, "pose6")
 
 
+def test_coords_channels_say_where_each_pixel_is():
+  """model.coords: conv1 reads the image plus column and row in [-1, 1], and
+  only those two channels' weights separate coords from plain."""
+  import ml_collections  # pylint: disable=g-import-not-at-top
+  from posejax import models  # pylint: disable=g-import-not-at-top
+  x = jnp.zeros((2, 5, 7, 3))
+  grid = layers.add_coords(x)
+  assert grid.shape == (2, 5, 7, 5)
+  np.testing.assert_allclose(grid[0, 0, :, 3], np.linspace(-1, 1, 7), atol=1e-6)
+  np.testing.assert_allclose(grid[1, :, 6, 4], np.linspace(-1, 1, 5), atol=1e-6)
+  config = ml_collections.ConfigDict(dict(
+      name="googlenet", width=0.125, head_dim=64, dropout=False,
+      variant="caffe", norm="group", coords=True))
+  model = models.build(config, "pose6")
+  variables = layers.init_params(model, (1, 64, 64, 3), 0)
+  kernel = variables["params"]["conv1"]["conv"]["kernel"]
+  assert kernel.shape[2] == 5
+  image = jax.random.normal(jax.random.key(0), (1, 64, 64, 3))
+  pose, _ = model.apply(variables, image)
+  plain = jax.tree_util.tree_map(lambda v: v, variables)
+  plain["params"]["conv1"]["conv"]["kernel"] = kernel[:, :, :3]
+  plain_pose, _ = model.clone(coords=False).apply(plain, image)
+  # The coords are read; float32 sums over 5 or 3 input channels differ in
+  # the last digits, amplified by GroupNorm, hence the tolerance below.
+  assert np.abs(pose - plain_pose).max() > 1e-3
+  zeroed = jax.tree_util.tree_map(lambda v: v, variables)
+  zeroed["params"]["conv1"]["conv"]["kernel"] = kernel.at[:, :, 3:].set(0)
+  np.testing.assert_allclose(model.apply(zeroed, image)[0], plain_pose,
+                             atol=1e-4)
+  config.name = "caffenet"
+  with pytest.raises(ValueError, match="model.coords applies to googlenet"):
+    models.build(config, "pose6")
+
+
 @pytest.mark.parametrize("name", ["caffenet", "googlenet", "vgg16"])
 def test_group_norm_variant_normalizes_every_conv(name):
   """norm="group": a GroupNorm after every conv (no conv bias, no LRN), so

@@ -38,6 +38,11 @@ def build(model_config: ml_collections.ConfigDict, target: str):
                        f"only; {model_config.name}'s FCs already read a "
                        "spatial map")
     kwargs["pool"] = pool
+  if model_config.get("coords", False):
+    if not hasattr(cls, "coords"):
+      raise ValueError(f"model.coords applies to googlenet only, not "
+                       f"{model_config.name}")
+    kwargs["coords"] = True
   return cls(num_outputs=TARGET_WIDTH[target], width=model_config.width,
              head_dim=model_config.head_dim, dropout=model_config.dropout,
              variant=model_config.variant,

@@ -118,6 +118,11 @@ class Model(nn.Module):
   # the scene across the image; a global mean is blind to that shift). At
   # the demo budget it generalized worse (docs/training.md), hence 1.
   pool: int = 1
+  # CoordConv (Liu et al. 2018): two input channels holding each pixel's
+  # column and row in [-1, 1], so features can say where they are and a
+  # pan, which only shifts the image, is not lost to the convolutions'
+  # shift invariance and the global mean.
+  coords: bool = False
 
   @nn.compact
   def __call__(self, x, train: bool = False):
@@ -130,6 +135,8 @@ class Model(nn.Module):
     w = self.width
     head_dim = layers.scaled(self.head_dim, w)
     block = lambda *a, **k: ConvBlock(*a, bn=bn, norm=self.norm, **k)
+    if self.coords:
+      x = layers.add_coords(x)
     x = block(layers.scaled(64, w), 7, 2, name="conv1")(x)
     x = layers.max_pool(x, 3, 2)
     if lrn:

@@ -207,6 +207,17 @@ def adaptive_avg_pool(x, out_hw: Sequence[int]):
   return jnp.stack(rows, axis=1)
 
 
+def add_coords(x):
+  """NHWC -> NHW(C+2): each pixel's column and row in [-1, 1] appended."""
+  n, h, w, _ = x.shape
+  cols = jnp.broadcast_to(jnp.linspace(-1.0, 1.0, w, dtype=x.dtype)[None, :],
+                          (h, w))
+  rows = jnp.broadcast_to(jnp.linspace(-1.0, 1.0, h, dtype=x.dtype)[:, None],
+                          (h, w))
+  grid = jnp.broadcast_to(jnp.stack([cols, rows], -1), (n, h, w, 2))
+  return jnp.concatenate([x, grid], axis=-1)
+
+
 def flatten_chw(x):
   """Flattens NHWC in torch's (C, H, W) order, so a converted fc6 applies as is.
 
