@@ -34,7 +34,8 @@ import numpy as np
 
 from posejax import dense, geometry, imaging, sampler, shaders, shards
 from posejax import synthesize
-from posejax.render import Pinhole, Renderer
+from posejax.geometry import Pinhole
+from posejax.render import Renderer
 
 PAPER_PHOTOS = 100_000 + 18_000  # train + testB at the paper preset's scale
 GOAL_IMG_S = 40.0

@@ -17,7 +17,6 @@ not something either model saw. Needs a procedural scene (--scene).
 
 from __future__ import annotations
 
-import json
 import pathlib
 import subprocess
 import sys
@@ -32,17 +31,18 @@ def build_test_sets(scene_dir: pathlib.Path) -> list[str]:
   """Renders testA under each lighting (skipped when already complete)."""
   from posejax import geometry, imaging, labels, shards  # pylint: disable=g-import-not-at-top,g-multiple-import
   from posejax import procedural  # pylint: disable=g-import-not-at-top
-  from posejax.render import Pinhole  # pylint: disable=g-import-not-at-top
+  from posejax import scene_dir as sd  # pylint: disable=g-import-not-at-top
   from posejax import sweep  # pylint: disable=g-import-not-at-top
-  scene = json.loads((scene_dir / "scene.json").read_text())
+  prepared = sd.SceneDir(scene_dir)
+  scene = prepared.meta
   source = scene.get("source", {})
   if source.get("kind") != "procedural":
     raise sweep.SweepError(f"{scene_dir}: robustness needs a procedural scene "
                            "(prepare --scene ...) to re-light its testA frames")
   names, rows = labels.read(scene_dir / "labels" / "testA_gt.csv")
   r_wc, p = geometry.pose_from_label(rows)
-  cam = Pinhole.from_dict(scene["pinhole"])
-  size = int(scene["shard_size"])
+  cam = prepared.pinhole
+  size = prepared.shard_size
   specs = []
   for lighting in LIGHTINGS:
     out = scene_dir / "robustness" / lighting

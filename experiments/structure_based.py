@@ -162,7 +162,8 @@ def _accuracy(scene_dir: pathlib.Path, poses: dict) -> dict:
   from posejax import geometry  # pylint: disable=g-import-not-at-top
   from posejax import labels  # pylint: disable=g-import-not-at-top
   from posejax import metrics  # pylint: disable=g-import-not-at-top
-  scene = json.loads((scene_dir / "scene.json").read_text())
+  from posejax import scene_dir as sd  # pylint: disable=g-import-not-at-top
+  scene = sd.SceneDir(scene_dir).meta
   al = scene["alignment"]
   gt = scene_dir / "labels" / "testA_gt.csv"
   ref = gt if gt.exists() else scene_dir / "labels" / "testA.csv"

@@ -29,6 +29,7 @@ import sys
 import time
 
 from posejax import report
+from posejax import scene_dir as sd
 from posejax import shards
 from posejax import sweep
 
@@ -314,10 +315,10 @@ def capture_lines(scene: dict, scene_dir, out) -> list[str]:
 def write_report(out, scene_dir, results, records, demo, figs, args,
                  takeaway=None) -> str:
   ok, claim = report.must_show(results)
-  scene = {}
+  scene, metric = {}, True  # a report without its scene still says metres
   if (scene_dir / "scene.json").exists():
-    scene = json.loads((scene_dir / "scene.json").read_text())
-  metric = scene.get("alignment", {}).get("metric", True)
+    prepared = sd.SceneDir(scene_dir)
+    scene, metric = prepared.meta, prepared.metric
   units = "m" if metric else "SfM units"
   lines = [
       f"# posejax demo: {scene.get('name', args.scene)}, preset {args.preset}",

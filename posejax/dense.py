@@ -42,31 +42,10 @@ import numpy as np
 from PIL import Image
 
 from posejax import atomic, labels, stereo
-from posejax.render import Pinhole
-from posejax.stereo import DenseError, Views
+from posejax.geometry import Pinhole
+from posejax.stereo import DenseConfig, DenseError, Views
 
 FORMAT = "posejax-dense/1"
-
-
-@dataclasses.dataclass(frozen=True)
-class DenseConfig:
-  long_side: int = 160        # depth-map resolution (long side, pixels)
-  num_depths: int = 64        # fronto-parallel planes (inverse depth)
-  ground_planes: int = 32     # ground-parallel planes (inverse height)
-  num_sources: int = 4        # neighbours per reference frame
-  window: int = 5             # NCC window (pixels, odd)
-  min_ncc: float = 0.5        # best-half mean NCC a depth must reach
-  min_std: float = 0.01       # ref-window std (0..1 grey): textureless below
-  check_views: int = 6        # neighbours used for the consistency check
-  min_consistent: int = 1     # of which this many must agree
-  reproj_px: float = 2.0      # consistency: reprojection error (pixels)
-  rel_depth: float = 0.02     # consistency: relative depth difference
-  jump_base: float = 0.1      # mesh: relative depth jump allowed, plus
-  jump_per_stride: float = 0.05  # this much per grid stride
-  fill_px: int = 4            # fill holes up to this radius before meshing
-  max_faces: int = 120_000    # mesh budget (the stride grows to fit)
-  texture_short: int = 512    # texture short side (pixels)
-  max_points: int = 400_000   # fused cloud cap
 
 
 PRESETS = {

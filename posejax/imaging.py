@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image
 
-from posejax.render import Pinhole
+from posejax.geometry import Pinhole
 
 
 def _square_box(width: int, height: int, size: int):

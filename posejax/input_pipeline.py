@@ -162,7 +162,7 @@ def turned_crop(image: np.ndarray, k, turn, crop: int) -> np.ndarray:
   h, w = image.shape[:2]
   top, left = (h - crop) // 2, (w - crop) // 2
   m = geometry.turn_homography(k, turn)
-  # Pixel centres at integer + 0.5 of the intrinsics' frame (render.Pinhole).
+  # Pixel centres at integer + 0.5 of the intrinsics' frame (geometry.Pinhole).
   u = np.arange(crop, dtype=np.float64)[None, :] + left + 0.5
   v = np.arange(crop, dtype=np.float64)[:, None] + top + 0.5
   den = m[2, 0] * u + m[2, 1] * v + m[2, 2]

@@ -17,7 +17,6 @@ predictor then applies the training crop and mean itself. Formats:
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import sys
 
@@ -29,6 +28,7 @@ from posejax import atomic
 from posejax import geometry
 from posejax import imaging
 from posejax import labels
+from posejax import scene_dir as sd
 
 FORMATS = ("csv", "cambridge", "colmap")
 
@@ -42,12 +42,10 @@ def shard_size(predictor) -> int:
   size = getattr(predictor, "image_size", None)
   if size:
     return int(size)
-  scene_json = pathlib.Path(str(predictor.config.scene_dir)) / "scene.json"
   try:
-    return int(json.loads(scene_json.read_text())["shard_size"])
-  except (OSError, KeyError, ValueError) as e:
-    raise PredictError(f"{scene_json}: cannot read shard_size ({e}); the "
-                       "run's input size is unknown") from None
+    return sd.SceneDir(str(predictor.config.scene_dir)).shard_size
+  except sd.SceneError as e:
+    raise PredictError(f"{e}; the run's input size is unknown") from None
 
 
 def read_image(path, size: int) -> np.ndarray:
@@ -80,16 +78,14 @@ def to_imported_frame(rows: np.ndarray, scene_dir) -> np.ndarray:
   keeps in scene.json (alignment.level.R_scene_from_imported); a scene
   without one was never turned, so its rows are returned as they are.
   """
-  path = pathlib.Path(scene_dir) / "scene.json"
   try:
-    meta = json.loads(path.read_text())
-  except (OSError, json.JSONDecodeError) as e:
-    raise PredictError(f"{path}: cannot read the scene's frame ({e})") from None
-  if meta.get("source", {}).get("poses") is None:
-    raise PredictError(f"{path}: the scene was not prepared with --poses, so "
-                       "it has no imported frame; use --frame scene")
-  rot = np.asarray(meta["alignment"].get("level", {}).get(
-      "R_scene_from_imported", np.eye(3)))
+    scene = sd.SceneDir(scene_dir)
+  except sd.SceneError as e:
+    raise PredictError(f"{e}: cannot read the scene's frame") from None
+  if not scene.imported_poses:
+    raise PredictError(f"{scene.meta_path}: the scene was not prepared with "
+                       "--poses, so it has no imported frame; use --frame scene")
+  rot = scene.rotation_from_imported
   r_wc, p = geometry.pose_from_label(rows)
   return geometry.label_from_pose(rot.T @ r_wc, p @ rot)
 

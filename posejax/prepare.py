@@ -25,7 +25,7 @@ import numpy as np
 from posejax import align, formats, geometry, imaging, labels, pairing, sfm
 from posejax import video
 from posejax import scene_dir as sd
-from posejax.render import Pinhole
+from posejax.geometry import Pinhole
 
 # SIFT image size and feature budget per preset: demo frames are small
 # enough to keep at full resolution, which the label accuracy needs.

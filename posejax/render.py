@@ -9,7 +9,6 @@ the NVIDIA driver on a GPU one.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -17,47 +16,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import numpy as np  # pylint: disable=g-import-not-at-top,wrong-import-position
 
 from posejax import geometry  # pylint: disable=wrong-import-position
-
-
-@dataclasses.dataclass(frozen=True)
-class Pinhole:
-  """Pinhole intrinsics in pixels, principal point from the top-left corner
-  (OpenCV/COLMAP: pixel centres at integer + 0.5 of the continuous frame)."""
-  width: int
-  height: int
-  fx: float
-  fy: float
-  cx: float
-  cy: float
-
-  @property
-  def K(self) -> np.ndarray:  # pylint: disable=invalid-name
-    return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]])
-
-  def scaled(self, factor: float) -> "Pinhole":
-    """The same camera imaging at `factor` times the resolution."""
-    return Pinhole(round(self.width * factor), round(self.height * factor),
-                   self.fx * factor, self.fy * factor, self.cx * factor,
-                   self.cy * factor)
-
-  def cropped(self, left: int, top: int, width: int, height: int) -> "Pinhole":
-    return Pinhole(width, height, self.fx, self.fy, self.cx - left,
-                   self.cy - top)
-
-  def to_dict(self) -> dict:
-    return dataclasses.asdict(self)
-
-  @classmethod
-  def from_dict(cls, d: dict) -> "Pinhole":
-    return cls(int(d["width"]), int(d["height"]), float(d["fx"]),
-               float(d["fy"]), float(d["cx"]), float(d["cy"]))
-
-
-def project(cam: Pinhole, r_wc, p, points_w) -> np.ndarray:
-  """World points [N, 3] -> pixel coordinates [N, 2] and depth [N]."""
-  x_c = (np.asarray(points_w) - p) @ np.asarray(r_wc)  # = R_CW (X - p)
-  uv = x_c[:, :2] / x_c[:, 2:3] * [cam.fx, cam.fy] + [cam.cx, cam.cy]
-  return uv, x_c[:, 2]
+from posejax.geometry import Pinhole  # pylint: disable=wrong-import-position
 
 
 def gl_camera_pose(r_wc, p) -> np.ndarray:

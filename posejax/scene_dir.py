@@ -20,7 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from posejax import atomic, imaging, labels, shards
-from posejax.render import Pinhole
+from posejax.geometry import Pinhole
 
 SHARD_SIZES = {"tiny": 64, "demo": 128, "paper": 256}
 MAX_PER_SHARD = 1000
@@ -145,36 +145,74 @@ def write_labels(scene, split: str, names: list[str], rows) -> None:
 # --- the reader other stages use --------------------------------------------
 
 class SceneDir:
-  """A complete scene directory, as prepare wrote it."""
+  """A complete scene directory, as prepare wrote it: the one reader of its
+  scene.json. Every error is a SceneError that names the file."""
 
   def __init__(self, path):
     self.path = pathlib.Path(path)
-    meta_path = self.path / "scene.json"
-    if not meta_path.exists():
-      raise SceneError(f"{meta_path}: missing (not a prepared scene "
+    self.meta_path = self.path / "scene.json"
+    if not self.meta_path.exists():
+      raise SceneError(f"{self.meta_path}: missing (not a prepared scene "
                        "directory; run python -m posejax.prepare)")
     try:
-      self.meta = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as e:
-      raise SceneError(f"{meta_path}: not valid JSON ({e})") from None
+      self.meta = json.loads(self.meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+      raise SceneError(f"{self.meta_path}: not valid JSON ({e}); rerun "
+                       "python -m posejax.prepare --overwrite") from None
+    if not isinstance(self.meta, dict):
+      raise SceneError(f"{self.meta_path}: not a JSON object")
+
+  def _camera(self, key: str) -> Pinhole:
+    try:
+      return Pinhole.from_dict(self.meta[key])
+    except (KeyError, TypeError, ValueError) as e:
+      raise SceneError(f"{self.meta_path}: no usable {key!r} entry "
+                       f"({type(e).__name__}: {e})") from None
 
   @property
   def name(self) -> str:
-    return self.meta["name"]
+    return self.meta.get("name", self.path.name)
 
   @property
   def pinhole(self) -> Pinhole:
     """The undistorted frame camera (what SfM poses project through)."""
-    return Pinhole.from_dict(self.meta["pinhole"])
+    return self._camera("pinhole")
 
   @property
   def shard_camera(self) -> Pinhole:
     """The pinhole of every shard image (after imaging.square_camera)."""
-    return Pinhole.from_dict(self.meta["shard_camera"])
+    return self._camera("shard_camera")
 
   @property
   def shard_size(self) -> int:
-    return int(self.meta["shard_size"])
+    try:
+      return int(self.meta["shard_size"])
+    except (KeyError, TypeError, ValueError) as e:
+      raise SceneError(f"{self.meta_path}: no usable 'shard_size' "
+                       f"({type(e).__name__}: {e})") from None
+
+  @property
+  def frame_camera(self) -> dict | None:
+    """The frames' own camera with its distortion, or None if they are
+    already pinhole."""
+    return self.meta.get("camera") or None
+
+  @property
+  def metric(self) -> bool:
+    """Whether one unit is a metre (alignment.metric)."""
+    return bool(self.meta.get("alignment", {}).get("metric", False))
+
+  @property
+  def imported_poses(self) -> bool:
+    """Whether the scene was prepared from imported poses (--poses)."""
+    return self.meta.get("source", {}).get("poses") is not None
+
+  @property
+  def rotation_from_imported(self) -> np.ndarray:
+    """R with x_scene = R x_imported: how prepare levelled the imported
+    frame (identity when it was already gravity-up)."""
+    level = self.meta.get("alignment", {}).get("level", {})
+    return np.asarray(level.get("R_scene_from_imported", np.eye(3)), float)
 
   @property
   def split(self) -> dict[str, list[str]]:

@@ -24,7 +24,7 @@ import functools
 
 import numpy as np
 
-from posejax.render import Pinhole
+from posejax.geometry import Pinhole
 
 
 @dataclasses.dataclass(frozen=True)

@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import pathlib
-from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -24,10 +22,31 @@ import numpy as np
 from PIL import Image
 
 from posejax import geometry, labels, sfm
-from posejax.render import Pinhole
+from posejax import scene_dir as sd
+from posejax.geometry import Pinhole
 
-if TYPE_CHECKING:
-  from posejax.dense import DenseConfig
+
+@dataclasses.dataclass(frozen=True)
+class DenseConfig:
+  """Parameters of the dense model (stereo depths, fusion, mesh); the
+  presets are in posejax.dense.PRESETS."""
+  long_side: int = 160        # depth-map resolution (long side, pixels)
+  num_depths: int = 64        # fronto-parallel planes (inverse depth)
+  ground_planes: int = 32     # ground-parallel planes (inverse height)
+  num_sources: int = 4        # neighbours per reference frame
+  window: int = 5             # NCC window (pixels, odd)
+  min_ncc: float = 0.5        # best-half mean NCC a depth must reach
+  min_std: float = 0.01       # ref-window std (0..1 grey): textureless below
+  check_views: int = 6        # neighbours used for the consistency check
+  min_consistent: int = 1     # of which this many must agree
+  reproj_px: float = 2.0      # consistency: reprojection error (pixels)
+  rel_depth: float = 0.02     # consistency: relative depth difference
+  jump_base: float = 0.1      # mesh: relative depth jump allowed, plus
+  jump_per_stride: float = 0.05  # this much per grid stride
+  fill_px: int = 4            # fill holes up to this radius before meshing
+  max_faces: int = 120_000    # mesh budget (the stride grows to fit)
+  texture_short: int = 512    # texture short side (pixels)
+  max_points: int = 400_000   # fused cloud cap
 
 
 class DenseError(ValueError):
@@ -49,14 +68,10 @@ class Views:
 
 
 def scene_pinhole(scene_dir: pathlib.Path) -> Pinhole:
-  path = scene_dir / "scene.json"
-  if not path.exists():
-    raise DenseError(f"{path}: missing (run posejax.prepare first)")
   try:
-    scene = json.loads(path.read_text())
-    return Pinhole.from_dict(scene["pinhole"])
-  except (json.JSONDecodeError, KeyError, TypeError) as e:
-    raise DenseError(f"{path}: no usable 'pinhole' entry ({e})") from None
+    return sd.SceneDir(scene_dir).pinhole
+  except sd.SceneError as e:
+    raise DenseError(str(e)) from None
 
 
 def _distort(model: str, params, x, y):
@@ -111,11 +126,12 @@ def read_frame(path: pathlib.Path, remap: np.ndarray | None) -> np.ndarray:
 
 
 def frame_remap(scene_dir) -> np.ndarray | None:
-  scene = json.loads((pathlib.Path(scene_dir) / "scene.json").read_text())
-  camera = scene.get("camera")
-  if not camera:
-    return None
-  return undistort_map(camera, Pinhole.from_dict(scene["pinhole"]))
+  try:
+    scene = sd.SceneDir(scene_dir)
+    camera = scene.frame_camera
+    return None if camera is None else undistort_map(camera, scene.pinhole)
+  except sd.SceneError as e:
+    raise DenseError(str(e)) from None
 
 
 def load_views(scene_dir, long_side: int) -> Views:
@@ -318,7 +334,7 @@ def sweep(ref, srcs, rot, trans, normals, params, family, *, cam, window,
 
 
 def hypotheses(views: Views, i: int, near: float, far: float,
-               heights: tuple[float, float], cfg: "DenseConfig"):
+               heights: tuple[float, float], cfg: DenseConfig):
   """(normals [D, 3], params [D], family [D]) for view i's sweep."""
   fronto_q = np.linspace(1.0 / far, 1.0 / near, cfg.num_depths)
   down = -(views.r_wc[i].T @ np.array([0.0, 0.0, 1.0]))  # ground normal

@@ -27,7 +27,9 @@ import time
 import numpy as np
 
 from posejax import atomic, dense, geometry, labels, sampler, shaders, shards
-from posejax.render import Pinhole, Renderer
+from posejax import scene_dir as sd
+from posejax.geometry import Pinhole
+from posejax.render import Renderer
 
 SHARD_IMAGES = {"tiny": 32, "demo": 500, "gpu": 1000, "paper": 1000}
 DEFAULT_VARIANTS = ("plain", "noon", "dusk", "overcast", "clouds", "storm",
@@ -53,23 +55,14 @@ class Scene:
 
 
 def load_scene(scene_dir) -> Scene:
-  root = pathlib.Path(scene_dir)
-  path = root / "scene.json"
-  if not path.exists():
-    raise SynthError(f"{path}: missing; run python -m posejax.prepare first")
   try:
-    meta = json.loads(path.read_text())
-  except (json.JSONDecodeError, UnicodeDecodeError) as e:
-    raise SynthError(f"{path}: not valid JSON ({e}); rerun python -m "
-                     "posejax.prepare --overwrite") from None
-  try:
-    cam = Pinhole.from_dict(meta["shard_camera"])
-  except (KeyError, TypeError) as e:
-    raise SynthError(f"{path}: no usable 'shard_camera' ({e})") from None
-  _, rows = labels.read(root / "labels" / "train.csv")
-  metric = bool(meta.get("alignment", {}).get("metric", False))
-  return Scene(root, meta, cam, sampler.metre(rows[:, :3], metric), metric,
-               rows)
+    scene = sd.SceneDir(scene_dir)
+    cam = scene.shard_camera
+  except sd.SceneError as e:
+    raise SynthError(str(e)) from None
+  _, rows = scene.labels("train")
+  return Scene(scene.path, scene.meta, cam,
+               sampler.metre(rows[:, :3], scene.metric), scene.metric, rows)
 
 
 def single_sample_renderer(cam: Pinhole, unit: float,

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from posejax import dense, geometry, imaging, labels, shards, stereo
-from posejax.render import Pinhole, Renderer
+from posejax.geometry import Pinhole
+from posejax.render import Renderer
 
 FRAME = Pinhole(96, 72, 70.0, 70.0, 48.0, 36.0)
 SIZE = 64  # the tiny shard size

@@ -117,7 +117,7 @@ def _textured_room():
 
 def test_turned_crop_is_what_the_turned_camera_renders():
   from posejax import geometry, render  # pylint: disable=g-import-not-at-top
-  cam = render.Pinhole(128, 128, 134.2, 133.9, 64.5, 64.0)
+  cam = geometry.Pinhole(128, 128, 134.2, 133.9, 64.5, 64.0)
   r_wc, p = geometry.matrix_from_euler([4.0, 30.0, 1.0]), np.array([1.0, 2, 1])
   turn = geometry.camera_turn(np.array([1.5, -2.5, 2.0]))
   scene = _textured_room()

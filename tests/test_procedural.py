@@ -11,7 +11,6 @@ import pytest
 from posejax import geometry
 from posejax import labels
 from posejax import procedural
-from posejax import render
 from posejax.procedural import capture
 from posejax.procedural import lighting
 from posejax.procedural import textures
@@ -44,7 +43,7 @@ def test_capture_is_a_decodable_video_with_one_pose_per_frame(tiny):
   assert sorted(p.name for p in out.iterdir()) == [
       "camera.json", "poses_gt.csv", "video.mp4"]  # no temporaries left
   frames = _decode(out / "video.mp4")
-  cam = render.Pinhole.from_dict(json.loads((out / "camera.json").read_text()))
+  cam = geometry.Pinhole.from_dict(json.loads((out / "camera.json").read_text()))
   assert frames.shape == (FRAMES, cam.height, cam.width, 3) == (
       info["num_frames"], 240, 320, 3)
   assert json.loads((out / "camera.json").read_text())["fps"] == 30
@@ -62,7 +61,7 @@ def test_capture_is_a_decodable_video_with_one_pose_per_frame(tiny):
 def test_render_views_reproduces_the_video_frames(tiny):
   out, _ = tiny
   frames = _decode(out / "video.mp4")
-  cam = render.Pinhole.from_dict(json.loads((out / "camera.json").read_text()))
+  cam = geometry.Pinhole.from_dict(json.loads((out / "camera.json").read_text()))
   _, rows = labels.read(out / "poses_gt.csv")
   r_wc, p = geometry.pose_from_label(rows)
   idx = [0, FRAMES // 2, FRAMES - 1]

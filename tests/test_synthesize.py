@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from posejax import geometry, labels, shaders, shards, synthesize
-from posejax.render import Pinhole
+from posejax.geometry import Pinhole
 from test_dense import room_with_dense  # pylint: disable=g-bad-import-order
 
 

@@ -65,7 +65,7 @@ def make_scene(root: pathlib.Path, n_train=32, n_test=16, size=64,
   real = root / "shards"
   counts = {"train": write_split(real, "train", n_train, size, 1),
             "testA": write_split(real, "testA", n_test, size, 2)}
-  # As prepare writes it: the square shard camera (render.Pinhole fields).
+  # As prepare writes it: the square shard camera (geometry.Pinhole fields).
   camera = {"width": size, "height": size, "fx": 1.05 * size,
             "fy": 1.05 * size, "cx": size / 2, "cy": size / 2}
   shards.write_manifest(real, counts, {"image_size": size, "seed": 1,

@@ -5,7 +5,7 @@
 
 writes DIR/video.mp4 (H.264, 30 fps: the kind of file a user brings),
 DIR/poses_gt.csv (posejax.labels rows, one per video frame, `frame_{i:06d}`)
-and DIR/camera.json (render.Pinhole.to_dict() plus fps and provenance).
+and DIR/camera.json (geometry.Pinhole.to_dict() plus fps and provenance).
 `render_views` renders the same true scene at any poses.
 """
 
@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from posejax import geometry
 from posejax import labels
 from posejax import render
 from posejax.procedural import courtyard
@@ -42,10 +43,10 @@ PRESETS = {
 CRF = 17  # x264 quality: keeps codec loss well under the textures' detail
 
 
-def phone_camera(width: int, height: int, hfov_deg: float = HFOV_DEG) -> render.Pinhole:
+def phone_camera(width: int, height: int, hfov_deg: float = HFOV_DEG) -> geometry.Pinhole:
   """Square pixels, principal point at the image centre."""
   f = width / 2 / np.tan(np.deg2rad(hfov_deg) / 2)
-  return render.Pinhole(width, height, f, f, width / 2, height / 2)
+  return geometry.Pinhole(width, height, f, f, width / 2, height / 2)
 
 
 def _check(scene: str, preset: str | None = None, lighting: str | None = None):
@@ -76,7 +77,7 @@ def close_renderer() -> None:
     _RENDERER.pop().close()
 
 
-def _view(scene: str, seed: int, lighting: str, cam: render.Pinhole):
+def _view(scene: str, seed: int, lighting: str, cam: geometry.Pinhole):
   """The pyrender scene for a lighting and a renderer for the camera size.
 
   One renderer is kept (a new camera size replaces it): creating a GL
@@ -118,7 +119,7 @@ def walk_poses(scene: str, preset: str, seed: int = 0, path: str = "walk"):
   return walkpath.orbit(orbits[preset], n, FPS, seed)
 
 
-def render_views(scene: str, seed: int, lighting: str, cam: render.Pinhole,
+def render_views(scene: str, seed: int, lighting: str, cam: geometry.Pinhole,
                  r_wc, p, progress: bool = False):
   """Renders the true scene -> (rgb uint8 [N, H, W, 3], depth float32 [N, H, W]).
 
