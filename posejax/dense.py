@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
-from posejax import atomic, labels, stereo
+from posejax import atomic, labels, ply, stereo
 from posejax.geometry import Pinhole
 from posejax.stereo import DenseConfig, DenseError, Views
 
@@ -181,34 +181,12 @@ def mesh_views(views: Views, depths, keep, cfg: DenseConfig):
 
 
 def read_points(path) -> tuple[np.ndarray, np.ndarray]:
-  """A PLY point cloud (or mesh vertices) -> (xyz [N, 3], rgb uint8 [N, 3])."""
-  import trimesh  # pylint: disable=g-import-not-at-top
-  path = pathlib.Path(path)
-  if not path.exists():
-    raise DenseError(f"{path} does not exist")
+  """A PLY point cloud -> (xyz float64 [N, 3], rgb uint8 [N, 3])."""
   try:
-    geom = trimesh.load(path, process=False)
-  except Exception as e:  # trimesh raises many types on a bad file
-    raise DenseError(f"{path}: not a readable PLY ({e})") from None
-  xyz = np.asarray(geom.vertices, np.float64)
-  colors = getattr(geom, "colors", None)
-  if colors is None or len(colors) != len(xyz):
-    colors = getattr(getattr(geom, "visual", None), "vertex_colors", None)
-  if colors is None or len(colors) != len(xyz):
-    colors = np.full((len(xyz), 4), 200, np.uint8)
-  return xyz, np.asarray(colors)[:, :3].astype(np.uint8)
-
-
-def write_points(path, xyz, rgb) -> None:
-  import trimesh  # pylint: disable=g-import-not-at-top
-  path = pathlib.Path(path)
-  tmp = atomic.tmp_path(path)
-  cloud = trimesh.PointCloud(np.asarray(xyz, np.float64),
-                             colors=np.concatenate(
-                                 [rgb, np.full((len(rgb), 1), 255, np.uint8)],
-                                 1))
-  cloud.export(tmp)
-  atomic.commit(tmp, path)
+    xyz, rgb = ply.read(path)
+  except ply.PlyError as e:
+    raise DenseError(str(e)) from None
+  return xyz.astype(np.float64), rgb
 
 
 @dataclasses.dataclass
@@ -433,7 +411,7 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
     shutil.rmtree(tmp)
     raise DenseError(f"{scene_dir}: no depth survived the consistency check "
                      "(too few overlapping frames, or wrong poses?)")
-  write_points(tmp / "points.ply", xyz, rgb)
+  ply.write(tmp / "points.ply", xyz, rgb)
   t_end = time.perf_counter()
   n_px = raw[0].size * len(raw)
   meta = {

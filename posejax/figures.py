@@ -26,6 +26,7 @@ import numpy as np  # pylint: disable=g-import-not-at-top,wrong-import-position
 
 from posejax import geometry  # pylint: disable=wrong-import-position
 from posejax import metrics  # pylint: disable=wrong-import-position
+from posejax import ply  # pylint: disable=wrong-import-position
 
 
 class FigureError(ValueError):
@@ -43,25 +44,13 @@ def _save(fig, out) -> pathlib.Path:
 
 
 def read_points(path, max_points: int = 60_000, seed: int = 0):
-  """points.ply (a point cloud or a mesh's vertices) -> ([N, 3], [N, 3] rgb 0-1)."""
-  import trimesh  # pylint: disable=g-import-not-at-top
-  path = pathlib.Path(path)
-  if not path.exists():
-    raise FigureError(f"{path} does not exist")
+  """points.ply (a point cloud or a mesh's vertices) -> ([N, 3], [N, 3] rgb
+  0-1), subsampled to max_points for drawing."""
   try:
-    geom = trimesh.load(path, process=False)
-  except Exception as e:  # pylint: disable=broad-except
-    raise FigureError(f"{path}: cannot read: {e}") from None
-  xyz = np.asarray(geom.vertices, np.float64)
-  colors = None
-  visual = getattr(geom, "visual", None)
-  vc = getattr(visual, "vertex_colors", None) if visual is not None else None
-  if vc is None:
-    vc = getattr(geom, "colors", None)
-  if vc is not None and len(vc) == len(xyz):
-    colors = np.asarray(vc, np.float64)[:, :3] / 255.0
-  if colors is None:
-    colors = np.full((len(xyz), 3), 0.5)
+    xyz, rgb = ply.read(path)
+  except ply.PlyError as e:
+    raise FigureError(str(e)) from None
+  xyz, colors = xyz.astype(np.float64), rgb.astype(np.float64) / 255.0
   if len(xyz) > max_points:
     keep = np.random.default_rng(seed).choice(len(xyz), max_points,
                                               replace=False)

@@ -22,7 +22,7 @@ import warnings
 
 import numpy as np
 
-from posejax import align, formats, geometry, imaging, labels, pairing, sfm
+from posejax import align, formats, geometry, imaging, labels, pairing, ply, sfm
 from posejax import video
 from posejax import scene_dir as sd
 from posejax.geometry import Pinhole
@@ -312,7 +312,7 @@ def prepare(args) -> dict:
         sd.write_labels(tmp, f"{split_name}_gt", *sd.names_rows(
             gt, split[split_name]))
     xyz_w = alignment.points(res["points_xyz"])
-    sd.write_ply(tmp / "points.ply", xyz_w, res["points_rgb"])
+    ply.write(tmp / "points.ply", xyz_w, res["points_rgb"])
 
     pinhole = Pinhole.from_dict(res["pinhole"])
     size = args.shard_size or sd.SHARD_SIZES[args.preset]

@@ -19,7 +19,7 @@ from typing import Callable, Iterable
 import numpy as np
 from tqdm import tqdm
 
-from posejax import atomic, imaging, labels, shards
+from posejax import atomic, imaging, labels, ply, shards
 from posejax.geometry import Pinhole
 
 SHARD_SIZES = {"tiny": 64, "demo": 128, "paper": 256}
@@ -60,52 +60,6 @@ def staging(out, overwrite: bool = False):
   os.replace(tmp, out)
   if old is not None:
     shutil.rmtree(old, ignore_errors=True)
-
-
-# --- points.ply --------------------------------------------------------------
-
-def write_ply(path, xyz, rgb) -> None:
-  """Binary little-endian PLY of coloured points (x, y, z float32; rgb)."""
-  xyz = np.asarray(xyz, np.float32).reshape(-1, 3)
-  rgb = np.asarray(rgb, np.uint8).reshape(-1, 3)
-  rec = np.empty(len(xyz), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
-                                  ("red", "u1"), ("green", "u1"),
-                                  ("blue", "u1")])
-  rec["x"], rec["y"], rec["z"] = xyz.T
-  rec["red"], rec["green"], rec["blue"] = rgb.T
-  header = ("ply\nformat binary_little_endian 1.0\n"
-            f"element vertex {len(xyz)}\n"
-            "property float x\nproperty float y\nproperty float z\n"
-            "property uchar red\nproperty uchar green\nproperty uchar blue\n"
-            "end_header\n").encode()
-  with atomic.writing(path) as f:
-    f.write(header)
-    f.write(rec.tobytes())
-
-
-def read_ply(path) -> tuple[np.ndarray, np.ndarray]:
-  """Reads what write_ply writes: (xyz float32 [N, 3], rgb uint8 [N, 3])."""
-  path = pathlib.Path(path)
-  if not path.exists():
-    raise SceneError(f"{path}: no such file")
-  data = path.read_bytes()
-  end = data.find(b"end_header\n")
-  if not data.startswith(b"ply\n") or end < 0:
-    raise SceneError(f"{path}: not a PLY file")
-  header = data[:end].decode("ascii", "replace").splitlines()
-  if "format binary_little_endian 1.0" not in header:
-    raise SceneError(f"{path}: only binary little-endian PLY is supported")
-  n = next(int(h.split()[2]) for h in header
-           if h.startswith("element vertex"))
-  dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"),
-                 ("green", "u1"), ("blue", "u1")])
-  body = data[end + len(b"end_header\n"):]
-  if len(body) < n * dt.itemsize:
-    raise SceneError(f"{path}: truncated ({len(body)} bytes for {n} points)")
-  rec = np.frombuffer(body, dt, count=n)
-  xyz = np.stack([rec["x"], rec["y"], rec["z"]], -1)
-  rgb = np.stack([rec["red"], rec["green"], rec["blue"]], -1)
-  return xyz, rgb
 
 
 # --- real-frame shards -------------------------------------------------------
@@ -231,7 +185,10 @@ class SceneDir:
 
   def points(self) -> tuple[np.ndarray, np.ndarray]:
     """points.ply in the world frame: (xyz [N, 3], rgb uint8 [N, 3])."""
-    return read_ply(self.path / "points.ply")
+    try:
+      return ply.read(self.path / "points.ply")
+    except ply.PlyError as e:
+      raise SceneError(str(e)) from None
 
   def frame_path(self, name: str) -> pathlib.Path:
     return self.path / "frames" / f"{name}.jpg"

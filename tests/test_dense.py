@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from posejax import dense, geometry, imaging, labels, shards, stereo
+from posejax import dense, geometry, imaging, labels, ply, shards, stereo
 from posejax.geometry import Pinhole
 from posejax.render import Renderer
 
@@ -88,8 +88,7 @@ def make_room_dir(root: pathlib.Path) -> pathlib.Path:
   pts = np.stack([np.where(np.arange(400) % 2, 4.0, -4.0), wall,
                   rng.uniform(0, 3, 400)], -1)
   pts = np.concatenate([pts, pts[:, [1, 0, 2]]])
-  dense.write_points(root / "points.ply", pts,
-                     np.full((len(pts), 3), 128, np.uint8))
+  ply.write(root / "points.ply", pts, np.full((len(pts), 3), 128, np.uint8))
   shards.write_manifest(root / "shards", {"train": 1, "testA": 1},
                         {"image_size": SIZE})
   meta = {"name": "room", "source": {"kind": "test"}, "preset": "tiny",

@@ -16,6 +16,7 @@ STAGE_OF = {
     # renderer every stage draws with (procedural captures too), atomic writes.
     "posejax": "base", "geometry": "base", "configlib": "base",
     "shards": "base", "imaging": "base", "atomic": "base", "render": "base",
+    "ply": "base",
     # Scene preparation: a capture in, a gravity-up metric scene directory out.
     "video": "scene", "pairing": "scene", "sfm": "scene", "align": "scene",
     "formats": "scene", "labels": "scene", "scene_dir": "scene",

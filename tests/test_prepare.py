@@ -202,20 +202,6 @@ def test_video_pairs_have_overlap_and_loop_closure():
     assert {names[k - 1], names[k + 1]} & set(train) <= partners
 
 
-def test_ply_round_trip(tmp_path):
-  rng = np.random.default_rng(0)
-  xyz = rng.normal(size=(50, 3)).astype(np.float32)
-  rgb = rng.integers(0, 256, (50, 3)).astype(np.uint8)
-  sd.write_ply(tmp_path / "p.ply", xyz, rgb)
-  x2, c2 = sd.read_ply(tmp_path / "p.ply")
-  np.testing.assert_array_equal(x2, xyz)
-  np.testing.assert_array_equal(c2, rgb)
-  import trimesh  # pylint: disable=g-import-not-at-top
-  cloud = trimesh.load(tmp_path / "p.ply", process=False)  # others read it
-  np.testing.assert_allclose(cloud.vertices, xyz)
-  np.testing.assert_array_equal(cloud.colors[:, :3], rgb)
-
-
 def test_staging_leaves_nothing_on_failure(tmp_path):
   out = tmp_path / "scene"
   with pytest.raises(RuntimeError):
@@ -451,7 +437,7 @@ def test_orbit_imported_turned_90_about_x_comes_out_z_up(tmp_path):
   u, _, vt = np.linalg.svd((r_got @ np.swapaxes(r_true, -1, -2)).sum(0))
   frame = u @ vt
   assert geometry.angle_between_deg(frame @ [0, 0, 1], [0, 0, 1]) < 2.0
-  xyz, _ = sd.read_ply(out / "points.ply")
+  xyz, _ = sd.SceneDir(out).points()
   ground = align.ground_plane(xyz, [0, 0, 1], geometry.pose_from_label(
       l_rows)[1])
   assert geometry.angle_between_deg(ground["normal"], [0, 0, 1]) < 2.0
