@@ -18,12 +18,13 @@ flatten feature maps in torch's (C, H, W) order, so fc6 needs no permutation.
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
 import re
 import sys
 
 import numpy as np
+
+from posejax import atomic
 
 MODELS = {"alexnet": "caffenet", "vgg16": "vgg16", "googlenet": "googlenet"}
 
@@ -99,10 +100,8 @@ def load_state_dict(path) -> dict[str, np.ndarray]:
 
 
 def save_npz(arrays: dict, out) -> None:
-  out = pathlib.Path(out)
-  tmp = out.with_name(out.name + ".tmp.npz")
-  np.savez(tmp, **arrays)
-  os.replace(tmp, out)
+  with atomic.writing(out) as f:
+    np.savez(f, **arrays)
 
 
 def load_into(variables, npz_path):

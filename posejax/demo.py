@@ -22,12 +22,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import subprocess
 import sys
 import time
 
+from posejax import atomic
 from posejax import report
 from posejax import scene_dir as sd
 from posejax import shards
@@ -351,9 +351,7 @@ def write_report(out, scene_dir, results, records, demo, figs, args,
     lines += [f"### {title}", "", f"![{title}]({report.relative(path, out)})",
               ""]
   markdown = "\n".join(lines)
-  tmp = out / "report.md.tmp"
-  tmp.write_text(markdown)
-  os.replace(tmp, out / "report.md")
+  atomic.write_text(out / "report.md", markdown)
   shards.write_json_atomic(out / "results.json", {
       "results": results, "must_show": {"met": ok, "text": claim},
       "timings": demo.timings})

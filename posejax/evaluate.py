@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import pathlib
 import re
 import sys
@@ -29,6 +28,7 @@ import time
 import numpy as np
 import tqdm
 
+from posejax import atomic
 from posejax import geometry
 from posejax import metrics
 from posejax import shards
@@ -125,15 +125,13 @@ def latency_ms(predictor, image: np.ndarray, runs: int) -> dict:
 
 def write_frames_csv(path: pathlib.Path, names, pred, true, pos_err, rot_err):
   cols = geometry.LABEL_COLUMNS
-  tmp = path.with_name(path.name + ".tmp")
-  with open(tmp, "w", newline="") as f:
+  with atomic.writing(path, "w", newline="") as f:
     w = csv.writer(f)
     w.writerow(["name", "position_error_m", "rotation_error_deg"] +
                [f"pred_{c}" for c in cols] + [f"true_{c}" for c in cols])
     for i, name in enumerate(names):
       w.writerow([name, f"{pos_err[i]:.6g}", f"{rot_err[i]:.6g}"] +
                  [f"{v:.9g}" for v in pred[i]] + [f"{v:.9g}" for v in true[i]])
-  os.replace(tmp, path)
 
 
 def read_frames_csv(path) -> dict[str, np.ndarray]:

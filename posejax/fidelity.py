@@ -29,7 +29,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 from scipy import ndimage
 
-from posejax import dense, geometry, labels, sampler, shaders, shards
+from posejax import atomic, dense, geometry, labels, sampler, shaders, shards
 from posejax import synthesize
 
 SPLITS = ("testA", "train")
@@ -201,10 +201,8 @@ def variants_figure(scene_dir, preset, path, variants=shaders.ALL,
 
 
 def _save(img, path) -> None:
-  path = pathlib.Path(path)
-  tmp = path.with_name(path.stem + ".tmp.png")
-  Image.fromarray(img).save(tmp)
-  tmp.replace(path)
+  with atomic.writing(path) as f:
+    Image.fromarray(img).save(f, format="PNG")
 
 
 def main(argv=None) -> int:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
 
@@ -24,6 +23,7 @@ matplotlib.use("Agg")  # headless; must precede pyplot
 import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top,wrong-import-position
 import numpy as np  # pylint: disable=g-import-not-at-top,wrong-import-position
 
+from posejax import atomic  # pylint: disable=wrong-import-position
 from posejax import geometry  # pylint: disable=wrong-import-position
 from posejax import metrics  # pylint: disable=wrong-import-position
 from posejax import ply  # pylint: disable=wrong-import-position
@@ -35,11 +35,11 @@ class FigureError(ValueError):
 
 def _save(fig, out) -> pathlib.Path:
   out = pathlib.Path(out)
-  out.parent.mkdir(parents=True, exist_ok=True)
-  tmp = out.with_name(out.stem + ".tmp.png")
-  fig.savefig(tmp, dpi=110, bbox_inches="tight")
-  plt.close(fig)
-  os.replace(tmp, out)
+  try:
+    with atomic.writing(out) as f:
+      fig.savefig(f, format="png", dpi=110, bbox_inches="tight")
+  finally:
+    plt.close(fig)
   return out
 
 

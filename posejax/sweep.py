@@ -32,7 +32,6 @@ import dataclasses
 import importlib.util
 import itertools
 import json
-import os
 import pathlib
 import re
 import shlex
@@ -40,6 +39,7 @@ import subprocess
 import sys
 import time
 
+from posejax import atomic
 from posejax import evaluate
 from posejax import metrics
 from posejax import shards
@@ -288,9 +288,7 @@ def write_results(name: str, markdown: str, data: dict, ctx: Context,
           r.get("eval_commands", []) if c]
   if cmds:
     text += "\nCommands per run:\n\n```\n" + "\n".join(cmds) + "\n```\n"
-  tmp = md.with_name(md.name + ".tmp")
-  tmp.write_text(text)
-  os.replace(tmp, md)
+  atomic.write_text(md, text)
   shards.write_json_atomic(js, {"experiment": name, "command": command,
                                 "made": stamp,
                                 "context": dataclasses.asdict(ctx), **data})

@@ -288,10 +288,8 @@ def render_poses(scene_dir, csv_path, out_dir, preset: str,
       if variant is not None:
         rgb = shaders.shade(variant, rgb, depth, scene.cam, r_wc,
                             np.random.default_rng([0, i]), scene.unit)
-      files[i].parent.mkdir(parents=True, exist_ok=True)
-      tmp = files[i].with_name(files[i].name + ".tmp.png")
-      Image.fromarray(rgb).save(tmp)
-      tmp.replace(files[i])
+      with atomic.writing(files[i]) as f:
+        Image.fromarray(rgb).save(f, format="PNG")
   finally:
     renderer.close()
   summary = {"labels": str(csv_path), "model": model, "variant": variant,

@@ -36,8 +36,8 @@ import numpy as np
 import optax
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from posejax import (configlib, geometry, input_pipeline, losses, models,
-                     optim, shards)
+from posejax import (atomic, configlib, geometry, input_pipeline, losses,
+                     models, optim, shards)
 from posejax.checkpointing import Checkpointer
 from posejax.models import layers
 
@@ -399,9 +399,7 @@ class MetricsLog:
         print(f"warning: {self.path}: dropped {torn} unreadable line(s) "
               "(a write cut short); the run resumes from its checkpoint",
               file=sys.stderr)
-      tmp = self.path.with_name(self.path.name + ".tmp")
-      tmp.write_text("".join(l + "\n" for l in kept))
-      tmp.replace(self.path)
+      atomic.write_text(self.path, "".join(l + "\n" for l in kept))
     from tensorboardX import SummaryWriter  # pylint: disable=g-import-not-at-top
     self.writer = SummaryWriter(str(workdir / "tb"))
 

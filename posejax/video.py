@@ -8,7 +8,6 @@ in the video (`frame_{i:06d}`), or the file stem for an image folder.
 from __future__ import annotations
 
 import dataclasses
-import os
 import pathlib
 import warnings
 from typing import Iterator
@@ -16,6 +15,8 @@ from typing import Iterator
 import numpy as np
 from PIL import Image
 from tqdm import tqdm
+
+from posejax import atomic
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 JPEG_QUALITY = 95
@@ -51,9 +52,8 @@ def resized(image: np.ndarray, max_size: int | None) -> np.ndarray:
 
 
 def _write_jpeg(image: np.ndarray, path: pathlib.Path) -> None:
-  tmp = path.with_name(path.stem + ".tmp.jpg")
-  Image.fromarray(image).save(tmp, quality=JPEG_QUALITY)
-  os.replace(tmp, path)
+  with atomic.writing(path) as f:
+    Image.fromarray(image).save(f, format="JPEG", quality=JPEG_QUALITY)
 
 
 def _open_video(path: pathlib.Path):

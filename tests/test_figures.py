@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from posejax import atomic
 from posejax import figures
 from posejax import geometry
 
@@ -42,7 +43,7 @@ def test_map_draws_points_path_and_predictions(tmp_path):
   with_pred = figures.map_figure(tmp_path / "b.png", true, pred, pts, cols)
   assert Image.open(without).format == "PNG"
   assert _red_pixels(with_pred) > 50 * max(_red_pixels(without), 1)
-  assert not list(tmp_path.glob("*.tmp.png"))
+  assert not [p for p in tmp_path.iterdir() if atomic.is_tmp(p)]
 
 
 def test_headings_follow_yaw():
