@@ -80,7 +80,8 @@ def main(argv=None) -> int:
   parser.add_argument("--train_step_json", default=None)
   parser.add_argument("--json", default=None)
   args = parser.parse_args(argv)
-  from posejax import input_pipeline, train  # pylint: disable=g-import-not-at-top,g-multiple-import
+  from configs import common  # pylint: disable=g-import-not-at-top
+  from posejax import input_pipeline  # pylint: disable=g-import-not-at-top
   root = pathlib.Path(args.data)
   make_data(root, args.shard_size, args.num_synth, args.num_real)
   step_rate = None
@@ -89,7 +90,7 @@ def main(argv=None) -> int:
                            ).get("posejax_img_per_s")
   rows = []
   for mix, frac in (("synth only", 0.0), ("real 0.5 + synth", 0.5)):
-    config = train.base_config("paper", str(root), "bench", "googlenet")
+    config = common.base_config("paper", str(root), "bench", "googlenet")
     with config.unlocked():
       config.data.crop = args.crop
       config.batch_size = args.batch

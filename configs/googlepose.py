@@ -20,13 +20,14 @@ recipe otherwise) is swept over w in experiments/results/w_ablation.md.
 The tiny preset runs in CI.
 """
 
-from posejax import configlib, train
+from configs import common
+from posejax import configlib
 
 
 def get_config(arg=None):
   a = configlib.parse_arg(arg, preset="paper", scene_dir="", synth_name="",
                           real_fraction=0.0)
-  c = train.base_config(a.preset, a.scene_dir, a.synth_name or a.preset,
+  c = common.base_config(a.preset, a.scene_dir, a.synth_name or a.preset,
                         "googlenet")
   c.data.real_fraction = a.real_fraction
   c.loss.aux_weights = {"aux1": 0.3, "aux2": 0.3}

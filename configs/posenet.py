@@ -15,13 +15,14 @@ pass (docs/evaluation.md);
 single-seed A/Bs in docs/training.md.
 """
 
-from posejax import configlib, train
+from configs import common
+from posejax import configlib
 
 
 def get_config(arg=None):
   a = configlib.parse_arg(arg, preset="paper", scene_dir="", beta=500.0,
                           learn_weights=False, norm="none")
-  c = train.base_config(a.preset, a.scene_dir, "", "posenet")
+  c = common.base_config(a.preset, a.scene_dir, "", "posenet")
   if a.preset != "paper" and a.norm == "none":
     # Measured the stronger baseline at the demo preset (docs/training.md):
     # on 178 real frames GroupNorm with a cosine decay memorized them

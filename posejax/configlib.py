@@ -19,6 +19,7 @@ import difflib
 import importlib.util
 import json
 import pathlib
+import sys
 from typing import Any, Sequence
 
 import ml_collections
@@ -102,7 +103,15 @@ def _import_file(path: pathlib.Path):
   spec = importlib.util.spec_from_file_location(f"_posejax_config_{path.stem}",
                                                 path)
   module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
+  # A config imports its shared fields as `from configs import common`: the
+  # folder above the config's own is put first on the path while it loads,
+  # so that resolves to the config's own configs/ from any working folder.
+  root = str(path.resolve().parent.parent)
+  sys.path.insert(0, root)
+  try:
+    spec.loader.exec_module(module)
+  finally:
+    sys.path.remove(root)
   if not hasattr(module, "get_config"):
     raise ConfigError(f"config file {path} defines no get_config(arg)")
   return module

@@ -31,7 +31,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import ml_collections
 import numpy as np
 import optax
 from jax.sharding import NamedSharding, PartitionSpec as P
@@ -40,105 +39,6 @@ from posejax import (atomic, configlib, geometry, input_pipeline, losses,
                      models, optim, shards)
 from posejax.checkpointing import Checkpointer
 from posejax.models import layers
-
-# gpu: the demo's recipe at the paper's sizes (full width, 224 px) on one
-# accelerator, sized for scripts/accelerator_run.sh (docs/accelerator.md).
-PRESETS = ("tiny", "demo", "gpu", "paper")
-
-
-def base_config(preset: str, scene_dir: str, synth_name: str,
-                model: str) -> ml_collections.ConfigDict:
-  """Fields every experiment config shares, at a preset's sizes."""
-  if preset not in PRESETS:
-    raise configlib.ConfigError(f"preset {preset!r} is not known; use one of "
-                                f"{', '.join(PRESETS)}")
-  c = ml_collections.ConfigDict()
-  c.preset = preset
-  c.scene_dir = scene_dir
-  c.synth_name = synth_name
-  c.seed = 0
-  c.init_from = ""  # npz from posejax.convert_torch
-  # Added to XLA_FLAGS before jax starts (XLA's GPU backend ignores
-  # xla_cpu flags). YNNPACK for dots and convolutions: on the 2-core CPU the
-  # fp32 224 px step ran 1.1-2x faster for all three models once the pools
-  # and frozen BN had their own gradients; and for reductions, which
-  # otherwise become reduce-window loops that cannot fuse their producers
-  # (the gradient norm's squares were written out: docs/performance.md).
-  c.xla_flags = ("" if preset == "gpu" else
-                 "--xla_cpu_experimental_ynn_fusion_type=dot,reduce")
-  c.model = dict(name=model, width={"tiny": 0.125, "demo": 0.25,
-                                     "gpu": 1.0, "paper": 1.0}[preset],
-                 head_dim=2048, dropout=preset == "paper", variant="caffe",
-                 norm="none", pool=1, coords=False,
-                 # Off in the paper preset: the paper regresses raw units.
-                 normalize_targets=preset != "paper")
-  c.loss = dict(name="euclidean", kind="squared", w=(1.0,) * 6,
-                rotation="euler", units="raw",
-                wrap_angles=True, beta=500.0, learn_weights=False,
-                init_s_x=0.0, init_s_q=-3.0, aux_weights={})
-  # The paper's SGD settings; tiny/demo train from scratch in minutes on a
-  # CPU, where those rates would barely move, so they use Adam.
-  c.optim = dict(name="sgd", base_lr=1e-6, momentum=0.9, weight_decay=5e-4,
-                 decay_epochs=30.0, decay_factor=0.2,
-                 lr_mults=(("fc_new|fc_out", 10.0),), clip_norm=0.0,
-                 decay="step", warmup_steps=0)
-  c.data = dict(crop={"tiny": 56, "demo": 112, "gpu": 224,
-                      "paper": 224}[preset],
-                std=(1.0, 1.0, 1.0), real_fraction=0.0, photometric=0.0,
-                # Max |tilt, pan, roll| (degrees) of the label-consistent
-                # turn each train photo gets (input_pipeline.turned_crop);
-                # 0 = the paper's plain centre crop.
-                rotate_deg=(0.0, 0.0, 0.0),
-                num_threads=8 if preset == "gpu" else 2)
-  c.batch_size = {"tiny": 8, "demo": 32, "gpu": 64, "paper": 90}[preset]
-  c.accum_steps = 1
-  c.total_epochs = 300.0
-  c.total_steps = 0  # > 0 overrides total_epochs
-  c.log_every_steps = {"tiny": 5, "demo": 25, "gpu": 50,
-                       "paper": 100}[preset]
-  c.eval_every_steps = {"tiny": 20, "demo": 200, "gpu": 500,
-                        "paper": 5000}[preset]
-  c.checkpoint_every_steps = {"tiny": 10, "demo": 100, "gpu": 1000,
-                              "paper": 2000}[preset]
-  c.keep_checkpoints = 3
-  # Stop when a logged train loss exceeds this many times the first logged
-  # one (0: never): a blow-up that stays finite, as GoogLePose's at step 50
-  # did (loss 8.5e3 -> 2.6e6), is a bug to see, not a result to report.
-  c.max_loss_ratio = 10.0
-  c.eval = dict(batch_size={"tiny": 16, "demo": 64, "gpu": 128,
-                           "paper": 90}[preset],
-                max_images={"tiny": 64, "demo": 500, "gpu": 0,
-                            "paper": 0}[preset])
-  if preset != "paper":
-    # From scratch (docs/training.md, "Making it learn"): GroupNorm after
-    # every conv; the loss on standardized residuals with yaw as (sin, cos)
-    # (in metres and degrees with w = 1 the angles outweighed position ~50x,
-    # and yaw's seam at +-180 sat in the middle of the walk's headings);
-    # a warm-up and a cosine decay. The paper's form stays selectable:
-    # --config.model.norm=none --config.loss.units=raw
-    # --config.loss.rotation=euler --config.optim.decay=step.
-    c.model.norm = "group"
-    c.loss.units, c.loss.rotation = "standardized", "yaw_sincos"
-    c.optim.decay, c.optim.warmup_steps = "cosine", {"tiny": 3, "demo": 30,
-                                                      "gpu": 100}[preset]
-    c.eval_every_steps = {"tiny": 20, "demo": 100, "gpu": 500}[preset]
-    c.optim.name = "adam"
-    c.optim.base_lr = 1e-3
-    c.optim.weight_decay = 0.0
-    c.optim.lr_mults = ()
-    c.optim.decay_epochs = 0.0
-    # From scratch, unit-scale inputs keep He-initialized activations O(1)
-    # (0-255 inputs made the first outputs ~20 std off); Caffe's ImageNet
-    # models expect plain mean subtraction, which the paper preset keeps.
-    c.data.std = (58.395, 57.12, 57.375)
-    c.total_epochs = 0.0
-    # demo: GoogLeNet at width 0.25, crop 112, GroupNorm took 213-238 s for
-    # 1000 x 32 images on the 2-core CPU (docs/training.md); at 300 steps
-    # GoogLePose-dagger was still at 2.3 m on testA, at 1000 0.75 m.
-    # gpu: 3000 x 64 images, ~10 epochs of its 20k photos as the demo's
-    # 1000 x 32 are of its 3k (docs/accelerator.md sizes it).
-    c.total_steps = {"tiny": 30, "demo": 1000, "gpu": 3000}[preset]
-  return c
 
 
 class TrainError(RuntimeError):
