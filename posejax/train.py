@@ -35,7 +35,7 @@ import numpy as np
 import optax
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from posejax import (atomic, configlib, geometry, input_pipeline, losses,
+from posejax import (configlib, geometry, input_pipeline, logger, losses,
                      models, optim, shards)
 from posejax.checkpointing import Checkpointer
 from posejax.models import layers
@@ -276,64 +276,6 @@ def evaluate(predictor, splits, max_images: int) -> dict:
   return out
 
 
-class MetricsLog:
-  """metrics.jsonl plus TensorBoard events; process 0 only."""
-
-  def __init__(self, workdir: pathlib.Path, resume_step: int, enabled: bool):
-    self.enabled = enabled
-    self.path = workdir / "metrics.jsonl"
-    self.writer = None
-    if not enabled:
-      return
-    if self.path.exists():  # drop lines logged after the checkpoint we resume
-      kept, torn = [], 0
-      for line in self.path.read_text().splitlines():
-        try:
-          row = json.loads(line) if line.strip() else None
-        except json.JSONDecodeError:  # a write cut short (full disk, power)
-          row, torn = None, torn + 1
-        if isinstance(row, dict) and row.get("step", resume_step + 1) <= \
-            resume_step:
-          kept.append(line)
-      if torn:
-        print(f"warning: {self.path}: dropped {torn} unreadable line(s) "
-              "(a write cut short); the run resumes from its checkpoint",
-              file=sys.stderr)
-      atomic.write_text(self.path, "".join(l + "\n" for l in kept))
-    from tensorboardX import SummaryWriter  # pylint: disable=g-import-not-at-top
-    self.writer = SummaryWriter(str(workdir / "tb"))
-
-  def write(self, step: int, metrics: dict) -> None:
-    if not self.enabled:
-      return
-    row = {"step": int(step), **{k: (float(v) if not isinstance(v, int) else v)
-                                 for k, v in metrics.items()}}
-    with open(self.path, "a") as f:
-      f.write(json.dumps(row) + "\n")
-    for k, v in row.items():
-      if k != "step":
-        self.writer.add_scalar(k, v, step)
-    self.writer.flush()
-
-  def close(self):
-    if self.writer is not None:
-      self.writer.close()
-
-
-def first_logged_loss(path: pathlib.Path, resume_step: int) -> float | None:
-  """train/loss of metrics.jsonl's first row (kept up to resume_step), if any."""
-  if resume_step <= 0 or not path.exists():
-    return None
-  for line in path.read_text().splitlines():
-    try:
-      row = json.loads(line)
-    except json.JSONDecodeError:
-      continue
-    if "train/loss" in row and row["step"] <= resume_step:
-      return float(row["train/loss"])
-  return None
-
-
 def check_divergence(loss: float, first: float, ratio: float, step: int,
                      directory) -> None:
   """TrainError when the logged loss has grown past ratio x the first."""
@@ -444,8 +386,8 @@ def train(config, workdir, allow_config_change: bool = False,
   state = jax.device_put(state, repl)
   base_rng = jax.device_put(jax.random.key_data(jax.random.key(config.seed)),
                             repl)
-  first_loss = first_logged_loss(workdir / "metrics.jsonl", start)
-  log = MetricsLog(workdir, start, pi == 0)
+  first_loss = logger.first_logged_loss(workdir / "metrics.jsonl", start)
+  log = logger.MetricsLog(workdir, start, pi == 0)
 
   def save(step, force):
     variables = {"params": state["params"]["model"], **state["model_state"]}

@@ -28,7 +28,7 @@ STAGE_OF = {
     # Training: models, losses, optimizer, input pipeline, checkpoints.
     "models": "train", "losses": "train", "optim": "train",
     "input_pipeline": "train", "checkpointing": "train", "train": "train",
-    "inference": "train", "convert_torch": "train",
+    "inference": "train", "convert_torch": "train", "logger": "train",
     # Evaluation: metrics, scoring, prediction, figures, tables, sweeps.
     "metrics": "eval", "evaluate": "eval", "retrieval": "eval",
     "predict": "eval", "figures": "eval", "report": "eval", "sweep": "eval",

@@ -227,23 +227,22 @@ def test_divergence_guard_names_the_step_and_the_growth():
 
 
 def test_first_logged_loss_survives_a_resume_and_a_torn_line(tmp_path):
-  from posejax import train  # pylint: disable=g-import-not-at-top
+  from posejax import logger  # pylint: disable=g-import-not-at-top
   path = tmp_path / "metrics.jsonl"
   path.write_text('{"step": 25, "train/loss": 4.5}\n'
                   '{"step": 50, "train/loss": 3.0}\n{"step": 75, "tra')
-  assert train.first_logged_loss(path, 50) == 4.5
-  assert train.first_logged_loss(path, 0) is None  # a fresh start
-
+  assert logger.first_logged_loss(path, 50) == 4.5
+  assert logger.first_logged_loss(path, 0) is None  # a fresh start
 
 
 def test_a_torn_metrics_line_does_not_stop_a_resume(tmp_path, capsys):
   """A line cut short by a full disk (issue 17.6): the resume keeps the
   rows up to its checkpoint, drops the torn one and says so."""
-  from posejax import train  # pylint: disable=g-import-not-at-top
+  from posejax import logger  # pylint: disable=g-import-not-at-top
   path = tmp_path / "metrics.jsonl"
   path.write_text('{"step": 25, "train/loss": 4.5}\n'
                   '{"step": 50, "train/loss": 3.0}\n{"step": 75, "tra')
-  log = train.MetricsLog(tmp_path, 50, True)
+  log = logger.MetricsLog(tmp_path, 50, True)
   log.close()
   assert [json.loads(l)["step"] for l in path.read_text().splitlines()] == \
       [25, 50]
