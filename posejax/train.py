@@ -28,7 +28,9 @@ import os
 import pathlib
 import sys
 import time
+from typing import Any
 
+import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -45,6 +47,37 @@ class TrainError(RuntimeError):
   """A run that cannot go on; the message says why and what was kept."""
 
 
+@flax.struct.dataclass
+class TrainState:
+  """Everything the step reads and writes, saved whole in each checkpoint
+  (orbax items: `params` the model's variables, `train` the rest)."""
+  step: jax.Array
+  params: dict         # what the optimizer moves: {"model": ..., "loss": ...}
+  model_state: dict    # the model's other collections (frozen BN statistics)
+  opt_state: Any
+  bad_step: jax.Array  # the first non-finite step; -1 while there is none
+
+  @property
+  def variables(self) -> dict:
+    """The model's variables, as model.apply and the Predictor take them."""
+    return {"params": self.params["model"], **self.model_state}
+
+  def train_item(self) -> dict:
+    """What the checkpoint's `train` item holds."""
+    return {"step": self.step, "params_loss": self.params["loss"],
+            "opt_state": self.opt_state, "bad_step": self.bad_step}
+
+  @classmethod
+  def restore(cls, variables: dict, train_item: dict) -> "TrainState":
+    return cls(step=train_item["step"],
+               params={"model": variables["params"],
+                       "loss": train_item["params_loss"]},
+               model_state={k: v for k, v in variables.items()
+                            if k != "params"},
+               opt_state=train_item["opt_state"],
+               bad_step=train_item["bad_step"])
+
+
 # ---------------------------------------------------------------- the step
 
 
@@ -53,7 +86,7 @@ def _model_input_shape(config):
 
 
 def init_state(config, model, tx_factory, steps_per_epoch):
-  """The train state dict, initialized (and loaded from init_from)."""
+  """The TrainState, initialized (and loaded from init_from)."""
   variables = layers.init_params(model, _model_input_shape(config), config.seed)
   if config.init_from:
     from posejax import convert_torch  # pylint: disable=g-import-not-at-top
@@ -65,12 +98,13 @@ def init_state(config, model, tx_factory, steps_per_epoch):
   params = {"model": variables["params"],
             "loss": losses.init_loss_params(config.loss)}
   tx, sched = tx_factory(params)
-  state = {"step": jnp.zeros((), jnp.int32), "params": params,
-           "model_state": {k: v for k, v in variables.items() if k != "params"},
-           # jit: eagerly, every zeros_like of a new shape is its own compile
-           # (over 100 of them for GoogLeNet, ~7 s on this CPU).
-           "opt_state": jax.jit(tx.init)(params),
-           "bad_step": jnp.full((), -1, jnp.int32)}
+  state = TrainState(
+      step=jnp.zeros((), jnp.int32), params=params,
+      model_state={k: v for k, v in variables.items() if k != "params"},
+      # jit: eagerly, every zeros_like of a new shape is its own compile
+      # (over 100 of them for GoogLeNet, ~7 s on this CPU).
+      opt_state=jax.jit(tx.init)(params),
+      bad_step=jnp.full((), -1, jnp.int32))
   return state, tx, sched
 
 
@@ -150,7 +184,7 @@ def make_train_step(config, model, tx, sched, stats=None):
   grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
   def step_fn(state, batch, base_rng):
-    rng = jax.random.fold_in(base_rng, state["step"])
+    rng = jax.random.fold_in(base_rng, state.step)
     images, poses = batch["image"], batch["pose"]
     b = images.shape[0]
     # Micro-batch j takes rows j, j+k, ...: with the batch sharded over
@@ -162,7 +196,7 @@ def make_train_step(config, model, tx, sched, stats=None):
     # A Python loop (k copies of the step's code), not lax.scan: on XLA's
     # CPU backend the same step ran >10x slower as a scan (1.1-1.3 s vs
     # 0.1 s per GoogLeNet tiny step, measured here), even unrolled.
-    grads = jax.tree.map(jnp.zeros_like, state["params"])
+    grads = jax.tree.map(jnp.zeros_like, state.params)
     loss = jnp.zeros((), jnp.float32)
     auxes = []
     micro_images, micro_poses = split(images), split(poses)
@@ -172,7 +206,7 @@ def make_train_step(config, model, tx, sched, stats=None):
       images_j = (micro_images[j] if j == 0 else
                   layers.after(micro_images[j], grads))
       (micro_loss, aux), micro_grads = grad_fn(
-          state["params"], state["model_state"], images_j,
+          state.params, state.model_state, images_j,
           micro_poses[j], jax.random.fold_in(rng, j))
       grads = jax.tree.map(jnp.add, grads, micro_grads)
       loss = loss + micro_loss
@@ -186,27 +220,24 @@ def make_train_step(config, model, tx, sched, stats=None):
     finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
     # Sticky: after the first bad step nothing changes any more, so what the
     # host finds (at its next check) is exactly the last good state.
-    good = finite & (state["bad_step"] < 0)
-    params, opt_state = update_if(good, tx, grads, state["params"],
-                                  state["opt_state"])
-    new_state = {
-        "step": state["step"] + good.astype(jnp.int32),
-        "params": params,
-        "model_state": state["model_state"],
-        "opt_state": opt_state,
-        "bad_step": jnp.where((state["bad_step"] < 0) & ~finite,
-                              state["step"], state["bad_step"]),
-    }
+    good = finite & (state.bad_step < 0)
+    params, opt_state = update_if(good, tx, grads, state.params,
+                                  state.opt_state)
+    new_state = state.replace(
+        step=state.step + good.astype(jnp.int32), params=params,
+        opt_state=opt_state,
+        bad_step=jnp.where((state.bad_step < 0) & ~finite, state.step,
+                           state.bad_step))
     metrics = {"train/loss": loss, "train/grad_norm": grad_norm,
-               "train/lr": sched(state["step"]),
+               "train/lr": sched(state.step),
                "train/median_position_m": jnp.median(pos_err),
                "train/median_rotation_deg": jnp.median(rot_err)}
     for name, value in parts.items():
       key = name if name.startswith("abs_residual") else f"loss_{name}"
       metrics[f"train/{key}"] = jnp.mean(value)
-    if state["params"]["loss"]:
-      metrics["train/s_x"] = state["params"]["loss"]["s_x"]
-      metrics["train/s_q"] = state["params"]["loss"]["s_q"]
+    if state.params["loss"]:
+      metrics["train/s_x"] = state.params["loss"]["s_x"]
+      metrics["train/s_q"] = state.params["loss"]["s_q"]
     return new_state, metrics
 
   return step_fn
@@ -339,10 +370,8 @@ def train(config, workdir, allow_config_change: bool = False,
 
   ckpt = Checkpointer(workdir / "checkpoints", config.checkpoint_every_steps,
                       config.keep_checkpoints)
-  train_leaves, train_def = jax.tree.flatten(
-      {"step": state["step"], "params_loss": state["params"]["loss"],
-       "opt_state": state["opt_state"], "bad_step": state["bad_step"]})
-  variables = {"params": state["params"]["model"], **state["model_state"]}
+  train_leaves, train_def = jax.tree.flatten(state.train_item())
+  variables = state.variables
   start = 0
   latest, restored, failed = None, None, {}
   for step in sorted(ckpt.all_steps(), reverse=True):
@@ -367,17 +396,11 @@ def train(config, workdir, allow_config_change: bool = False,
           f"to {moved}; resuming from step {latest}", file=sys.stderr)
   if restored is not None:
     variables, leaves, data_state = restored
-    rest = jax.tree.unflatten(train_def, leaves)
-    state = {"step": rest["step"],
-             "params": {"model": variables["params"],
-                        "loss": rest["params_loss"]},
-             "model_state": {k: v for k, v in variables.items()
-                             if k != "params"},
-             "opt_state": rest["opt_state"], "bad_step": rest["bad_step"]}
+    state = TrainState.restore(variables, jax.tree.unflatten(train_def, leaves))
     start = int(data_state["next_batch"])
-    if start != int(state["step"]):
+    if start != int(state.step):
       raise TrainError(f"{ckpt.directory}/{latest}: data state "
-                       f"{start} != step {int(state['step'])}")
+                       f"{start} != step {int(state.step)}")
     print(f"resuming {workdir} at step {start}", file=sys.stderr)
     # As host values, placed below like a fresh state: orbax commits them
     # to this process's device, and jax will not move a committed array
@@ -390,11 +413,8 @@ def train(config, workdir, allow_config_change: bool = False,
   log = logger.MetricsLog(workdir, start, pi == 0)
 
   def save(step, force):
-    variables = {"params": state["params"]["model"], **state["model_state"]}
-    leaves = jax.tree.leaves(
-        {"step": state["step"], "params_loss": state["params"]["loss"],
-         "opt_state": state["opt_state"], "bad_step": state["bad_step"]})
-    ckpt.save(step, variables, leaves, {"next_batch": int(step)}, force=force)
+    ckpt.save(step, state.variables, jax.tree.leaves(state.train_item()),
+              {"next_batch": int(step)}, force=force)
 
   predictor = None
 
@@ -402,7 +422,7 @@ def train(config, workdir, allow_config_change: bool = False,
     nonlocal predictor
     if not evals or pi != 0:  # process 0 logs, so it alone evaluates
       return {}
-    variables = {"params": state["params"]["model"], **state["model_state"]}
+    variables = state.variables
     if pc > 1:  # its own replica, so the forward runs on its devices alone
       variables = jax.tree.map(lambda x: x.addressable_data(0), variables)
     if predictor is None:  # one predictor, so its forward compiles once
@@ -435,7 +455,7 @@ def train(config, workdir, allow_config_change: bool = False,
                                done % config.eval_every_steps == 0)
       if not (wants_ckpt or wants_log or wants_eval):
         continue
-      bad = int(state["bad_step"])
+      bad = int(state.bad_step)
       if bad >= 0:
         save(bad, force=True)
         ckpt.wait()

@@ -272,7 +272,7 @@ def _fit(config_name: str, steps: int, n: int = 32, size: int = 32,
     if i % 100 == 0 or i == steps - 1:  # shown by pytest on failure
       print(i, {k: float(v) for k, v in metrics.items()
                 if "median" in k or k == "train/loss"})
-  variables = {"params": state["params"]["model"], **state["model_state"]}
+  variables = state.variables
   predicted = inference.Predictor(config, jax.device_get(variables), stats)(images)
   r_p, p_p = geometry.pose_from_label(predicted)
   r_t, p_t = geometry.pose_from_label(rows)

@@ -315,11 +315,11 @@ def test_micro_batches_give_the_full_batch_update():
     rng = jax.random.key_data(jax.random.key(0))
     state, metrics = step(state, batch, rng)
     state, metrics = step(state, batch, rng)  # momentum carries over too
-    out[k] = (jax.device_get(state["params"]), float(metrics["train/loss"]))
+    out[k] = (jax.device_get(state.params), float(metrics["train/loss"]))
   (p1, l1), (p4, l4) = out[1], out[4]
   assert l1 == pytest.approx(l4, rel=1e-5)
   s0, _, _ = _state_and_step(config, jax.devices()[:1])
-  p0 = jax.device_get(s0["params"])
+  p0 = jax.device_get(s0.params)
   for a, b, c in zip(jax.tree.leaves(p1), jax.tree.leaves(p4),
                      jax.tree.leaves(p0)):
     d1, d4 = a - c, b - c  # the two steps' total update per tensor
@@ -348,7 +348,7 @@ for n in (1, 2):
   state, step, data = t._state_and_step(config, jax.devices()[:n])
   sharded = {k: jax.device_put(v, data) for k, v in batch.items()}
   state, m = step(state, sharded, rng)
-  leaves = jax.tree.leaves(jax.device_get(state["params"]))
+  leaves = jax.tree.leaves(jax.device_get(state.params))
   out[n] = {"loss": float(m["train/loss"]), "ndev": len(sharded["image"].sharding.device_set),
             "p": [float(np.asarray(x).ravel()[0]) for x in leaves[:20]]}
 print(json.dumps(out))
