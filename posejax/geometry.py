@@ -443,6 +443,14 @@ def pose_from_label(label):
   return _swap(matrix_from_quat(label[..., 3:7]), xp), label[..., :3]
 
 
+def label_errors(pred_rows, true_rows):
+  """Label rows [..., 10] -> (position error [...], geodesic rotation error
+  in degrees [...]): the one error every evaluation reports."""
+  r_pred, p_pred = pose_from_label(pred_rows)
+  r_true, p_true = pose_from_label(true_rows)
+  return position_error_m(p_pred, p_true), rotation_error_deg(r_pred, r_true)
+
+
 def pose6_from_label(label):
   """[..., 10] label row -> [..., 6] paper target [x, y, z, pitch, yaw, roll]."""
   xp = _xp(label)

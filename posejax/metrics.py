@@ -34,10 +34,7 @@ def errors(pred_rows, true_rows) -> tuple[np.ndarray, np.ndarray]:
   if not np.all(np.isfinite(pred)):
     bad = int(np.sum(~np.all(np.isfinite(pred), axis=1)))
     raise ValueError(f"{bad} of {len(pred)} predicted rows are not finite")
-  r_pred, p_pred = geometry.pose_from_label(pred)
-  r_true, p_true = geometry.pose_from_label(true)
-  return (geometry.position_error_m(p_pred, p_true),
-          geometry.rotation_error_deg(r_pred, r_true))
+  return geometry.label_errors(pred, true)
 
 
 def angle_errors(pred_rows, true_rows) -> np.ndarray:

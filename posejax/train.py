@@ -294,11 +294,7 @@ def evaluate(predictor, splits, max_images: int) -> dict:
             np.unique(np.linspace(0, n - 1, max_images).astype(int)))
     images = np.stack([split[int(i)]["image"] for i in take])
     truth = np.stack([split[int(i)]["pose"] for i in take]).astype(np.float64)
-    rows = predictor(images)
-    r_pred, p_pred = geometry.pose_from_label(rows)
-    r_true, p_true = geometry.pose_from_label(truth)
-    pos = geometry.position_error_m(p_pred, p_true)
-    rot = geometry.rotation_error_deg(r_pred, r_true)
+    pos, rot = geometry.label_errors(predictor(images), truth)
     out.update({f"{name}/median_position_m": float(np.median(pos)),
                 f"{name}/median_rotation_deg": float(np.median(rot)),
                 f"{name}/mean_position_m": float(np.mean(pos)),

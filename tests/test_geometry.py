@@ -250,3 +250,13 @@ def test_yaw_sincos_has_no_seam_at_180():
   t = geometry.target_from_label(rows, "pose7sc")
   # 2 degrees apart on the circle, so close as vectors (Euler: 358 apart).
   assert np.abs(t[0] - t[1]).max() < np.deg2rad(2.0) + 1e-9
+
+
+def test_label_errors_are_distance_and_geodesic_angle():
+  r_wc = geometry.matrix_from_euler(np.array([[5.0, 30.0, -2.0]]))
+  true = geometry.label_from_pose(r_wc, np.array([[1.0, 2.0, 1.5]]))
+  turned = geometry.matrix_from_euler(np.array([[5.0, 40.0, -2.0]]))
+  pred = geometry.label_from_pose(turned, np.array([[4.0, 6.0, 1.5]]))
+  pos, rot = geometry.label_errors(pred, true)
+  np.testing.assert_allclose(pos, [5.0])
+  np.testing.assert_allclose(rot, [10.0], atol=1e-6)
