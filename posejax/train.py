@@ -40,7 +40,7 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 from posejax import (configlib, geometry, input_pipeline, logger, losses,
                      models, optim, shards)
 from posejax.checkpointing import Checkpointer
-from posejax.models import layers
+from posejax.models import layers, xla_cpu
 
 
 class TrainError(RuntimeError):
@@ -117,7 +117,7 @@ def target_scaling(config, stats):
 
 
 def global_norm(tree) -> jax.Array:
-  """sqrt(sum of squares) over every leaf, each summed by layers.sum_rows.
+  """sqrt(sum of squares) over every leaf, each summed by xla_cpu.sum_rows.
 
   Why not optax.tree.norm: XLA's CPU backend rewrites a sum over a long axis
   into reduce-window + reduce loops, and inside the step it fuses the
@@ -127,7 +127,7 @@ def global_norm(tree) -> jax.Array:
   folds: flattened to one column, XLA fused the folds of CaffeNet's fc6
   gradient into one loop of 36 serial sums, 41 ms of its 0.5 s step.
   """
-  return jnp.sqrt(sum(layers.sum_rows(jnp.square(jnp.atleast_1d(x))).sum()
+  return jnp.sqrt(sum(xla_cpu.sum_rows(jnp.square(jnp.atleast_1d(x))).sum()
                       for x in jax.tree.leaves(tree)))
 
 
@@ -150,7 +150,7 @@ def update_if(good, tx, grads, params, opt_state, conditional=None):
     return optax.apply_updates(params, updates), opt_state
 
   if conditional is None:
-    conditional = layers.cpu_tricks()
+    conditional = xla_cpu.enabled()
   if conditional:
     return jax.lax.cond(good, update, lambda operands: operands[:2],
                         (params, opt_state, grads))
@@ -202,9 +202,9 @@ def make_train_step(config, model, tx, sched, stats=None):
     micro_images, micro_poses = split(images), split(poses)
     for j in range(k):
       # Each micro-batch starts once the previous one's gradients exist
-      # (layers.after: XLA:CPU would otherwise run all k side by side).
+      # (xla_cpu.after: XLA:CPU would otherwise run all k side by side).
       images_j = (micro_images[j] if j == 0 else
-                  layers.after(micro_images[j], grads))
+                  xla_cpu.after(micro_images[j], grads))
       (micro_loss, aux), micro_grads = grad_fn(
           state.params, state.model_state, images_j,
           micro_poses[j], jax.random.fold_in(rng, j))

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from posejax import configlib, geometry, inference, input_pipeline, losses
-from posejax.models import get_model_cls, layers
+from posejax.models import get_model_cls, layers, xla_cpu
 
 torch = pytest.importorskip("torch")
 
@@ -187,8 +187,8 @@ def test_pool_gradient_matches_reduce_window(size, window, stride, ceil, pad):
       np.asarray(fast(x)), torch_out.transpose(0, 2, 3, 1))
 
 
-def test_relu_stored_is_relu_behind_a_conditional():
-  """relu_stored gives ReLU's values and gradients, NaN included; on CPU,
+def test_stored_relu_is_relu_behind_a_conditional():
+  """layers.relu (xla_cpu.relu on CPU) gives ReLU's values and gradients, NaN included; on CPU,
   under differentiation, its output and gradient come out of conditionals
   (what keeps XLA from recomputing them in every consumer; jax would inline
   a cond whose branches were the same), and inference has none."""
@@ -200,33 +200,33 @@ def test_relu_stored_is_relu_behind_a_conditional():
     weights = jnp.cos(jnp.arange(v.size, dtype=jnp.float32)).reshape(v.shape)
     f = lambda relu: jax.value_and_grad(lambda u: jnp.sum(relu(u) * weights))
     ref_out, ref_grad = f(jax.nn.relu)(v)
-    out, grad = f(layers.relu_stored)(v)
+    out, grad = f(layers.relu)(v)
     np.testing.assert_array_equal(np.asarray(out), np.asarray(ref_out))
     np.testing.assert_array_equal(np.asarray(grad), np.asarray(ref_grad))
-    np.testing.assert_array_equal(np.asarray(layers.relu_stored(v)),
+    np.testing.assert_array_equal(np.asarray(layers.relu(v)),
                                   np.asarray(jax.nn.relu(v)))
   conds = lambda f: (lambda t: t.count("stablehlo.case") + t.count(
       "stablehlo.if"))(jax.jit(f).lower(jnp.asarray(x)).as_text())
-  assert conds(jax.grad(lambda u: jnp.sum(layers.relu_stored(u)))) == 2
-  assert conds(layers.relu_stored) == 0  # inference: plain ReLU
+  assert conds(jax.grad(lambda u: jnp.sum(layers.relu(u)))) == 2
+  assert conds(layers.relu) == 0  # inference: plain ReLU
 
 
 def test_after_is_x_behind_a_conditional_on_the_tree():
-  """layers.after returns x exactly (also when the tree holds a NaN, the
+  """xla_cpu.after returns x exactly (also when the tree holds a NaN, the
   predicate's other branch), through one conditional whose predicate reads
   every leaf of the tree: the dependency that orders micro-batches."""
   x = jnp.asarray(np.random.default_rng(5).normal(size=(3, 4)), jnp.float32)
   for fill in (1.0, np.nan):
     tree = {"a": jnp.full((2, 3), fill, jnp.float32),
             "b": [jnp.zeros((5,), jnp.float32), jnp.ones((), jnp.float32)]}
-    np.testing.assert_array_equal(np.asarray(jax.jit(layers.after)(x, tree)),
+    np.testing.assert_array_equal(np.asarray(jax.jit(xla_cpu.after)(x, tree)),
                                   np.asarray(x))
-  jaxpr = jax.make_jaxpr(layers.after)(x, tree).jaxpr
+  jaxpr = jax.make_jaxpr(xla_cpu.after)(x, tree).jaxpr
   assert [e.primitive.name for e in jaxpr.eqns].count("cond") == 1
   read = {v for e in jaxpr.eqns for v in e.invars
           if type(v).__name__ != "Literal"}
   assert set(jaxpr.invars) <= read, "a leaf (or x) does not reach the cond"
-  text = jax.jit(layers.after).lower(x, tree).as_text()
+  text = jax.jit(xla_cpu.after).lower(x, tree).as_text()
   assert text.count("stablehlo.case") + text.count("stablehlo.if") == 1
 
 
@@ -297,12 +297,12 @@ def test_each_model_fits_32_images(config_name):
 
 @pytest.mark.parametrize("shape", [(2, 7, 9, 5), (3, 32, 32, 4), (1, 1, 1, 3)])
 def test_conv_bias_gradient_is_the_sum_over_rows(shape):
-  """layers.Conv's bias gradient (sum_rows, padded folds of 32) equals a
+  """layers.Conv's bias gradient (xla_cpu.sum_rows, padded folds of 32) equals a
   float64 sum of the incoming gradient, for row counts that are and are not
   multiples of 32."""
   rng = np.random.default_rng(3)
   g = rng.normal(size=shape).astype(np.float32)
-  np.testing.assert_allclose(np.asarray(layers.sum_rows(jnp.asarray(g))),
+  np.testing.assert_allclose(np.asarray(xla_cpu.sum_rows(jnp.asarray(g))),
                              g.astype(np.float64).sum((0, 1, 2)),
                              rtol=1e-5, atol=1e-5)
   y = jnp.zeros(shape, jnp.float32)
@@ -384,7 +384,7 @@ def test_folded_frozen_batchnorm_matches_flax_batchnorm():
                                        ("googlenet", "group"),
                                        ("vgg16", "none")])
 def test_plain_path_computes_what_the_cpu_tricks_do(name, norm, monkeypatch):
-  """Off XLA:CPU (a GPU) the layers take their plain forms (cpu_tricks):
+  """Off XLA:CPU (a GPU) the layers take their plain forms (xla_cpu.enabled):
   reduce_window pools, jnp.sum, nn.relu, no conditionals. Forced here with
   POSEJAX_PLAIN_XLA=1, that path gives the loss and every gradient of the
   CPU path, and its lowered step has none of the CPU path's conditionals."""
@@ -400,11 +400,11 @@ def test_plain_path_computes_what_the_cpu_tricks_do(name, norm, monkeypatch):
   step = lambda: jax.jit(jax.value_and_grad(loss))
   conds = lambda: (lambda t: t.count("stablehlo.case") + t.count(
       "stablehlo.if"))(step().lower(variables["params"]).as_text())
-  assert layers.cpu_tricks()
+  assert xla_cpu.enabled()
   tricks_loss, tricks_grad = step()(variables["params"])
   assert conds() > 0
   monkeypatch.setenv("POSEJAX_PLAIN_XLA", "1")
-  assert not layers.cpu_tricks()
+  assert not xla_cpu.enabled()
   plain_loss, plain_grad = step()(variables["params"])
   assert conds() == 0
   np.testing.assert_allclose(float(plain_loss), float(tricks_loss), rtol=1e-5)

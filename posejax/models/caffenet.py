@@ -42,7 +42,7 @@ class Model(nn.Module):
                       name=f"conv{i + 1}")(x)
       if gn:
         x = layers.group_norm(x, f"gn{i + 1}")
-      x = layers.relu_stored(x)
+      x = layers.relu(x)
       if i in (0, 1, 4):
         x = layers.max_pool(x, 3, 2, ceil=caffe)
         if caffe and i < 2 and not gn:  # GroupNorm takes LRN's place

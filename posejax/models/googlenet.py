@@ -55,7 +55,7 @@ class ConvBlock(nn.Module):
                     name="conv")(x, out_affine=affine)
     if self.norm == "group":
       x = layers.group_norm(x, "gn")
-    return layers.relu_stored(x)
+    return layers.relu(x)
 
 
 class Inception(nn.Module):

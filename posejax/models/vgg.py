@@ -44,7 +44,7 @@ class Model(nn.Module):
                         name=f"conv{b + 1}_{i + 1}")(x)
         if gn:
           x = layers.group_norm(x, f"gn{b + 1}_{i + 1}")
-        x = layers.relu_stored(x)
+        x = layers.relu(x)
       x = layers.max_pool(x, 2, 2, ceil=False)
       if b == 3:
         extras["aux1"] = AuxHead(self.num_outputs, self.width, head_dim,
