@@ -413,3 +413,23 @@ def test_plain_path_computes_what_the_cpu_tricks_do(name, norm, monkeypatch):
     scale = float(jnp.max(jnp.abs(b))) + 1e-12
     np.testing.assert_allclose(np.asarray(a) / scale, np.asarray(b) / scale,
                                atol=1e-4, err_msg=jax.tree_util.keystr(path))
+
+
+def test_init_params_draws_what_the_modules_declare():
+  """layers.init_params (numpy, leaf by leaf) and model.init (the modules'
+  own initializers) give every leaf the same shape and scale."""
+  model = get_model_cls("caffenet")(num_outputs=6, width=0.125, head_dim=64)
+  shape = (1, 56, 56, 3)
+  ours = layers.init_params(model, shape, seed=0)
+  theirs = model.init(jax.random.key(0), jnp.zeros(shape, jnp.float32))
+  flat_ours = dict(jax.tree_util.tree_leaves_with_path(ours))
+  flat_theirs = dict(jax.tree_util.tree_leaves_with_path(theirs))
+  assert flat_ours.keys() == flat_theirs.keys()
+  for path, a in flat_ours.items():
+    b = flat_theirs[path]
+    assert a.shape == b.shape, path
+    sa, sb = float(np.std(a)), float(np.std(b))
+    if a.size >= 1000:  # enough draws for the spread to say the scale
+      assert sa == pytest.approx(sb, rel=0.15), (jax.tree_util.keystr(path), sa, sb)
+    else:
+      assert (sa == 0) == (sb == 0), jax.tree_util.keystr(path)

@@ -38,7 +38,7 @@ class Model(nn.Module):
     for i, (c, k, s, p, g) in enumerate(_CAFFE if caffe else _TORCHVISION):
       x = layers.Conv(layers.scaled(c, self.width, g), (k, k), (s, s),
                       padding=((p, p), (p, p)), feature_group_count=g,
-                      use_bias=not gn, kernel_init=layers.conv_init,
+                      use_bias=not gn, kernel_init=layers.he_normal,
                       name=f"conv{i + 1}")(x)
       if gn:
         x = layers.group_norm(x, f"gn{i + 1}")
@@ -54,7 +54,7 @@ class Model(nn.Module):
     for name in ("fc6", "fc7"):
       if not caffe:  # torchvision drops out before each FC, Caffe after
         x = nn.Dropout(drop, deterministic=not train)(x)
-      x = nn.relu(nn.Dense(fc, name=name)(x))
+      x = nn.relu(nn.Dense(fc, kernel_init=layers.he_normal, name=name)(x))
       if caffe:
         x = nn.Dropout(drop, deterministic=not train)(x)
     pose = layers.PoseHead(self.num_outputs, layers.scaled(self.head_dim,

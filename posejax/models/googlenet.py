@@ -51,7 +51,7 @@ class ConvBlock(nn.Module):
     x = layers.Conv(self.features, (self.kernel, self.kernel),
                     (self.stride, self.stride), padding=((p, p), (p, p)),
                     use_bias=not self.bn and self.norm == "none",
-                    kernel_init=layers.conv_init,
+                    kernel_init=layers.he_normal,
                     name="conv")(x, out_affine=affine)
     if self.norm == "group":
       x = layers.group_norm(x, "gn")
@@ -98,6 +98,7 @@ class AuxHead(nn.Module):
     x = ConvBlock(layers.scaled(128, self.width), 1, bn=self.bn,
                   norm=self.norm, name="conv")(x)
     x = nn.relu(nn.Dense(layers.scaled(1024, self.width),
+                         kernel_init=layers.he_normal,
                          name="fc1")(layers.flatten_chw(x)))
     x = nn.Dropout(self.dropout, deterministic=not train)(x)
     return layers.PoseHead(self.num_outputs, self.head_dim, 0.0,

@@ -18,7 +18,7 @@ from posejax.models import xla_cpu
 # He init keeps activations from shrinking through 8-22 ReLU layers when a
 # model trains from scratch (flax's default lecun_normal halves variance per
 # layer, which stalls the deep non-BN GoogLeNet).
-conv_init = nn.initializers.variance_scaling(2.0, "fan_in", "normal")
+he_normal = nn.initializers.variance_scaling(2.0, "fan_in", "normal")
 # The final regressor starts near zero so the first steps do not fling the
 # prediction (and the loss) far from the targets' scale.
 out_init = nn.initializers.normal(0.01)
@@ -138,7 +138,7 @@ class Conv(nn.Module):
   padding: Sequence[tuple[int, int]] = ((0, 0), (0, 0))
   feature_group_count: int = 1
   use_bias: bool = True
-  kernel_init: nn.initializers.Initializer = conv_init
+  kernel_init: nn.initializers.Initializer = he_normal
 
   @nn.compact
   def __call__(self, x, out_affine=None):
@@ -200,7 +200,7 @@ class PoseHead(nn.Module):
 
   @nn.compact
   def __call__(self, x, train: bool):
-    x = nn.relu(nn.Dense(self.dim, name="fc_new")(x))
+    x = nn.relu(nn.Dense(self.dim, kernel_init=he_normal, name="fc_new")(x))
     x = nn.Dropout(self.dropout, deterministic=not train)(x)
     return nn.Dense(self.num_outputs, kernel_init=out_init, name="fc_out")(x)
 

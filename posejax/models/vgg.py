@@ -40,7 +40,7 @@ class Model(nn.Module):
       for i, c in enumerate(block):
         x = layers.Conv(layers.scaled(c, self.width), (3, 3),
                         padding=((1, 1), (1, 1)), use_bias=not gn,
-                        kernel_init=layers.conv_init,
+                        kernel_init=layers.he_normal,
                         name=f"conv{b + 1}_{i + 1}")(x)
         if gn:
           x = layers.group_norm(x, f"gn{b + 1}_{i + 1}")
@@ -55,7 +55,7 @@ class Model(nn.Module):
     x = layers.flatten_chw(x)
     fc = layers.scaled(4096, self.width)
     for name in ("fc6", "fc7"):
-      x = nn.relu(nn.Dense(fc, name=name)(x))
+      x = nn.relu(nn.Dense(fc, kernel_init=layers.he_normal, name=name)(x))
       x = nn.Dropout(drop, deterministic=not train)(x)
     extras["pre_logits"] = x
     pose = layers.PoseHead(self.num_outputs, head_dim, 0.0, name="head")(
