@@ -17,6 +17,10 @@ The paper's form: --config.model.norm=none --config.loss.units=raw
 --config.loss.rotation=euler --config.optim.decay=step. The paper's loss
 alone (--config.loss.units=raw --config.loss.rotation=euler, the demo's
 recipe otherwise) is swept over w in experiments/results/w_ablation.md.
+--config.data.rotate_deg=2,2,2 turns each train photo (and its label) by
+up to 2 deg: at 1000 steps GoogLePose-dagger 0.63 m / 1.70 deg against
+0.95 m / 2.00 deg plain, within the spread of 1250 plain steps, its
+wall-clock (docs/training.md, "Turned photos").
 The tiny preset runs in CI.
 """
 
