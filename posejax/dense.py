@@ -376,9 +376,8 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
 
   tmp = atomic.tmp_path(scene_dir / "dense")
   (tmp / "textures").mkdir(parents=True)
-  remap = stereo.frame_remap(scene_dir)
   for name, path in zip(views.names, views.frame_paths):
-    im = Image.fromarray(stereo.read_frame(path, remap))
+    im = Image.fromarray(stereo.read_frame(path, views.remap))
     s = cfg.texture_short / min(im.size)
     if s < 1:
       im = im.resize((round(im.width * s), round(im.height * s)),

@@ -69,8 +69,9 @@ def _read_any(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
   import trimesh  # pylint: disable=g-import-not-at-top
   try:
     geom = trimesh.load(path, process=False)
-  except Exception as e:  # pylint: disable=broad-except  # trimesh raises many types
-    raise PlyError(f"{path}: not a readable PLY ({type(e).__name__}: {e})") from None
+  except Exception as e:  # pylint: disable=broad-except  # trimesh raises many
+    raise PlyError(f"{path}: not a readable PLY "
+                   f"({type(e).__name__}: {e})") from None
   vertices = getattr(geom, "vertices", None)
   if vertices is None:
     raise PlyError(f"{path}: holds no vertices")

@@ -84,7 +84,8 @@ def to_imported_frame(rows: np.ndarray, scene_dir) -> np.ndarray:
     raise PredictError(f"{e}: cannot read the scene's frame") from None
   if not scene.imported_poses:
     raise PredictError(f"{scene.meta_path}: the scene was not prepared with "
-                       "--poses, so it has no imported frame; use --frame scene")
+                       "--poses, so it has no imported frame; use --frame "
+                       "scene")
   rot = scene.rotation_from_imported
   r_wc, p = geometry.pose_from_label(rows)
   return geometry.label_from_pose(rot.T @ r_wc, p @ rot)

@@ -65,13 +65,7 @@ class Views:
   r_wc: np.ndarray      # [N, 3, 3]
   p: np.ndarray         # [N, 3]
   frame_paths: list[pathlib.Path]
-
-
-def scene_pinhole(scene_dir: pathlib.Path) -> Pinhole:
-  try:
-    return sd.SceneDir(scene_dir).pinhole
-  except sd.SceneError as e:
-    raise DenseError(str(e)) from None
+  remap: np.ndarray | None  # stored frame -> scene pinhole (read_frame)
 
 
 def _distort(model: str, params, x, y):
@@ -125,19 +119,20 @@ def read_frame(path: pathlib.Path, remap: np.ndarray | None) -> np.ndarray:
   return sfm.undistort(np.asarray(Image.open(path).convert("RGB")), remap)
 
 
-def frame_remap(scene_dir) -> np.ndarray | None:
+def frame_camera(scene_dir) -> tuple[Pinhole, np.ndarray | None]:
+  """The scene's pinhole and the map that undistorts its stored frames onto
+  it (None when they are already pinhole)."""
   try:
     scene = sd.SceneDir(scene_dir)
-    camera = scene.frame_camera
-    return None if camera is None else undistort_map(camera, scene.pinhole)
+    cam, camera = scene.pinhole, scene.frame_camera
   except sd.SceneError as e:
     raise DenseError(str(e)) from None
+  return cam, None if camera is None else undistort_map(camera, cam)
 
 
 def load_views(scene_dir, long_side: int) -> Views:
   scene_dir = pathlib.Path(scene_dir)
-  cam = scene_pinhole(scene_dir)
-  remap = frame_remap(scene_dir)
+  cam, remap = frame_camera(scene_dir)
   names, rows = labels.read(scene_dir / "labels" / "train.csv")
   if len(names) < 2:
     raise DenseError(f"{scene_dir}/labels/train.csv: {len(names)} frames; "
@@ -160,7 +155,7 @@ def load_views(scene_dir, long_side: int) -> Views:
     grey.append(small.astype(np.float32) @ [0.299, 0.587, 0.114] / 255.0)
     paths.append(path)
   return Views(names, work, np.stack(grey).astype(np.float32), np.stack(rgb),
-               r_wc, p, paths)
+               r_wc, p, paths, remap)
 
 
 def relative(r_wc, p, i, j):

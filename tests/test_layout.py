@@ -54,8 +54,8 @@ def import_graph(root: pathlib.Path) -> dict[str, set[str]]:
     for node in ast.walk(ast.parse(f.read_text(), str(f))):
       if isinstance(node, ast.Import):
         deps |= {a.name for a in node.names if a.name.split(".")[0] == pkg}
-      elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module \
-          and node.module.split(".")[0] == pkg:
+      elif (isinstance(node, ast.ImportFrom) and node.level == 0
+            and node.module and node.module.split(".")[0] == pkg):
         for a in node.names:  # `from pkg import mod` names a module
           sub = f"{node.module}.{a.name}"
           deps.add(sub if sub in files else node.module)
@@ -106,7 +106,7 @@ def backward_imports(graph: dict[str, set[str]]) -> list[str]:
 
 def test_every_module_has_a_stage():
   unplaced = sorted(m for m in import_graph(ROOT) if stage_of(m) is None)
-  assert not unplaced, f"place these in tests/test_layout.py STAGE_OF: {unplaced}"
+  assert not unplaced, f"place these in test_layout.STAGE_OF: {unplaced}"
   assert set(STAGE_OF.values()) <= set(STAGES)
 
 
@@ -124,7 +124,8 @@ def test_the_checks_see_a_loop_and_a_backward_import(tmp_path):
   pkg = tmp_path / "posejax"
   (pkg / "models").mkdir(parents=True)
   (pkg / "__init__.py").write_text("")
-  (pkg / "models" / "__init__.py").write_text("from posejax.models import layers\n")
+  (pkg / "models" / "__init__.py").write_text(
+      "from posejax.models import layers\n")
   (pkg / "models" / "layers.py").write_text("")
   (pkg / "stereo.py").write_text("def f():\n  from posejax import dense\n")
   (pkg / "dense.py").write_text("from posejax.stereo import f\n")

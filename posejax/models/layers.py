@@ -147,7 +147,8 @@ class Conv(nn.Module):
     The per-output-channel affine is folded into the kernel (kernel * scale)
     and the shift added with add_bias, so a frozen BatchNorm after the conv
     costs no pass over the activations, and its parameters' gradients come
-    from weight-sized products and one xla_cpu.sum_rows instead of two reductions
+    from weight-sized products and one xla_cpu.sum_rows instead of two
+    reductions
     over N*H*W (XLA:CPU's slowest ops in GoogLeNet's step).
     """
     in_features = x.shape[-1] // self.feature_group_count

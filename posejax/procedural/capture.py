@@ -43,7 +43,8 @@ PRESETS = {
 CRF = 17  # x264 quality: keeps codec loss well under the textures' detail
 
 
-def phone_camera(width: int, height: int, hfov_deg: float = HFOV_DEG) -> geometry.Pinhole:
+def phone_camera(width: int, height: int,
+                 hfov_deg: float = HFOV_DEG) -> geometry.Pinhole:
   """Square pixels, principal point at the image centre."""
   f = width / 2 / np.tan(np.deg2rad(hfov_deg) / 2)
   return geometry.Pinhole(width, height, f, f, width / 2, height / 2)
