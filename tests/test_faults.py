@@ -241,16 +241,19 @@ def test_prepare_killed_anywhere_reruns_clean(prepare_ref, tmp_path, seed):
   r = subprocess.run(_prepare_cmd(out), capture_output=True, text=True)
   assert r.returncode == 0, r.stderr[-2000:]
   assert [p.name for p in tmp_path.iterdir()] == ["stadium"]
-  for split in ("train", "testA"):
-    names, rows = labels.read(out / "labels" / f"{split}.csv")
-    ref_names, ref_rows = labels.read(ref / "labels" / f"{split}.csv")
-    assert names == ref_names
-    # SfM (multi-threaded matching and bundle adjustment) is not bit-
-    # reproducible: two clean runs differ by ~1 cm, their error against
-    # the truth. So the rerun is held to the truth as a clean run is.
-    np.testing.assert_allclose(rows[:, :3], ref_rows[:, :3], atol=0.05)
+  ref_acc = json.loads((ref / "scene.json").read_text())["label_accuracy"]
   acc = json.loads((out / "scene.json").read_text())["label_accuracy"]
-  assert acc["testA"]["median_position"] < 0.05
+  for split in ("train", "testA"):
+    names, _ = labels.read(out / "labels" / f"{split}.csv")
+    assert names == labels.read(ref / "labels" / f"{split}.csv")[0]
+    # SfM (multi-threaded matching and bundle adjustment) is not bit-
+    # reproducible: two clean runs each land ~1 cm from the truth, and
+    # apart from each other by up to the sum of their errors (5 cm seen
+    # in CI). So the rerun is held to the truth, as a clean run is, and
+    # not to the reference run's labels.
+    assert acc[split]["count"] == ref_acc[split]["count"]
+    assert acc[split]["median_position"] < 0.05, acc[split]
+    assert acc[split]["median_rotation_deg"] < 0.5, acc[split]
 
 
 @pytest.mark.slow
