@@ -4,7 +4,7 @@ localization's time per query: `python -m benchmarks.inference`.
     python -m benchmarks.inference --workdirs runs/table2/* [--runs 50] \
         [--structure experiments/results/structure_based.json] [--json OUT]
 
-Each workdir is loaded through posejax.inference.load (the interface
+Each workdir is loaded through posejax.training.inference.load (the interface
 evaluate uses), fed one shard-sized image at a time after a warm-up call
 (the compile), and timed end to end per call: preprocessing, the jitted
 forward pass and the device-to-host copy of the pose.
@@ -20,12 +20,12 @@ import time
 
 import numpy as np
 
-from posejax import report
+from posejax.eval import report
 
 
 def measure(workdir, runs: int, size: int | None = None) -> dict:
   import jax  # pylint: disable=g-import-not-at-top
-  from posejax import inference  # pylint: disable=g-import-not-at-top
+  from posejax.training import inference  # pylint: disable=g-import-not-at-top
   from posejax import predict  # pylint: disable=g-import-not-at-top
   pred = inference.load(workdir)
   if hasattr(pred, "batch_size"):

@@ -6,11 +6,12 @@
 
 Writes a throwaway shard directory (random uint8 photos at the paper's
 shard size, real and synthesized splits) once under --data, then times
-posejax.input_pipeline's train dataset exactly as posejax.train builds it
-(shuffle, real/synth mix, centre crop, mean subtraction, batching, grain's
-threaded prefetch) for each thread count, synth-only and mixed. The issue's
-goal: >= 10x what the train step consumes here, and >= 3,000 images/s for a
-GPU. --train_step_json takes benchmarks.train_step's JSON to form the ratio.
+posejax.training.input_pipeline's train dataset exactly as posejax.train
+builds it (shuffle, real/synth mix, centre crop, mean subtraction, batching,
+grain's threaded prefetch) for each thread count, synth-only and mixed. The
+issue's goal: >= 10x what the train step consumes here, and >= 3,000
+images/s for a GPU. --train_step_json takes benchmarks.train_step's JSON to
+form the ratio.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import time
 
 import numpy as np
 
-from posejax import report
+from posejax.eval import report
 
 
 def make_data(root: pathlib.Path, size: int, n_synth: int, n_real: int):
@@ -50,7 +51,7 @@ def make_data(root: pathlib.Path, size: int, n_synth: int, n_real: int):
 
 
 def measure(config, sources, batches: int, threads: int) -> float:
-  from posejax import input_pipeline  # pylint: disable=g-import-not-at-top
+  from posejax.training import input_pipeline  # pylint: disable=g-import-not-at-top
   with config.unlocked():
     config.data.num_threads = threads
   mean = [120.0, 120.0, 120.0]
@@ -81,7 +82,7 @@ def main(argv=None) -> int:
   parser.add_argument("--json", default=None)
   args = parser.parse_args(argv)
   from configs import common  # pylint: disable=g-import-not-at-top
-  from posejax import input_pipeline  # pylint: disable=g-import-not-at-top
+  from posejax.training import input_pipeline  # pylint: disable=g-import-not-at-top
   root = pathlib.Path(args.data)
   make_data(root, args.shard_size, args.num_synth, args.num_real)
   step_rate = None

@@ -68,7 +68,7 @@ def exponent(frames, seconds) -> float:
 
 def video_scaling(workdir: pathlib.Path, counts: list[int],
                   preset: str = "demo") -> dict:
-  from posejax.procedural import capture  # pylint: disable=g-import-not-at-top
+  from posejax.scene.procedural import capture  # pylint: disable=g-import-not-at-top
   seconds = capture.PRESETS[preset]["num_frames"] / capture.FPS
   rows = []
   for n in counts:
@@ -89,8 +89,8 @@ def video_scaling(workdir: pathlib.Path, counts: list[int],
 def make_folder(workdir: pathlib.Path, n: int, size: tuple[int, int]):
   """n photos of the demo walk at size, hashed names, + transforms.json."""
   from PIL import Image  # pylint: disable=g-import-not-at-top
-  from posejax import formats  # pylint: disable=g-import-not-at-top
-  from posejax.procedural import capture  # pylint: disable=g-import-not-at-top
+  from posejax.scene import formats  # pylint: disable=g-import-not-at-top
+  from posejax.scene.procedural import capture  # pylint: disable=g-import-not-at-top
   folder = workdir / f"folder_{n}"
   images = folder / "images"
   if (folder / "transforms.json").exists():

@@ -11,7 +11,7 @@ posejax.synthesize does, and splits each photo's time into:
             (pyrender's _read_main_framebuffer: GL calls are asynchronous,
             so this is where the draw itself is paid for)
   pyrender  the rest of Renderer.render (scene traversal, uniforms, Python)
-  shade     posejax.shaders (relighting, sky box)
+  shade     posejax.synth.shaders (relighting, sky box)
   io        writing the photos as a shard (posejax.shards.write_shard)
 
 It also times pyrender's default 4x-multisampled framebuffer against the
@@ -32,10 +32,10 @@ import time
 
 import numpy as np
 
-from posejax import dense, geometry, imaging, sampler, shaders, shards
-from posejax import synthesize
+from posejax import geometry, imaging, shards, synthesize
 from posejax.geometry import Pinhole
 from posejax.render import Renderer
+from posejax.synth import dense, sampler, shaders
 
 PAPER_PHOTOS = 100_000 + 18_000  # train + testB at the paper preset's scale
 GOAL_IMG_S = 40.0

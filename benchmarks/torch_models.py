@@ -4,9 +4,9 @@ torchvision itself does not import beside torch 2.13 here, so AlexNet,
 VGG16 and GoogLeNet are written out with exactly its layer layout and
 state-dict keys (features.0.weight, inception3a.branch2.1.bn.running_var,
 aux1.fc1.weight, ...): a real torchvision checkpoint loads into them, and
-posejax.convert_torch converts their state dicts. They are also the PyTorch
-side of benchmarks/train_step.py, where `pose_head` swaps the ImageNet
-classifiers for the paper's fc_new (ReLU) + fc_out regressors.
+posejax.models.convert_torch converts their state dicts. They are also the
+PyTorch side of benchmarks/train_step.py, where `pose_head` swaps the
+ImageNet classifiers for the paper's fc_new (ReLU) + fc_out regressors.
 """
 
 from __future__ import annotations

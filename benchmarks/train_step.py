@@ -87,7 +87,8 @@ def jax_step(args):
   import jax
   import jax.numpy as jnp
   import numpy as np
-  from posejax import geometry, losses, models, optim, train
+  from posejax import geometry, models, train
+  from posejax.training import losses, optim
 
   path = (pathlib.Path(__file__).resolve().parents[1] / "configs" /
           f"{_CONFIGS[args.model]}.py")

@@ -25,7 +25,7 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
   c.scene_dir = scene_dir
   c.synth_name = synth_name
   c.seed = 0
-  c.init_from = ""  # npz from posejax.convert_torch
+  c.init_from = ""  # npz from posejax.models.convert_torch
   # Added to XLA_FLAGS before jax starts (XLA's GPU backend ignores
   # xla_cpu flags). YNNPACK for dots and convolutions: on the 2-core CPU the
   # fp32 224 px step ran 1.1-2x faster for all three models once the pools

@@ -5,13 +5,13 @@ tested on the real testA frames re-lit at noon, overcast and dusk.
         --preset demo --workdir_root runs
 
 The test sets are the procedural place itself rendered at the testA frames'
-true poses under its physical lighting variants (posejax.procedural: the
+true poses under its physical lighting variants (posejax.scene.procedural: the
 sun, sky and ambient light change, not an image filter), square-cropped like
 every shard and labelled with those true poses, in
 `<scene_dir>/robustness/<lighting>/`. The two models are GoogLePose on
-the preset's default synthesis (all shader variants: posejax.shaders) and on
-a synthesis with the `plain` variant only (`synth/plain`, made here when
-missing). The training shaders work in image space, so the test lighting is
+the preset's default synthesis (all shader variants: posejax.synth.shaders)
+and on a synthesis with the `plain` variant only (`synth/plain`, made here
+when missing). The training shaders work in image space, so the test lighting is
 not something either model saw. Needs a procedural scene (--scene).
 """
 
@@ -29,10 +29,11 @@ LIGHTINGS = ("noon", "overcast", "dusk")
 
 def build_test_sets(scene_dir: pathlib.Path) -> list[str]:
   """Renders testA under each lighting (skipped when already complete)."""
-  from posejax import geometry, imaging, labels, shards  # pylint: disable=g-import-not-at-top,g-multiple-import
-  from posejax import procedural  # pylint: disable=g-import-not-at-top
-  from posejax import scene_dir as sd  # pylint: disable=g-import-not-at-top
+  from posejax import geometry, imaging, shards  # pylint: disable=g-import-not-at-top,g-multiple-import
   from posejax import sweep  # pylint: disable=g-import-not-at-top
+  from posejax.scene import labels  # pylint: disable=g-import-not-at-top
+  from posejax.scene import procedural  # pylint: disable=g-import-not-at-top
+  from posejax.scene import scene_dir as sd  # pylint: disable=g-import-not-at-top
   prepared = sd.SceneDir(scene_dir)
   scene = prepared.meta
   source = scene.get("source", {})
@@ -61,7 +62,7 @@ def build_test_sets(scene_dir: pathlib.Path) -> list[str]:
 
 
 def get_sweep(ctx):
-  from posejax import report as table  # pylint: disable=g-import-not-at-top
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   scene_dir = pathlib.Path(ctx.scene_dir)
   specs = build_test_sets(scene_dir)
   if not (scene_dir / "synth" / "plain" / "manifest.json").exists():

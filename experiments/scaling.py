@@ -8,7 +8,7 @@ Each run trains on a prefix of the preset's synthesized train split, made
 without copying: `<scene_dir>/synth/scale_<N>/` holds symlinks to the first
 whole shards and a manifest listing only them (so N is rounded down to
 whole shards). The sampler cycles its train photos over every grid node
-(posejax.sampler), so a prefix of at least one photo per node covers the
+(posejax.synth.sampler), so a prefix of at least one photo per node covers the
 whole grid with fewer orientations per node; a denser grid needs a larger
 synthesis (the paper preset: 100k photos). All runs take the preset's
 number of optimizer steps and are scored on testA and on the full
@@ -67,7 +67,7 @@ def make_prefix(src: pathlib.Path, n: int) -> tuple[str, int]:
 
 
 def get_sweep(ctx):
-  from posejax import report as table  # pylint: disable=g-import-not-at-top
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   from posejax import shards  # pylint: disable=g-import-not-at-top
   src = _source(ctx)
   have = shards.ShardedSplit(src, "train")

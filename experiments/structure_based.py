@@ -160,9 +160,9 @@ def _localize(scene_dir: str, seed: int = 0) -> dict:
 
 def _accuracy(scene_dir: pathlib.Path, poses: dict) -> dict:
   from posejax import geometry  # pylint: disable=g-import-not-at-top
-  from posejax import labels  # pylint: disable=g-import-not-at-top
-  from posejax import metrics  # pylint: disable=g-import-not-at-top
-  from posejax import scene_dir as sd  # pylint: disable=g-import-not-at-top
+  from posejax.eval import metrics  # pylint: disable=g-import-not-at-top
+  from posejax.scene import labels  # pylint: disable=g-import-not-at-top
+  from posejax.scene import scene_dir as sd  # pylint: disable=g-import-not-at-top
   scene = sd.SceneDir(scene_dir).meta
   al = scene["alignment"]
   gt = scene_dir / "labels" / "testA_gt.csv"

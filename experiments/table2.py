@@ -8,7 +8,7 @@ each over seeds, beside the two retrieval baselines.
         [--set models=posenet_star,googlepose,googlepose_dagger]
 
 PoseNet* trains on the real train frames only, CaffePose / VGGPose /
-GoogLePose on the synthesized photos, GoogLePose† on both (posejax.report
+GoogLePose on the synthesized photos, GoogLePose† on both (posejax.eval.report
 holds the configs). Each is scored on testsetA (real held-out frames) and
 testsetB (synthesized). A row is the median over its seeds with the min–max
 beside it; table2.json maps each row key to {testA, testB} aggregated
@@ -18,7 +18,7 @@ summaries, and "per_seed" keeps every run's own.
 import functools
 import pathlib
 
-from posejax import report as table
+from posejax.eval import report as table
 
 NAME = "table2"
 DEFAULT_SEEDS = "0,1,2"
@@ -69,7 +69,8 @@ def _results(records, ctx):
 
 def _cdfs(records, ctx) -> list[str]:
   """Error CDFs of every finished run of the first seed per test set."""
-  from posejax import evaluate, figures  # pylint: disable=g-import-not-at-top,g-multiple-import
+  from posejax import evaluate  # pylint: disable=g-import-not-at-top
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
   lines = []
   first = f"_seed{_seeds(ctx)[0]}"
   for split in ("testA", "testB"):
@@ -96,7 +97,7 @@ def _cdfs(records, ctx) -> list[str]:
 
 def _curves(records, ctx) -> list[str]:
   """Each run's training curves, linked from the results."""
-  from posejax import figures  # pylint: disable=g-import-not-at-top
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
   lines = ["", "Training curves per run (loss by part, gradient norm, "
            "learning rate, train/testB/testA medians by step):", ""]
   for r in records:

@@ -38,7 +38,7 @@ def _ensure_scene(target: pathlib.Path, preset: str):
 
 
 def get_sweep(ctx):
-  from posejax import report as table  # pylint: disable=g-import-not-at-top
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   from posejax import sweep  # pylint: disable=g-import-not-at-top
   stadium = pathlib.Path(ctx.scene_dir)
   target = pathlib.Path(ctx.extra.get("target", stadium.parent / "courtyard"))
@@ -63,12 +63,13 @@ def get_sweep(ctx):
 
 def export_init(workdir: pathlib.Path, out: pathlib.Path) -> pathlib.Path:
   """A trained run's variables as the npz that the trainer's init_from takes
-  (posejax.convert_torch.load_into: '/'-joined variable paths)."""
+  (posejax.models.convert_torch.load_into: '/'-joined variable paths)."""
   if out.exists():
     return out
   import jax  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
-  from posejax import convert_torch, inference  # pylint: disable=g-import-not-at-top,g-multiple-import
+  from posejax.models import convert_torch  # pylint: disable=g-import-not-at-top
+  from posejax.training import inference  # pylint: disable=g-import-not-at-top
   variables = inference.load(workdir).variables
   flat = jax.tree_util.tree_flatten_with_path(variables)[0]
   arrays = {"/".join(str(getattr(k, "key", k)) for k in path): np.asarray(x)

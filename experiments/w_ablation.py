@@ -64,7 +64,7 @@ def _point_key(arm, value):
 
 
 def get_sweep(ctx):
-  from posejax import report as table  # pylint: disable=g-import-not-at-top
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   spec = table.config_spec(_opt(ctx, "model"), ctx.preset, ctx.scene_dir)
   return [{"name": f"{_point_key(arm, v)}_seed{seed}", "config": spec,
            "eval": ["testA", "testB"],
@@ -74,7 +74,7 @@ def get_sweep(ctx):
 
 
 def _aggregate(records, ctx) -> dict:
-  from posejax import report as table  # pylint: disable=g-import-not-at-top
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   per = {}
   for r in records:
     per.setdefault(r["name"].rsplit("_seed", 1)[0], []).append(

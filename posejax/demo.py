@@ -28,10 +28,10 @@ import sys
 import time
 
 from posejax import atomic
-from posejax import report
-from posejax import scene_dir as sd
 from posejax import shards
 from posejax import sweep
+from posejax.eval import report
+from posejax.scene import scene_dir as sd
 
 DEFAULT_MODELS = ("posenet_star", "googlepose_dagger")
 
@@ -169,7 +169,8 @@ def try_predict(out: pathlib.Path, scene_dir: pathlib.Path, models,
   """Runs the take-away command on held-out testA frames (the raw frame
   files, as a user would pass photos) and scores it against their labels."""
   import numpy as np  # pylint: disable=g-import-not-at-top
-  from posejax import labels, metrics  # pylint: disable=g-import-not-at-top
+  from posejax.eval import metrics  # pylint: disable=g-import-not-at-top
+  from posejax.scene import labels  # pylint: disable=g-import-not-at-top
   key = "googlepose_dagger" if "googlepose_dagger" in models else models[-1]
   names, rows = labels.read(scene_dir / "labels" / "testA.csv")
   if not names:
@@ -214,7 +215,7 @@ def photo_grid(out: pathlib.Path, scene_dir: pathlib.Path, synth_name: str):
   """Real train and testA frames beside synthesized train and testB photos,
   evenly spaced through each split."""
   import numpy as np  # pylint: disable=g-import-not-at-top
-  from posejax import figures  # pylint: disable=g-import-not-at-top
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
   rows = {}
   for label, root, split in (
       ("real train frames", scene_dir / "shards", "train"),
@@ -230,7 +231,7 @@ def photo_grid(out: pathlib.Path, scene_dir: pathlib.Path, synth_name: str):
 def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models,
                   synth_name: str):
   from posejax import evaluate  # pylint: disable=g-import-not-at-top
-  from posejax import figures  # pylint: disable=g-import-not-at-top
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
   figs = {"synthesized photos beside real frames":
           photo_grid(out, scene_dir, synth_name)}
   ply = scene_dir / "points.ply"
@@ -273,8 +274,8 @@ def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models,
 
 
 def coverage_lines(scene_dir: pathlib.Path, synth_name: str) -> str:
-  """How much of the place the synthesized photos show (posejax.coverage)."""
-  from posejax import coverage  # pylint: disable=g-import-not-at-top
+  """How much of the place synthesized photos show (posejax.synth.coverage)."""
+  from posejax.synth import coverage  # pylint: disable=g-import-not-at-top
   synth = scene_dir / "synth" / synth_name
   try:
     measured = coverage.measure(synth, progress=False)
@@ -282,7 +283,7 @@ def coverage_lines(scene_dir: pathlib.Path, synth_name: str) -> str:
     return f"Coverage of synth/{synth_name}: not measured ({e})."
   return "\n".join(
       [f"Coverage of the synthesized photos (synth/{synth_name}, fraction of "
-       "pixels showing the model; `python -m posejax.coverage "
+       "pixels showing the model; `python -m posejax.synth.coverage "
        f"{synth}`):", ""] +
       [f"- {coverage.format_line(split, v)}" for split, v in measured.items()])
 

@@ -11,9 +11,9 @@ synthesis), `train` the real train frames, and `DIR:SPLIT` any shard
 directory (relative paths are tried against the scene dir too, so
 `synth/dusk:testA` works). Writes `W/eval/<name>.json` (summary, timing,
 model size) and `W/eval/<name>.csv` (one row per frame). With --retrieval
-the method is the nearest-neighbour baseline (posejax.retrieval) against the
-real train frames or the synthesized train photos; W then only receives its
-config.json and eval/.
+the method is the nearest-neighbour baseline (posejax.eval.retrieval)
+against the real train frames or the synthesized train photos; W then only
+receives its config.json and eval/.
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ import tqdm
 
 from posejax import atomic
 from posejax import geometry
-from posejax import metrics
 from posejax import shards
+from posejax.eval import metrics
 
 
 class EvalError(ValueError):
@@ -222,8 +222,8 @@ def main(argv=None) -> int:
                       "sizes are always checked)")
   args = parser.parse_args(argv)
   workdir = pathlib.Path(args.workdir)
-  from posejax import inference  # pylint: disable=g-import-not-at-top
-  from posejax import retrieval  # pylint: disable=g-import-not-at-top
+  from posejax.training import inference  # pylint: disable=g-import-not-at-top
+  from posejax.eval import retrieval  # pylint: disable=g-import-not-at-top
   try:
     if args.retrieval:
       if not args.scene_dir:

@@ -27,8 +27,8 @@ from PIL import Image
 from posejax import atomic
 from posejax import geometry
 from posejax import imaging
-from posejax import labels
-from posejax import scene_dir as sd
+from posejax.scene import labels
+from posejax.scene import scene_dir as sd
 
 FORMATS = ("csv", "cambridge", "colmap")
 
@@ -137,7 +137,7 @@ def main(argv=None) -> int:
     if not pathlib.Path(p).is_file():
       print(f"error: {p}: no such image file", file=sys.stderr)
       return 2
-  from posejax import inference  # pylint: disable=g-import-not-at-top
+  from posejax.training import inference  # pylint: disable=g-import-not-at-top
   try:
     predictor = inference.load_workdir(workdir, step=args.step)
   except inference.WorkdirError as e:

@@ -22,10 +22,10 @@ import warnings
 
 import numpy as np
 
-from posejax import align, formats, geometry, imaging, labels, pairing, ply, sfm
-from posejax import video
-from posejax import scene_dir as sd
+from posejax import geometry, imaging, ply
 from posejax.geometry import Pinhole
+from posejax.scene import align, formats, labels, pairing, sfm, video
+from posejax.scene import scene_dir as sd
 
 # SIFT image size and feature budget per preset: demo frames are small
 # enough to keep at full resolution, which the label accuracy needs.
@@ -69,7 +69,7 @@ def parse_args(argv=None):
   p.add_argument("--shard_size", type=int, default=None,
                  help="square shard image size (default by preset)")
   p.add_argument("--matching", default="auto", choices=pairing.METHODS,
-                 help="image pairs SfM matches (posejax.pairing); auto: "
+                 help="image pairs SfM matches (posejax.scene.pairing); auto: "
                  "all for <= 30 train frames, else the sequence for a "
                  "video or numbered images, the poses with --poses, "
                  "retrieval otherwise")
@@ -115,7 +115,7 @@ def _camera_for_frames(cam: dict, width: int, height: int) -> dict:
 
 def _procedural(args, tmp: pathlib.Path, timings: dict):
   try:
-    from posejax import procedural  # pylint: disable=g-import-not-at-top
+    from posejax.scene import procedural  # pylint: disable=g-import-not-at-top
   except ImportError as e:
     raise video.InputError(f"--scene {args.scene}: the procedural places "
                            f"are not available ({e})") from None
@@ -247,9 +247,9 @@ def prepare(args) -> dict:
     split = video.split_names(frames.names, args.test_every)
     sd.write_json(tmp / "split.json", split)
     sift_size, sift_features = SIFT[args.preset]
-    # auto (posejax.pairing): a video is a sequence; an image folder is one
-    # when its names are numbered, and is matched by its poses when they
-    # come with it, else by retrieval.
+    # auto (posejax.scene.pairing): a video is a sequence; an image folder
+    # is one when its names are numbered, and is matched by its poses when
+    # they come with it, else by retrieval.
     order, priors = frames.names, None
     if args.images:
       order = pairing.sequence_order(frames.names)

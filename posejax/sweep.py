@@ -41,8 +41,8 @@ import time
 
 from posejax import atomic
 from posejax import evaluate
-from posejax import metrics
 from posejax import shards
+from posejax.eval import metrics
 
 
 class SweepError(ValueError):

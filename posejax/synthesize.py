@@ -6,8 +6,8 @@
         --out DIR [--variant plain] [--model dense|sparse]
 
 Builds (or reuses) <scene_dir>/dense/, samples train and testB poses
-(posejax.sampler), renders each with the scene's square shard camera, gives
-it its lighting variant (posejax.shaders) and writes shards to
+(posejax.synth.sampler), renders each with the scene's square shard camera,
+gives it its lighting variant (posejax.synth.shaders) and writes shards to
 <scene_dir>/synth/<name>/. Work is cut into shards of --shard_images photos;
 `--shard I --num_shards N` takes every N-th of them, complete ones are
 skipped, so a killed or split run is finished by rerunning. The manifest is
@@ -26,10 +26,12 @@ import time
 
 import numpy as np
 
-from posejax import atomic, dense, geometry, labels, sampler, shaders, shards
-from posejax import scene_dir as sd
+from posejax import atomic, geometry, shards
 from posejax.geometry import Pinhole
 from posejax.render import Renderer
+from posejax.scene import labels
+from posejax.scene import scene_dir as sd
+from posejax.synth import dense, sampler, shaders
 
 SHARD_IMAGES = {"tiny": 32, "demo": 500, "gpu": 1000, "paper": 1000}
 DEFAULT_VARIANTS = ("plain", "noon", "dusk", "overcast", "clouds", "storm",

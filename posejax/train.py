@@ -37,10 +37,10 @@ import numpy as np
 import optax
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from posejax import (configlib, geometry, input_pipeline, logger, losses,
-                     models, optim, shards)
-from posejax.checkpointing import Checkpointer
+from posejax import configlib, geometry, models, shards
 from posejax.models import layers, xla_cpu
+from posejax.training import input_pipeline, logger, losses, optim
+from posejax.training.checkpointing import Checkpointer
 
 
 class TrainError(RuntimeError):
@@ -89,7 +89,7 @@ def init_state(config, model, tx_factory, steps_per_epoch):
   """The TrainState, initialized (and loaded from init_from)."""
   variables = layers.init_params(model, _model_input_shape(config), config.seed)
   if config.init_from:
-    from posejax import convert_torch  # pylint: disable=g-import-not-at-top
+    from posejax.models import convert_torch  # pylint: disable=g-import-not-at-top
     variables, loaded, fresh = convert_torch.load_into(variables,
                                                        config.init_from)
     print(f"init_from {config.init_from}: loaded {len(loaded)} arrays, "
@@ -332,7 +332,7 @@ def train(config, workdir, allow_config_change: bool = False,
           progress: bool = True) -> dict:
   """Runs (or resumes) training; returns the last logged metrics."""
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
-  from posejax import inference  # pylint: disable=g-import-not-at-top
+  from posejax.training import inference  # pylint: disable=g-import-not-at-top
   workdir = pathlib.Path(workdir)
   pi, pc = jax.process_index(), jax.process_count()
   devices = jax.devices()

@@ -32,7 +32,8 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from posejax import atomic, report as table, shards  # pylint: disable=wrong-import-position
+from posejax import atomic, shards  # pylint: disable=wrong-import-position
+from posejax.eval import report as table  # pylint: disable=wrong-import-position
 
 LIMIT_MIB = 64
 # The packages posejax imports that the device image lacks (its list:
@@ -155,7 +156,7 @@ def pack(scene_dir, bundle, wheels: bool = True) -> dict:
     if not (scene_dir / name).exists():
       raise BundleError(f"{scene_dir / name}: missing; the bundle needs a "
                         "prepared scene with its dense model (posejax.prepare "
-                        "then posejax.dense)")
+                        "then posejax.synth.dense)")
   tmp = bundle.with_name(bundle.name + ".partial")
   shutil.rmtree(tmp, ignore_errors=True)
   (tmp / "scene").mkdir(parents=True)

@@ -45,7 +45,7 @@ pack() {
     "$PYTHON" -m posejax.prepare --scene stadium --preset "$capture" \
         --shard_size "$shard_size" --out "$scene" --overwrite
   fi
-  "$PYTHON" -m posejax.dense --scene_dir "$scene" --preset "$capture"
+  "$PYTHON" -m posejax.synth.dense --scene_dir "$scene" --preset "$capture"
   local wheels=()
   [[ "${NO_WHEELS:-0}" == 1 ]] && wheels=(--no_wheels)
   "$PYTHON" scripts/accelerator_bundle.py pack --scene_dir "$scene" \
@@ -161,7 +161,7 @@ device() {
       "$MODELS" > "$results/run.json" <<'EOF'
 import json, subprocess, sys
 import jax
-from posejax import report
+from posejax.eval import report
 preset, commit, models = sys.argv[1:4]
 backend = jax.default_backend()
 device = (subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"],

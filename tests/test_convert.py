@@ -8,7 +8,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from benchmarks import torch_models  # pylint: disable=wrong-import-position
-from posejax import convert_torch  # pylint: disable=wrong-import-position
+from posejax.models import convert_torch  # pylint: disable=wrong-import-position
 from posejax.models import layers  # pylint: disable=wrong-import-position
 from posejax.models import get_model_cls  # pylint: disable=wrong-import-position
 

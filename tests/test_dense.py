@@ -8,9 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from posejax import dense, geometry, imaging, labels, ply, shards, stereo
+from posejax import geometry, imaging, ply, shards
 from posejax.geometry import Pinhole
 from posejax.render import Renderer
+from posejax.scene import labels
+from posejax.synth import dense, stereo
 
 FRAME = Pinhole(96, 72, 70.0, 70.0, 48.0, 36.0)
 SIZE = 64  # the tiny shard size

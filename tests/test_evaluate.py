@@ -17,9 +17,9 @@ from PIL import Image
 
 from posejax import evaluate
 from posejax import geometry
-from posejax import labels
 from posejax import predict
 from posejax import shards
+from posejax.scene import labels
 
 N, S = 12, 16
 
@@ -196,7 +196,7 @@ def test_own_capture_in_one_command(tmp_path):
   """Issue 21: `demo --video` on a user's file (here a procedural walk,
   renamed): every stage runs, the report names the capture and its units,
   and the take-away predict command is tried on held-out frames."""
-  procedural = pytest.importorskip("posejax.procedural")
+  procedural = pytest.importorskip("posejax.scene.procedural")
   import shutil  # pylint: disable=g-import-not-at-top
   cap = tmp_path / "cap"
   procedural.make_capture("courtyard", "tiny", cap, progress=False)
@@ -329,7 +329,7 @@ def _retrieval_scene(tmp_path):
 
 
 def test_thumbnails_are_zero_mean_unit_norm_and_ignore_brightness():
-  from posejax import retrieval  # pylint: disable=g-import-not-at-top
+  from posejax.eval import retrieval  # pylint: disable=g-import-not-at-top
   rng = np.random.default_rng(0)
   img = rng.uniform(0, 200, (3, 45, 45, 3)).astype(np.uint8)
   t = retrieval.thumbnails(img)
@@ -341,7 +341,7 @@ def test_thumbnails_are_zero_mean_unit_norm_and_ignore_brightness():
 
 
 def test_retrieval_copies_the_nearest_train_frames_pose(tmp_path):
-  from posejax import retrieval  # pylint: disable=g-import-not-at-top
+  from posejax.eval import retrieval  # pylint: disable=g-import-not-at-top
   scene, rows, base = _retrieval_scene(tmp_path)
   predictor = retrieval.Predictor(scene, "real")
   np.testing.assert_allclose(predictor(base[::-1]), rows[::-1])
@@ -370,7 +370,7 @@ def test_evaluate_cli_scores_retrieval(tmp_path):
 
 
 def test_seeds_aggregate_to_median_and_spread_and_the_claim_uses_the_best_baseline():
-  from posejax import report  # pylint: disable=g-import-not-at-top
+  from posejax.eval import report  # pylint: disable=g-import-not-at-top
   def s(p, r):
     return {"testA": {"median_position_m": p, "median_rotation_deg": r,
                       "count": 22, "recall_0.5m_5deg": 0.5}}

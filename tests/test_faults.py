@@ -16,7 +16,8 @@ import time
 import numpy as np
 import pytest
 
-from posejax import geometry, labels, shards, synthesize
+from posejax import geometry, shards, synthesize
+from posejax.scene import labels
 from test_dense import room_with_dense  # pylint: disable=g-bad-import-order
 from test_train import FAST_XLA, REPO, _params, make_scene, run_train  # pylint: disable=g-bad-import-order
 
@@ -220,7 +221,7 @@ def _prepare_cmd(out):
 
 @pytest.fixture(scope="module")
 def prepare_ref(tmp_path_factory):
-  pytest.importorskip("posejax.procedural")
+  pytest.importorskip("posejax.scene.procedural")
   out = tmp_path_factory.mktemp("prepare_ref") / "stadium"
   t0 = time.perf_counter()
   subprocess.run(_prepare_cmd(out), check=True, capture_output=True)

@@ -7,8 +7,8 @@ import pytest
 from PIL import Image
 
 from posejax import atomic
-from posejax import figures
 from posejax import geometry
+from posejax.eval import figures
 
 
 def _path_rows(n=30, seed=0):

@@ -7,7 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from posejax import formats, geometry
+from posejax import geometry
+from posejax.scene import formats
 
 
 def _poses(n=7, seed=0, camera=True):
@@ -128,7 +129,7 @@ def test_read_poses_detects_the_format(tmp_path):
   formats.write_colmap(tmp_path / "colmap", poses)
   formats.write_cambridge(tmp_path / "dataset_test.txt", poses)
   formats.write_7scenes(tmp_path / "seven", poses)
-  from posejax import labels  # pylint: disable=g-import-not-at-top
+  from posejax.scene import labels  # pylint: disable=g-import-not-at-top
   labels.write_poses(tmp_path / "poses_gt.csv", poses.names, poses.r_wc,
                      poses.p)
   for p in ("t.json", "colmap", "dataset_test.txt", "seven", "poses_gt.csv"):

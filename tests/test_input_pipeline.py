@@ -12,7 +12,8 @@ import pytest
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 import test_train as tt  # pylint: disable=wrong-import-position
 
-from posejax import configlib, input_pipeline  # pylint: disable=wrong-import-position
+from posejax import configlib  # pylint: disable=wrong-import-position
+from posejax.training import input_pipeline  # pylint: disable=wrong-import-position
 
 
 @pytest.fixture(scope="module")

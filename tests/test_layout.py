@@ -2,8 +2,11 @@
 imports go from a stage to itself or to an earlier one, never in a loop.
 
 The stages, in pipeline order (docs/decisions.md, "Layout"): the shared
-base, then scene preparation, synthesis, training and evaluation. A new
-module must be placed here, so the map cannot fall behind the code.
+base, then scene preparation, synthesis, training and evaluation. A module's
+stage is the folder it lives in; the top level holds only the base and the
+commands users run as `python -m posejax.NAME`, each listed here with the
+stage it drives. A new top-level module, or a new folder, fails until it is
+placed, so the map cannot fall behind the code.
 """
 
 import ast
@@ -11,29 +14,30 @@ import pathlib
 
 STAGES = ("base", "scene", "synth", "train", "eval")
 
-STAGE_OF = {
-    # The shared base: pose math and the camera model, configs, shards, the
-    # renderer every stage draws with (procedural captures too), atomic writes.
-    "posejax": "base", "geometry": "base", "configlib": "base",
-    "shards": "base", "imaging": "base", "atomic": "base", "render": "base",
-    "ply": "base",
-    # Scene preparation: a capture in, a gravity-up metric scene directory out.
-    "video": "scene", "pairing": "scene", "sfm": "scene", "align": "scene",
-    "formats": "scene", "labels": "scene", "scene_dir": "scene",
-    "prepare": "scene", "procedural": "scene",
-    # Synthesis: the dense model, the sampler and the rendered shards.
-    "stereo": "synth", "dense": "synth", "sampler": "synth",
-    "shaders": "synth", "synthesize": "synth", "fidelity": "synth",
-    "coverage": "synth",
-    # Training: models, losses, optimizer, input pipeline, checkpoints.
-    "models": "train", "losses": "train", "optim": "train",
-    "input_pipeline": "train", "checkpointing": "train", "train": "train",
-    "inference": "train", "convert_torch": "train", "logger": "train",
-    # Evaluation: metrics, scoring, prediction, figures, tables, sweeps.
-    "metrics": "eval", "evaluate": "eval", "retrieval": "eval",
-    "predict": "eval", "figures": "eval", "report": "eval", "sweep": "eval",
-    "demo": "eval",
+# A module in one of these folders (at any depth) is in the folder's stage.
+FOLDER_STAGE = {
+    # Scene preparation: a capture in, a gravity-up metric scene directory
+    # out (procedural captures are in scene/procedural/).
+    "scene": "scene",
+    # Synthesis: the dense model, the sampler, the shaders and their checks.
+    "synth": "synth",
+    # Training: the models by name, and losses, optimizer, input pipeline,
+    # checkpoints, the metrics log, loading a run for inference.
+    "models": "train", "training": "train",
+    # Evaluation: metrics, the retrieval baseline, figures, tables.
+    "eval": "eval",
 }
+
+# The shared base, at the top level: pose math and the camera model,
+# configs, shards, the renderer every stage draws with (procedural captures
+# too), atomic writes, point clouds.
+BASE = {"geometry", "configlib", "shards", "imaging", "atomic", "render",
+        "ply"}
+
+# The commands, at the top level, each in the stage it drives.
+COMMANDS = {"prepare": "scene", "synthesize": "synth", "train": "train",
+            "evaluate": "eval", "predict": "eval", "demo": "eval",
+            "sweep": "eval"}
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "posejax"
 
@@ -43,10 +47,14 @@ def module_name(path: pathlib.Path, root: pathlib.Path) -> str:
   return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+def module_files(root: pathlib.Path) -> dict[str, pathlib.Path]:
+  return {module_name(f, root): f for f in sorted(root.rglob("*.py"))}
+
+
 def import_graph(root: pathlib.Path) -> dict[str, set[str]]:
   """Module -> the package's modules it imports, at any depth of the file
   (imports inside functions count: they load at run time all the same)."""
-  files = {module_name(f, root): f for f in sorted(root.rglob("*.py"))}
+  files = module_files(root)
   pkg = root.name
   graph = {}
   for mod, f in files.items():
@@ -56,7 +64,7 @@ def import_graph(root: pathlib.Path) -> dict[str, set[str]]:
         deps |= {a.name for a in node.names if a.name.split(".")[0] == pkg}
       elif (isinstance(node, ast.ImportFrom) and node.level == 0
             and node.module and node.module.split(".")[0] == pkg):
-        for a in node.names:  # `from pkg import mod` names a module
+        for a in node.names:  # `from pkg.stage import mod` names a module
           sub = f"{node.module}.{a.name}"
           deps.add(sub if sub in files else node.module)
     deps.discard(mod)
@@ -89,8 +97,30 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 
 def stage_of(mod: str) -> str | None:
+  """The stage of a dotted module name, or None when it has no place."""
   parts = mod.split(".")
-  return STAGE_OF.get(parts[1] if len(parts) > 1 else parts[0])
+  if len(parts) == 1:  # the package's own __init__
+    return "base"
+  if parts[1] in FOLDER_STAGE:
+    return FOLDER_STAGE[parts[1]]
+  if len(parts) == 2:
+    return "base" if parts[1] in BASE else COMMANDS.get(parts[1])
+  return None
+
+
+def unplaced(root: pathlib.Path) -> list[str]:
+  """A line for each file that sits where no stage is."""
+  bad = []
+  for f in sorted(root.rglob("*.py")):
+    rel = f.relative_to(root)
+    if len(rel.parts) == 1:
+      if f.stem != "__init__" and f.stem not in BASE | COMMANDS.keys():
+        bad.append(f"{root.name}/{rel}: a top-level module is the base or a "
+                   "command (test_layout.BASE, COMMANDS)")
+    elif rel.parts[0] not in FOLDER_STAGE:
+      bad.append(f"{root.name}/{rel}: {rel.parts[0]}/ is not a stage folder "
+                 "(test_layout.FOLDER_STAGE)")
+  return bad
 
 
 def backward_imports(graph: dict[str, set[str]]) -> list[str]:
@@ -99,15 +129,26 @@ def backward_imports(graph: dict[str, set[str]]) -> list[str]:
   for mod, deps in sorted(graph.items()):
     for d in sorted(deps):
       s, t = stage_of(mod), stage_of(d)
-      if STAGES.index(t) > STAGES.index(s):
+      if s and t and STAGES.index(t) > STAGES.index(s):  # None: unplaced
         bad.append(f"{mod} ({s}) -> {d} ({t})")
   return bad
 
 
 def test_every_module_has_a_stage():
-  unplaced = sorted(m for m in import_graph(ROOT) if stage_of(m) is None)
-  assert not unplaced, f"place these in test_layout.STAGE_OF: {unplaced}"
-  assert set(STAGE_OF.values()) <= set(STAGES)
+  bad = unplaced(ROOT)
+  assert not bad, "modules with no stage:\n" + "\n".join(bad)
+  assert all(stage_of(m) for m in import_graph(ROOT))
+  assert set(FOLDER_STAGE.values()) | set(COMMANDS.values()) <= set(STAGES)
+  # The lists name what is there, so they cannot outlive a module.
+  missing = sorted(n for n in BASE | COMMANDS.keys()
+                   if not (ROOT / f"{n}.py").is_file())
+  missing += sorted(f"{n}/" for n in FOLDER_STAGE if not (ROOT / n).is_dir())
+  assert not missing, f"listed but not in posejax/: {missing}"
+  # A stage folder's __init__ says what the stage takes and gives, and
+  # re-exports nothing, so every import names the module it uses.
+  for name in ("scene", "synth", "training", "eval"):
+    body = ast.parse((ROOT / name / "__init__.py").read_text()).body
+    assert [type(s) for s in body] == [ast.Expr], f"{name}/__init__.py"
 
 
 def test_no_import_loops():
@@ -120,21 +161,34 @@ def test_no_import_from_a_later_stage():
   assert not bad, "imports into a later stage:\n" + "\n".join(bad)
 
 
-def test_the_checks_see_a_loop_and_a_backward_import(tmp_path):
+def test_the_checks_see_a_loop_a_backward_import_and_a_stray(tmp_path):
   pkg = tmp_path / "posejax"
-  (pkg / "models").mkdir(parents=True)
+  for folder in ("models", "synth", "eval", "misc"):
+    (pkg / folder).mkdir(parents=True)
+    (pkg / folder / "__init__.py").write_text("")
   (pkg / "__init__.py").write_text("")
   (pkg / "models" / "__init__.py").write_text(
       "from posejax.models import layers\n")
   (pkg / "models" / "layers.py").write_text("")
-  (pkg / "stereo.py").write_text("def f():\n  from posejax import dense\n")
-  (pkg / "dense.py").write_text("from posejax.stereo import f\n")
-  (pkg / "geometry.py").write_text("import posejax.metrics\n")
-  (pkg / "metrics.py").write_text("")
+  (pkg / "synth" / "stereo.py").write_text(
+      "def f():\n  from posejax.synth import dense\n")
+  (pkg / "synth" / "dense.py").write_text(
+      "from posejax.synth.stereo import f\n")
+  (pkg / "geometry.py").write_text("import posejax.eval.metrics\n")
+  (pkg / "eval" / "metrics.py").write_text("")
+  (pkg / "prepare.py").write_text("from posejax import evaluate\n")
+  (pkg / "evaluate.py").write_text("from posejax.eval import metrics\n")
+  (pkg / "helpers.py").write_text("")
+  (pkg / "misc" / "util.py").write_text("")
   graph = import_graph(pkg)
   assert graph["posejax.models"] == set()  # its own parts are not a loop
-  assert find_cycle(graph) in (["posejax.dense", "posejax.stereo", "posejax.dense"],
-                               ["posejax.stereo", "posejax.dense", "posejax.stereo"])
+  assert find_cycle(graph) in (
+      ["posejax.synth.dense", "posejax.synth.stereo", "posejax.synth.dense"],
+      ["posejax.synth.stereo", "posejax.synth.dense", "posejax.synth.stereo"])
   assert backward_imports(graph) == [
-      "posejax.geometry (base) -> posejax.metrics (eval)"]
-
+      "posejax.geometry (base) -> posejax.eval.metrics (eval)",
+      "posejax.prepare (scene) -> posejax.evaluate (eval)"]
+  assert [line.split(":")[0] for line in unplaced(pkg)] == [
+      "posejax/helpers.py", "posejax/misc/__init__.py", "posejax/misc/util.py"]
+  assert stage_of("posejax.helpers") is None
+  assert stage_of("posejax.misc.util") is None

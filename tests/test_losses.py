@@ -9,7 +9,7 @@ import ml_collections
 import numpy as np
 import pytest
 
-from posejax import losses
+from posejax.training import losses
 
 
 def _cfg(**kw):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from posejax import geometry
-from posejax import metrics
+from posejax.eval import metrics
 
 
 def _rows(r_wc, p):

@@ -9,8 +9,9 @@ import pytest
 import jax
 import jax.numpy as jnp
 
-from posejax import configlib, geometry, inference, input_pipeline, losses
+from posejax import configlib, geometry
 from posejax.models import get_model_cls, layers, xla_cpu
+from posejax.training import inference, input_pipeline, losses
 
 torch = pytest.importorskip("torch")
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from posejax import geometry, pairing
+from posejax import geometry
+from posejax.scene import pairing
 
 
 def ring(n: int):

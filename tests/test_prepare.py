@@ -10,8 +10,9 @@ import time
 import numpy as np
 import pytest
 
-from posejax import align, geometry, imaging, labels, prepare, sfm, video
-from posejax import scene_dir as sd
+from posejax import geometry, imaging, prepare
+from posejax.scene import align, labels, sfm, video
+from posejax.scene import scene_dir as sd
 from test_video import write_video
 
 
@@ -327,7 +328,7 @@ def _children(pid: int) -> list[int]:
 def test_sigkill_during_sfm_leaves_no_orphan_and_a_clean_rerun(tmp_path):
   """Issue 17.3: prepare killed while SfM runs in its child: the child dies
   too, and the rerun succeeds with no stale folder beside the scene."""
-  pytest.importorskip("posejax.procedural")
+  pytest.importorskip("posejax.scene.procedural")
   out = tmp_path / "stadium"
   args = [sys.executable, "-m", "posejax.prepare", "--scene", "stadium",
           "--preset", "tiny", "--out", str(out)]
@@ -385,7 +386,7 @@ def _check_scene(out, min_registered=0.95):
 
 
 def test_tiny_stadium(tmp_path):
-  pytest.importorskip("posejax.procedural",
+  pytest.importorskip("posejax.scene.procedural",
                       reason="procedural places not built yet")
   out = tmp_path / "stadium"
   res = _prepare("--scene", "stadium", "--preset", "tiny", "--out", str(out))
@@ -408,8 +409,8 @@ def test_orbit_imported_turned_90_about_x_comes_out_z_up(tmp_path):
   30-60 deg, imported as a transforms.json whose frame is turned 90 deg
   about x (y up): the scene comes out z-up, its ground within 2 deg of
   level, and the true poses follow the scene's frame."""
-  procedural = pytest.importorskip("posejax.procedural")
-  from posejax import formats  # pylint: disable=g-import-not-at-top
+  procedural = pytest.importorskip("posejax.scene.procedural")
+  from posejax.scene import formats  # pylint: disable=g-import-not-at-top
   cap = tmp_path / "capture"
   procedural.make_capture("courtyard", "tiny", cap, path="orbit",
                           progress=False)
@@ -466,7 +467,7 @@ def test_fox_with_transforms(tmp_path, shared_data):
 
 _UNDISTORT = """
 import json, sys, pycolmap
-from posejax import sfm
+from posejax.scene import sfm
 cam = pycolmap.Camera.create_from_model_name(1, "OPENCV", 0.0, 64, 48)
 cam.params = [60.0, 58.0, 31.0, 25.0, -0.2, 0.05, 0.003, -0.002]
 pin, umap = sfm._undistortion(pycolmap, cam)
@@ -500,7 +501,7 @@ def test_undistortion_map_follows_the_opencv_model():
 
 
 def test_cli_unknown_scene(tmp_path, capsys):
-  pytest.importorskip("posejax.procedural")
+  pytest.importorskip("posejax.scene.procedural")
   _fails_cleanly(capsys, tmp_path / "s", "--scene moon: unknown scene",
                  "--scene", "moon", "--preset", "tiny")
 
@@ -525,8 +526,8 @@ def test_an_unordered_folder_is_matched_in_linear_pairs(tmp_path, with_poses):
   every train frame registered and testA labels within 5 cm / 0.5 deg."""
   import hashlib  # pylint: disable=g-import-not-at-top
   import shutil  # pylint: disable=g-import-not-at-top
-  procedural = pytest.importorskip("posejax.procedural")
-  from posejax import formats  # pylint: disable=g-import-not-at-top
+  procedural = pytest.importorskip("posejax.scene.procedural")
+  from posejax.scene import formats  # pylint: disable=g-import-not-at-top
   cap = tmp_path / "capture"
   procedural.make_capture("stadium", "tiny", cap, progress=False)
   frames = video.extract_video(cap / "video.mp4", tmp_path / "frames", 5.0)

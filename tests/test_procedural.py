@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from posejax import geometry
-from posejax import labels
-from posejax import procedural
-from posejax.procedural import capture
-from posejax.procedural import lighting
-from posejax.procedural import textures
+from posejax.scene import labels
+from posejax.scene import procedural
+from posejax.scene.procedural import capture
+from posejax.scene.procedural import lighting
+from posejax.scene.procedural import textures
 
 SCENE = "courtyard"  # the cheaper place to build; the stadium has slow tests
 FRAMES = 90          # 3 s of the tiny walk keeps the fast suite fast

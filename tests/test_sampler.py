@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from posejax import geometry, sampler
+from posejax import geometry
+from posejax.synth import sampler
 
 
 def walk_labels(n=40):

@@ -4,7 +4,8 @@
 import numpy as np
 import pytest
 
-from posejax import geometry, imaging, labels, render, shards
+from posejax import geometry, imaging, render, shards
+from posejax.scene import labels
 
 
 def _rows(n, rng):

@@ -7,8 +7,10 @@ import shutil
 import numpy as np
 import pytest
 
-from posejax import geometry, labels, shaders, shards, synthesize
+from posejax import geometry, shards, synthesize
 from posejax.geometry import Pinhole
+from posejax.scene import labels
+from posejax.synth import shaders
 from test_dense import room_with_dense  # pylint: disable=g-bad-import-order
 
 
@@ -172,7 +174,7 @@ def test_shaders_fill_sky_only_where_nothing_was_drawn():
 
 @pytest.mark.slow
 def test_fidelity_cli_writes_metrics_and_figures(room, tmp_path):
-  from posejax import fidelity  # pylint: disable=g-import-not-at-top
+  from posejax.synth import fidelity  # pylint: disable=g-import-not-at-top
   shutil.copy(room / "scene.json", tmp_path / "scene.json")
   rc = fidelity.main(["--scene_dir", str(room), "--preset", "tiny", "--out",
                       str(tmp_path / "fid")])
@@ -184,7 +186,7 @@ def test_fidelity_cli_writes_metrics_and_figures(room, tmp_path):
 
 
 def test_coverage_is_recorded_and_matches_a_fresh_render(room, tiny_run):
-  from posejax import coverage  # pylint: disable=g-import-not-at-top
+  from posejax.synth import coverage  # pylint: disable=g-import-not-at-top
   out = room / "synth" / "tiny"
   got = coverage.measure(out, progress=False)
   assert got["train"]["source"] == "recorded"
@@ -202,8 +204,8 @@ def test_coverage_is_recorded_and_matches_a_fresh_render(room, tiny_run):
 
 
 def test_photos_under_the_coverage_bar_are_redrawn(room, monkeypatch):
-  from posejax import sampler  # pylint: disable=g-import-not-at-top
-  from posejax import coverage  # pylint: disable=g-import-not-at-top
+  from posejax.synth import sampler  # pylint: disable=g-import-not-at-top
+  from posejax.synth import coverage  # pylint: disable=g-import-not-at-top
   plain = synthesize.run(room, "tiny", name="cov_plain", variants=["plain"],
                          progress=False)
   assert plain["manifest"]
@@ -229,6 +231,6 @@ def test_photos_under_the_coverage_bar_are_redrawn(room, monkeypatch):
 
 
 def test_coverage_cli_rejects_a_non_synth_dir(tmp_path, capsys):
-  from posejax import coverage  # pylint: disable=g-import-not-at-top
+  from posejax.synth import coverage  # pylint: disable=g-import-not-at-top
   assert coverage.main([str(tmp_path)]) == 2
   assert "manifest.json" in capsys.readouterr().err

@@ -116,7 +116,7 @@ def test_tiny_googlepose_cli_writes_metrics_and_config(scene, tmp_path):
   assert all(np.isfinite(v) for r in rows for v in r.values())
   assert list((work / "tb").iterdir()), "no TensorBoard events"
   # The workdir loads back as a predictor that reproduces the logged eval.
-  from posejax import inference  # pylint: disable=g-import-not-at-top
+  from posejax.training import inference  # pylint: disable=g-import-not-at-top
   predictor = inference.load(work)
   assert predictor.step == 30 and predictor.num_params > 0
   assert predictor.config.model.name == "googlenet"
@@ -146,7 +146,7 @@ def test_missing_synth_dir_is_a_clear_error(scene, tmp_path):
 
 
 def _params(workdir, step=None):
-  from posejax.checkpointing import Checkpointer  # pylint: disable=g-import-not-at-top
+  from posejax.training.checkpointing import Checkpointer  # pylint: disable=g-import-not-at-top
   ckpt = Checkpointer(pathlib.Path(workdir) / "checkpoints", read_only=True)
   try:
     return ckpt.restore_variables(step)
@@ -227,7 +227,7 @@ def test_divergence_guard_names_the_step_and_the_growth():
 
 
 def test_first_logged_loss_survives_a_resume_and_a_torn_line(tmp_path):
-  from posejax import logger  # pylint: disable=g-import-not-at-top
+  from posejax.training import logger  # pylint: disable=g-import-not-at-top
   path = tmp_path / "metrics.jsonl"
   path.write_text('{"step": 25, "train/loss": 4.5}\n'
                   '{"step": 50, "train/loss": 3.0}\n{"step": 75, "tra')
@@ -238,7 +238,7 @@ def test_first_logged_loss_survives_a_resume_and_a_torn_line(tmp_path):
 def test_a_torn_metrics_line_does_not_stop_a_resume(tmp_path, capsys):
   """A line cut short by a full disk (issue 17.6): the resume keeps the
   rows up to its checkpoint, drops the torn one and says so."""
-  from posejax import logger  # pylint: disable=g-import-not-at-top
+  from posejax.training import logger  # pylint: disable=g-import-not-at-top
   path = tmp_path / "metrics.jsonl"
   path.write_text('{"step": 25, "train/loss": 4.5}\n'
                   '{"step": 50, "train/loss": 3.0}\n{"step": 75, "tra')
@@ -252,7 +252,8 @@ def test_a_torn_metrics_line_does_not_stop_a_resume(tmp_path, capsys):
 def test_a_wrong_scene_dir_writes_nothing_and_names_the_folder(tmp_path):
   """A failed start must not poison the workdir (issue 17.4): no
   config.json, so the corrected rerun is not refused."""
-  from posejax import configlib, input_pipeline, train  # pylint: disable=g-import-not-at-top
+  from posejax import configlib, train  # pylint: disable=g-import-not-at-top
+  from posejax.training import input_pipeline  # pylint: disable=g-import-not-at-top
   missing = tmp_path / "no_such_scene"
   config = configlib.load(
       str(REPO / f"configs/googlepose.py:preset=tiny,scene_dir={missing}"))
@@ -279,7 +280,8 @@ def test_a_diverging_run_stops_with_a_clear_message(scene, tmp_path):
 
 def _state_and_step(config, mesh_devices, stats=None):
   import jax  # pylint: disable=g-import-not-at-top
-  from posejax import losses, models, optim, train  # pylint: disable=g-import-not-at-top
+  from posejax import models, train  # pylint: disable=g-import-not-at-top
+  from posejax.training import losses, optim  # pylint: disable=g-import-not-at-top
   model = models.build(config.model, losses.target_kind(config.loss))
   state, tx, sched = train.init_state(
       config, model,
@@ -391,7 +393,8 @@ def test_update_if_steps_or_keeps_the_state_in_place():
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   import optax  # pylint: disable=g-import-not-at-top
-  from posejax import configlib, optim, train  # pylint: disable=g-import-not-at-top
+  from posejax import configlib, train  # pylint: disable=g-import-not-at-top
+  from posejax.training import optim  # pylint: disable=g-import-not-at-top
   # The paper preset: SGD + momentum, weight decay on kernels, and a 10x
   # rate on fc_new, so every optax group is in the update.
   optim_config = configlib.load("configs/caffepose.py:preset=paper", []).optim

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from posejax import video
+from posejax.scene import video
 
 
 def write_video(path, n, size=(96, 64), fps=30, seed=0):

@@ -4,7 +4,7 @@ variant="caffe" is BVLC CaffeNet: 96-256-384-384-256 channels, grouped conv2,
 conv4, conv5 (two groups, as AlexNet's two GPUs), pooling before LRN, ceil-
 mode pooling. variant="torchvision" is torchvision's AlexNet (64-192-384-
 256-256, no groups, no LRN, floor pooling, adaptive 6x6 average pool), the
-one whose ImageNet weights posejax.convert_torch can load.
+one whose ImageNet weights posejax.models.convert_torch can load.
 """
 
 from __future__ import annotations

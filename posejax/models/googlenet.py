@@ -5,7 +5,7 @@ variant="caffe" is BVLC GoogLeNet: LRN after conv1 and conv2, biased convs,
 1x1 conv 128, FC 1024) after inception 4a and 4d. variant="torchvision" is
 torchvision's: BatchNorm after every conv and no LRN, a 3x3 conv where BVLC
 has 5x5, a 2x2 pool before inception 5a, adaptive pools; its ImageNet weights
-load through posejax.convert_torch.
+load through posejax.models.convert_torch.
 
 BatchNorm is frozen (running statistics, never updated): gradient
 accumulation must give the same update as one large batch, which batch

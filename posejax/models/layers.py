@@ -1,7 +1,7 @@
 """Building blocks the model families share: Caffe's LRN and ceil-mode
 pooling, torchvision's adaptive average pooling, and the paper's pose head.
 
-Layouts are NHWC; converters (posejax.convert_torch) handle torch's NCHW.
+Layouts are NHWC; converters (posejax.models.convert_torch) handle torch's NCHW.
 """
 
 from __future__ import annotations
@@ -130,7 +130,7 @@ class Conv(nn.Module):
   """nn.Conv's parameters (HWIO `kernel`, `bias`) and forward, NHWC.
 
   Its own module only so the bias add is add_bias: the same parameter tree
-  as nn.Conv (checkpoints and posejax.convert_torch are unchanged).
+  as nn.Conv (checkpoints and posejax.models.convert_torch are unchanged).
   """
   features: int
   kernel_size: Sequence[int]

@@ -20,9 +20,9 @@ coarse enough to rasterize at >= 40 images/s on a 2-core llvmpipe (with
 outside the view). The heavy
 steps (sweep, consistency) are jitted JAX, so they run unchanged on a GPU.
 
-Steps 1 and 2 are posejax.stereo; this module meshes, textures and stores.
+Steps 1 and 2 are posejax.synth.stereo; this module meshes, textures and stores.
 
-`python -m posejax.dense --scene_dir D [--preset demo]` writes
+`python -m posejax.synth.dense --scene_dir D [--preset demo]` writes
 `<scene_dir>/dense/` (model.npz, textures/, points.ply, dense.json last).
 """
 
@@ -41,9 +41,11 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
-from posejax import atomic, labels, ply, stereo
+from posejax import atomic, ply
 from posejax.geometry import Pinhole
-from posejax.stereo import DenseConfig, DenseError, Views
+from posejax.scene import labels
+from posejax.synth import stereo
+from posejax.synth.stereo import DenseConfig, DenseError, Views
 
 FORMAT = "posejax-dense/1"
 
@@ -340,7 +342,7 @@ def load(scene_dir) -> DenseModel:
   meta_path = root / "dense.json"
   if not meta_path.exists():
     raise DenseError(f"{meta_path}: no complete dense model (run "
-                     f"python -m posejax.dense --scene_dir {scene_dir})")
+                     f"python -m posejax.synth.dense --scene_dir {scene_dir})")
   meta = json.loads(meta_path.read_text())
   if meta.get("format") != FORMAT:
     raise DenseError(f"{meta_path}: format {meta.get('format')!r}, expected "
@@ -453,7 +455,7 @@ def ensure(scene_dir, preset: str, progress=True) -> DenseModel:
 
 
 def main(argv=None) -> int:
-  parser = argparse.ArgumentParser(prog="python -m posejax.dense",
+  parser = argparse.ArgumentParser(prog="python -m posejax.synth.dense",
                                    description=__doc__.splitlines()[0])
   parser.add_argument("--scene_dir", required=True)
   parser.add_argument("--preset", default="demo", choices=sorted(PRESETS))

@@ -1,6 +1,6 @@
-"""How much of the place each synthesized photo shows: `python -m posejax.coverage`.
+"""How much of the place each synthesized photo shows.
 
-    python -m posejax.coverage <scene_dir>/synth/<name> [--json out.json]
+    python -m posejax.synth.coverage <scene_dir>/synth/<name> [--json out.json]
 
 Coverage is the fraction of a photo's pixels where the dense model was drawn
 (depth > 0): the rest is sky box or background. A photo of sky teaches no
@@ -36,7 +36,8 @@ def rendered(synth_dir: pathlib.Path, split: str,
              progress: bool = True) -> np.ndarray:
   """Per-photo coverage, rendering each photo's depth at its label."""
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
-  from posejax import dense, geometry, synthesize  # pylint: disable=g-import-not-at-top
+  from posejax import geometry, synthesize  # pylint: disable=g-import-not-at-top
+  from posejax.synth import dense  # pylint: disable=g-import-not-at-top
   scene = synthesize.load_scene(synth_dir.parent.parent)
   manifest = shards.read_manifest(synth_dir)
   preset = manifest.get("config", {}).get("preset", "demo")
@@ -88,7 +89,7 @@ def format_line(split: str, s: dict) -> str:
 
 
 def main(argv=None) -> int:
-  parser = argparse.ArgumentParser(prog="python -m posejax.coverage",
+  parser = argparse.ArgumentParser(prog="python -m posejax.synth.coverage",
                                    description=__doc__.split("\n")[0])
   parser.add_argument("synth_dir")
   parser.add_argument("--json", help="also write the summary here")

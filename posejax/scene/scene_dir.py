@@ -19,8 +19,9 @@ from typing import Callable, Iterable
 import numpy as np
 from tqdm import tqdm
 
-from posejax import atomic, imaging, labels, ply, shards
+from posejax import atomic, imaging, ply, shards
 from posejax.geometry import Pinhole
+from posejax.scene import labels
 
 SHARD_SIZES = {"tiny": 64, "demo": 128, "paper": 256}
 MAX_PER_SHARD = 1000

@@ -9,14 +9,14 @@ See docs/procedural.md.
 
 import numpy as np
 
-from posejax.procedural.capture import PRESETS
-from posejax.procedural.capture import SCENES
-from posejax.procedural.capture import build_place
-from posejax.procedural.capture import make_capture
-from posejax.procedural.capture import phone_camera
-from posejax.procedural.capture import render_views
-from posejax.procedural.capture import walk_poses
-from posejax.procedural.lighting import LIGHTINGS
+from posejax.scene.procedural.capture import PRESETS
+from posejax.scene.procedural.capture import SCENES
+from posejax.scene.procedural.capture import build_place
+from posejax.scene.procedural.capture import make_capture
+from posejax.scene.procedural.capture import phone_camera
+from posejax.scene.procedural.capture import render_views
+from posejax.scene.procedural.capture import walk_poses
+from posejax.scene.procedural.lighting import LIGHTINGS
 
 
 def is_free(scene: str, seed, points):

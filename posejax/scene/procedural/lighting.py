@@ -14,8 +14,8 @@ import dataclasses
 
 import numpy as np
 
-from posejax.procedural import shapes
-from posejax.procedural import textures as tx
+from posejax.scene.procedural import shapes
+from posejax.scene.procedural import textures as tx
 
 
 @dataclasses.dataclass(frozen=True)

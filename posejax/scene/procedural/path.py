@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from posejax import geometry
-from posejax.procedural import place as pl
+from posejax.scene.procedural import place as pl
 
 EYE_HEIGHT = 1.5
 SPEED = 1.3          # m/s

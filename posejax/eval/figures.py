@@ -1,9 +1,11 @@
 """Result figures as PNG: scene maps, error CDFs, training curves.
 
-    python -m posejax.figures map --workdir runs/x [--split testA] --out map.png
-    python -m posejax.figures cdf runs/a runs/b [--split testA] --out cdf.png
-    python -m posejax.figures curves runs/a runs/b --out curves.png
-    python -m posejax.figures run_curves runs/a --out curves_a.png
+    python -m posejax.eval.figures map --workdir runs/x [--split testA] \
+        --out map.png
+    python -m posejax.eval.figures cdf runs/a runs/b [--split testA] \
+        --out cdf.png
+    python -m posejax.eval.figures curves runs/a runs/b --out curves.png
+    python -m posejax.eval.figures run_curves runs/a --out curves_a.png
 
 Inputs are the on-disk artifacts only (points.ply, eval/<split>.csv,
 metrics.jsonl), so a figure can be redrawn without a model or a GPU.
@@ -25,8 +27,8 @@ import numpy as np  # pylint: disable=g-import-not-at-top,wrong-import-position
 
 from posejax import atomic  # pylint: disable=wrong-import-position
 from posejax import geometry  # pylint: disable=wrong-import-position
-from posejax import metrics  # pylint: disable=wrong-import-position
 from posejax import ply  # pylint: disable=wrong-import-position
+from posejax.eval import metrics  # pylint: disable=wrong-import-position
 
 
 class FigureError(ValueError):
@@ -242,7 +244,7 @@ def _run_label(workdir: pathlib.Path) -> str:
 def main(argv=None) -> int:
   from posejax import configlib  # pylint: disable=g-import-not-at-top
   from posejax import evaluate  # pylint: disable=g-import-not-at-top
-  parser = argparse.ArgumentParser(prog="python -m posejax.figures",
+  parser = argparse.ArgumentParser(prog="python -m posejax.eval.figures",
                                    description=__doc__.split("\n")[0])
   sub = parser.add_subparsers(dest="kind", required=True)
   m = sub.add_parser("map")

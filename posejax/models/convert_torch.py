@@ -1,7 +1,7 @@
 """ImageNet weights from torchvision state dicts, for config.init_from.
 
-    python -m posejax.convert_torch --model googlenet --state_dict googlenet.pth \
-        --out googlenet.npz
+    python -m posejax.models.convert_torch --model googlenet \
+        --state_dict googlenet.pth --out googlenet.npz
 
 Converts alexnet, vgg16 and googlenet (torchvision's layouts) into an npz of
 "/"-joined variable paths ("params/conv1/kernel",
@@ -136,8 +136,9 @@ def load_into(variables, npz_path):
 
 
 def main(argv=None) -> int:
-  parser = argparse.ArgumentParser(prog="python -m posejax.convert_torch",
-                                   description=__doc__.split("\n\n")[0])
+  parser = argparse.ArgumentParser(
+      prog="python -m posejax.models.convert_torch",
+      description=__doc__.split("\n\n")[0])
   parser.add_argument("--model", required=True, choices=sorted(MODELS))
   parser.add_argument("--state_dict", required=True)
   parser.add_argument("--out", required=True)

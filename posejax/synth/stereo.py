@@ -1,13 +1,13 @@
-"""Plane-sweep stereo for posejax.dense: a filtered depth map per train frame.
+"""Plane-sweep stereo for synth.dense: a filtered depth map per train frame.
 
 The train frames at the depth-map resolution with their poses (`Views`),
 each frame's depth range and best-overlapping neighbours, the jitted sweep
 (zero-mean NCC over a small window, the best half of the neighbours that
 see the pixel, winner-take-all over fronto-parallel and ground-parallel
 planes with a parabolic sub-plane refinement), the geometric consistency
-count, and `stereo_depths`, which runs them over every frame. posejax.dense
-turns the depths into the textured mesh (the pipeline is in its
-docstring and docs/synthesis.md).
+count, and `stereo_depths`, which runs them over every frame.
+posejax.synth.dense turns the depths into the textured mesh (the pipeline is
+in its docstring and docs/synthesis.md).
 """
 
 from __future__ import annotations
@@ -21,15 +21,16 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
-from posejax import geometry, labels, sfm
-from posejax import scene_dir as sd
+from posejax import geometry
 from posejax.geometry import Pinhole
+from posejax.scene import labels, sfm
+from posejax.scene import scene_dir as sd
 
 
 @dataclasses.dataclass(frozen=True)
 class DenseConfig:
   """Parameters of the dense model (stereo depths, fusion, mesh); the
-  presets are in posejax.dense.PRESETS."""
+  presets are in posejax.synth.dense.PRESETS."""
   long_side: int = 160        # depth-map resolution (long side, pixels)
   num_depths: int = 64        # fronto-parallel planes (inverse depth)
   ground_planes: int = 32     # ground-parallel planes (inverse height)

@@ -5,7 +5,7 @@ that has imported pycolmap crashed in zlib when Pillow wrote a PNG
 (docs/decisions.md, "Pitfalls"), so the parent, which writes images, never imports it. The child
 returns plain numpy arrays.
 
-Which pairs are matched is `posejax.pairing`'s: every pair for small
+Which pairs are matched is `posejax.scene.pairing`'s: every pair for small
 captures (<= exhaustive_max train frames), else pose priors, the sequence
 (a video, numbered file names) or retrieval by descriptors pooled from the
 frames' own SIFT features, with loop closure: O(n) pairs.
@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from posejax import atomic
-from posejax import pairing
+from posejax.scene import pairing
 
 MIN_2D3D = 12  # fewer correspondences than this cannot give a reliable pose
 
@@ -54,7 +54,7 @@ def pairs_for(train: list[str], test: list[str], order: list[str],
               opts: Options, poses: dict | None = None,
               descriptors=None) -> tuple[list[tuple[str, str]], str]:
   """(image pairs to match, the method used): train-train for mapping,
-  test-train to register (posejax.pairing)."""
+  test-train to register (posejax.scene.pairing)."""
   method = pairing.choose(len(train), opts.pairing, opts.ordered,
                           poses is not None, opts.exhaustive_max)
   return pairing.select(train, test, order, method, opts.overlap,

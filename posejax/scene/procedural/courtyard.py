@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw
 
-from posejax.procedural import place as pl
-from posejax.procedural import shapes
-from posejax.procedural import textures as tx
+from posejax.scene.procedural import place as pl
+from posejax.scene.procedural import shapes
+from posejax.scene.procedural import textures as tx
 
 HALF = (22.0, 17.0)   # open square half extents
 DEPTH = 10.0          # building depth

@@ -22,7 +22,8 @@ import struct
 
 import numpy as np
 
-from posejax import atomic, geometry, labels
+from posejax import atomic, geometry
+from posejax.scene import labels
 
 
 class FormatError(ValueError):

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw
 
-from posejax.procedural import place as pl
-from posejax.procedural import shapes
-from posejax.procedural import textures as tx
+from posejax.scene.procedural import place as pl
+from posejax.scene.procedural import shapes
+from posejax.scene.procedural import textures as tx
 
 STRAIGHT = 25.0      # half length of the straights
 R_IN = 18.0          # inner radius of the track

@@ -121,7 +121,7 @@ def target_stats(splits, kind: str, floor: float = 1e-2):
   The std is floored so a dimension that never varies (a camera carried at
   one height) does not blow up the standardized target.
   """
-  from posejax import losses  # pylint: disable=g-import-not-at-top
+  from posejax.training import losses  # pylint: disable=g-import-not-at-top
   t = np.concatenate([losses.targets(s.all_poses().astype(np.float64), kind)
                       for s in splits])
   return t.mean(0).tolist(), np.maximum(t.std(0), floor).tolist()

@@ -1,11 +1,12 @@
 """Captures of the procedural places: a phone video plus its true poses.
 
-    python -m posejax.procedural.capture --scene stadium --preset tiny --out DIR \
-        [--path walk|orbit]
+    python -m posejax.scene.procedural.capture --scene stadium --preset tiny \
+        --out DIR [--path walk|orbit]
 
 writes DIR/video.mp4 (H.264, 30 fps: the kind of file a user brings),
-DIR/poses_gt.csv (posejax.labels rows, one per video frame, `frame_{i:06d}`)
-and DIR/camera.json (geometry.Pinhole.to_dict() plus fps and provenance).
+DIR/poses_gt.csv (posejax.scene.labels rows, one per video frame,
+`frame_{i:06d}`) and DIR/camera.json (geometry.Pinhole.to_dict() plus fps
+and provenance).
 `render_views` renders the same true scene at any poses.
 """
 
@@ -23,12 +24,12 @@ import time
 import numpy as np
 
 from posejax import geometry
-from posejax import labels
 from posejax import render
-from posejax.procedural import courtyard
-from posejax.procedural import lighting as lt
-from posejax.procedural import path as walkpath
-from posejax.procedural import stadium
+from posejax.scene import labels
+from posejax.scene.procedural import courtyard
+from posejax.scene.procedural import lighting as lt
+from posejax.scene.procedural import path as walkpath
+from posejax.scene.procedural import stadium
 
 _MODULES = {"stadium": stadium, "courtyard": courtyard}
 SCENES = {name: m.build for name, m in _MODULES.items()}
@@ -234,8 +235,9 @@ def make_capture(scene: str, preset: str, out_dir, seed: int = 0,
 
 
 def main(argv=None) -> int:
-  ap = argparse.ArgumentParser(prog="python -m posejax.procedural.capture",
-                               description=__doc__.split("\n\n")[0])
+  ap = argparse.ArgumentParser(
+      prog="python -m posejax.scene.procedural.capture",
+      description=__doc__.split("\n\n")[0])
   ap.add_argument("--scene", required=True, choices=sorted(SCENES))
   ap.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
   ap.add_argument("--lighting", default="noon", choices=sorted(lt.LIGHTINGS))

@@ -1,6 +1,6 @@
-"""How close synthesized photos are to the real frames: python -m posejax.fidelity.
+"""How close synthesized photos are to the real frames.
 
-    python -m posejax.fidelity --scene_dir D [--split testA] [--out DIR]
+    python -m posejax.synth.fidelity --scene_dir D [--split testA] [--out DIR]
 
 Renders each model (the sparse SfM cloud, points.ply; the dense model,
 dense/) at every label pose of the split with the square shard camera and
@@ -9,7 +9,7 @@ compares it with the real frame's shard image:
 - coverage: the fraction of the real frame's geometry pixels that the
   render draws, before any sky fill. Geometry pixels are all pixels for a
   real capture; for a procedural scene they are the pixels where the true
-  scene (posejax.procedural.render_views at the frame's true pose) has a
+  scene (posejax.scene.procedural.render_views at the frame's true pose) has a
   surface, so open sky is not counted against the model.
 - PSNR (dB) and SSIM over the covered geometry pixels (the model's own
   colours), and PSNR of the whole photo after the `plain` sky fill.
@@ -29,8 +29,9 @@ import numpy as np
 from PIL import Image, ImageDraw
 from scipy import ndimage
 
-from posejax import atomic, dense, geometry, labels, sampler, shaders, shards
-from posejax import synthesize
+from posejax import atomic, geometry, shards, synthesize
+from posejax.scene import labels
+from posejax.synth import dense, sampler, shaders
 
 SPLITS = ("testA", "train")
 
@@ -68,7 +69,7 @@ def geometry_masks(scene: synthesize.Scene, split: str, names, cam):
   if not (isinstance(source, dict) and source.get("kind") == "procedural"
           and gt.exists()):
     return {n: np.ones((cam.height, cam.width), bool) for n in names}, "all"
-  from posejax import procedural  # pylint: disable=g-import-not-at-top
+  from posejax.scene import procedural  # pylint: disable=g-import-not-at-top
   gt_names, gt_rows = labels.read(gt)
   index = {n: i for i, n in enumerate(gt_names)}
   masks = {}
@@ -83,7 +84,7 @@ def geometry_masks(scene: synthesize.Scene, split: str, names, cam):
     masks[n] = depth[0] > 0
   # pyrender's EGL teardown terminates the display every context shares, so
   # the true-scene renderer is closed before ours come and go.
-  from posejax.procedural import capture  # pylint: disable=g-import-not-at-top
+  from posejax.scene.procedural import capture  # pylint: disable=g-import-not-at-top
   capture.close_renderer()
   return masks, "true scene surface (render_views at the true pose)"
 
@@ -206,7 +207,7 @@ def _save(img, path) -> None:
 
 
 def main(argv=None) -> int:
-  parser = argparse.ArgumentParser(prog="python -m posejax.fidelity",
+  parser = argparse.ArgumentParser(prog="python -m posejax.synth.fidelity",
                                    description=__doc__.splitlines()[0])
   parser.add_argument("--scene_dir", required=True)
   parser.add_argument("--split", default="testA", choices=SPLITS)

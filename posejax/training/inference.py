@@ -18,8 +18,9 @@ import pathlib
 import jax
 import numpy as np
 
-from posejax import configlib, geometry, input_pipeline, losses, models
-from posejax.checkpointing import Checkpointer
+from posejax import configlib, geometry, models
+from posejax.training import input_pipeline, losses
+from posejax.training.checkpointing import Checkpointer
 
 
 def rows_from_prediction(pred: np.ndarray, kind: str) -> np.ndarray:

@@ -8,7 +8,7 @@ Each step directory holds three items:
           flat {index: leaf} dict so that optax's namedtuple / placeholder
           nodes never have to round-trip through orbax;
   data    {"next_batch": b}: the input stream is a function of the batch
-          index (posejax.input_pipeline), so this is its whole state.
+          index (posejax.training.input_pipeline), so this is its whole state.
 
 Save decisions use save_decision_policy (every N steps, plus forced saves
 at the end and on a stop), retention uses preservation_policy LatestN; the

@@ -35,7 +35,7 @@ MODELS = {
                           "real_fraction=0.5"),
 }
 
-# The baselines that learn nothing (posejax.retrieval): row key -> (label,
+# The baselines that learn nothing (posejax.eval.retrieval): row key -> (label,
 # database). Their rows sit under the trained ones in every Table 2.
 RETRIEVAL = {
     "retrieval_real": ("Retrieval (real train frames)", "real"),
@@ -54,7 +54,8 @@ def score_retrieval(scene_dir, preset: str, out_root, synth_name: str = "",
   Written as `<out_root>/<row key>/eval/<split>.json` like a trained run,
   so maps and CDFs draw them alike. Cheap (seconds): no training.
   """
-  from posejax import evaluate, retrieval  # pylint: disable=g-import-not-at-top,g-multiple-import
+  from posejax import evaluate  # pylint: disable=g-import-not-at-top
+  from posejax.eval import retrieval  # pylint: disable=g-import-not-at-top
   out = {}
   for key, (_, database) in RETRIEVAL.items():
     predictor = retrieval.Predictor(scene_dir, database, synth_name, preset)

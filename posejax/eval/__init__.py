@@ -1,0 +1,10 @@
+"""Evaluation: trained runs and test shards in, errors, figures and tables out.
+
+Takes the workdirs of training and the scene's test splits, and gives the
+per-frame errors and their summaries, the baselines that learn nothing, and
+the figures and tables that report them. In it: the localization errors
+(`metrics`), the nearest-neighbour retrieval baseline (`retrieval`), result
+figures (`figures`) and the paper's Table 2 with the runs behind it
+(`report`). The `evaluate`, `predict`, `sweep` and `demo` commands drive
+them.
+"""
