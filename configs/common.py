@@ -8,10 +8,11 @@ loads it through posejax.configlib.
 import ml_collections
 
 from posejax import configlib
+from posejax import presets
 
 # gpu: the demo's recipe at the paper's sizes (full width, 224 px) on one
 # accelerator, sized for scripts/accelerator_run.sh (docs/accelerator.md).
-PRESETS = ("tiny", "demo", "gpu", "paper")
+PRESETS = presets.NAMES
 
 
 def base_config(preset: str, scene_dir: str, synth_name: str,
@@ -50,8 +51,7 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                  decay_epochs=30.0, decay_factor=0.2,
                  lr_mults=(("fc_new|fc_out", 10.0),), clip_norm=0.0,
                  decay="step", warmup_steps=0)
-  c.data = dict(crop={"tiny": 56, "demo": 112, "gpu": 224,
-                      "paper": 224}[preset],
+  c.data = dict(crop=presets.crop(preset),
                 std=(1.0, 1.0, 1.0), real_fraction=0.0, photometric=0.0,
                 # Max |tilt, pan, roll| (degrees) of the label-consistent
                 # turn each train photo gets (input_pipeline.turned_crop);

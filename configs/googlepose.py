@@ -26,13 +26,14 @@ The tiny preset runs in CI.
 
 from configs import common
 from posejax import configlib
+from posejax.scene import scene_dir as sd
 
 
 def get_config(arg=None):
   a = configlib.parse_arg(arg, preset="paper", scene_dir="", synth_name="",
                           real_fraction=0.0)
-  c = common.base_config(a.preset, a.scene_dir, a.synth_name or a.preset,
-                        "googlenet")
+  c = common.base_config(a.preset, a.scene_dir,
+                         sd.synth_name(a.synth_name, a.preset), "googlenet")
   c.data.real_fraction = a.real_fraction
   c.loss.aux_weights = {"aux1": 0.3, "aux2": 0.3}
   if a.preset == "paper":

@@ -81,7 +81,7 @@ def run(args) -> int:
   out = pathlib.Path(args.out)
   out.mkdir(parents=True, exist_ok=True)
   scene_dir = pathlib.Path(args.scene_dir or out / "scene")
-  synth_name = args.synth_name or args.preset
+  synth_name = sd.synth_name(args.synth_name, args.preset)
   demo = Demo(out)
   py = sys.executable
   demo.command(
@@ -329,7 +329,8 @@ def write_report(out, scene_dir, results, records, demo, figs, args,
       "", f"## Table 2 (median errors, positions in {units})", "",
       report.table2_markdown(results, units=units), "", claim, "",
       "## Data", "", *capture_lines(scene, scene_dir, out), "",
-      coverage_lines(scene_dir, args.synth_name or args.preset), "",
+      coverage_lines(scene_dir, sd.synth_name(args.synth_name, args.preset)),
+      "",
       "## Wall time per stage", "", "| stage | seconds | status |",
       "|---|---|---|"]
   for stage, t in sorted(demo.timings.items(), key=stage_order):

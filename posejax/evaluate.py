@@ -32,6 +32,7 @@ from posejax import atomic
 from posejax import geometry
 from posejax import shards
 from posejax.eval import metrics
+from posejax.scene import scene_dir as sd
 
 
 class EvalError(ValueError):
@@ -39,8 +40,8 @@ class EvalError(ValueError):
 
 
 def default_synth_name(config) -> str:
-  name = str(config.get("synth_name", "") or "")
-  return name or str(config.get("preset", "demo"))
+  return sd.synth_name(str(config.get("synth_name", "") or ""),
+                       str(config.get("preset", "demo")))
 
 
 def eval_name(spec: str) -> str:

@@ -22,7 +22,7 @@ import warnings
 
 import numpy as np
 
-from posejax import geometry, imaging, ply
+from posejax import geometry, imaging, ply, presets
 from posejax.geometry import Pinhole
 from posejax.scene import align, formats, labels, pairing, sfm, video
 from posejax.scene import scene_dir as sd
@@ -46,7 +46,7 @@ def parse_args(argv=None):
   p.add_argument("--out", required=True, help="scene directory to write")
   p.add_argument("--name", default=None, help="the scene's name in reports "
                  "(default: --scene, else the --out folder's name)")
-  p.add_argument("--preset", default="demo", choices=sorted(sd.SHARD_SIZES))
+  p.add_argument("--preset", default="demo", choices=presets.PREPARE)
   p.add_argument("--fps", type=float, default=3.0,
                  help="sampling rate for --video/--scene (default 3)")
   p.add_argument("--max_size", type=int, default=None,
@@ -315,7 +315,7 @@ def prepare(args) -> dict:
     ply.write(tmp / "points.ply", xyz_w, res["points_rgb"])
 
     pinhole = Pinhole.from_dict(res["pinhole"])
-    size = args.shard_size or sd.SHARD_SIZES[args.preset]
+    size = args.shard_size or presets.SHARD_SIZE[args.preset]
     shard_cam = imaging.square_camera(pinhole, size)
     t0 = time.perf_counter()
     umap = res["undistort_map"]

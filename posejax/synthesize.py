@@ -183,7 +183,7 @@ def run(scene_dir, preset: str, name: str | None = None, variants=None,
   """
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
   scene = load_scene(scene_dir)
-  name = name or preset
+  name = sd.synth_name(name, preset)
   variants = shaders.check(variants or DEFAULT_VARIANTS)
   if not 0 <= shard < num_shards:
     raise SynthError(f"--shard {shard} is not in [0, --num_shards "

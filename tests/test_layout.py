@@ -30,9 +30,9 @@ FOLDER_STAGE = {
 
 # The shared base, at the top level: pose math and the camera model,
 # configs, shards, the renderer every stage draws with (procedural captures
-# too), atomic writes, point clouds.
+# too), atomic writes, point clouds, and what each preset name sets.
 BASE = {"geometry", "configlib", "shards", "imaging", "atomic", "render",
-        "ply"}
+        "ply", "presets"}
 
 # The commands, at the top level, each in the stage it drives.
 COMMANDS = {"prepare": "scene", "synthesize": "synth", "train": "train",

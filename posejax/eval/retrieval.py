@@ -20,6 +20,7 @@ import ml_collections
 import numpy as np
 
 from posejax import shards
+from posejax.scene import scene_dir as sd
 
 THUMB = 32
 DATABASES = ("real", "synth")
@@ -72,7 +73,7 @@ class Predictor:
 
   def __init__(self, scene_dir, database: str = "real", synth_name: str = "",
                preset: str = "demo", chunk: int = 500):
-    synth_name = synth_name or preset
+    synth_name = sd.synth_name(synth_name, preset)
     root = database_dir(scene_dir, database, synth_name)
     try:
       data = shards.ShardedSplit(root, "train")

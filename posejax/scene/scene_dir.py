@@ -23,7 +23,6 @@ from posejax import atomic, imaging, ply, shards
 from posejax.geometry import Pinhole
 from posejax.scene import labels
 
-SHARD_SIZES = {"tiny": 64, "demo": 128, "paper": 256}
 MAX_PER_SHARD = 1000
 
 
@@ -196,6 +195,14 @@ class SceneDir:
 
   def synth_dir(self, name: str) -> pathlib.Path:
     return self.path / "synth" / name
+
+
+def synth_name(name: str, preset: str) -> str:
+  """The set under synth/ that a run or command naming `name` means: that
+  one, or with no name the preset's own (`synthesize --preset P` writes
+  synth/P, so a run at preset P reads it). PoseNet*'s config keeps ""
+  instead, which the input pipeline reads as "no synthesized photos"."""
+  return name or preset
 
 
 def fail(message: str, code: int = 2) -> None:
