@@ -16,7 +16,9 @@ GoogLePose (synthesized only) 1.45 m / 2.65 deg and 2.07 m / 5.92 deg.
 The paper's form: --config.model.norm=none --config.loss.units=raw
 --config.loss.rotation=euler --config.optim.decay=step. The paper's loss
 alone (--config.loss.units=raw --config.loss.rotation=euler, the demo's
-recipe otherwise) is swept over w in experiments/results/w_ablation.md.
+recipe otherwise) is swept over w in experiments/results/w_ablation.md:
+rotation is best at w = 0.3 (2.41 deg), position flat for w <= 0.1
+(0.77-0.86 m), and no w beats this config's default.
 --config.data.rotate_deg=2,2,2 turns each train photo (and its label) by
 up to 2 deg: at 1000 steps GoogLePose-dagger 0.63 m / 1.70 deg against
 0.95 m / 2.00 deg plain, within the spread of 1250 plain steps, its
