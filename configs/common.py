@@ -10,17 +10,15 @@ import ml_collections
 from posejax import configlib
 from posejax import presets
 
-# gpu: the demo's recipe at the paper's sizes (full width, 224 px) on one
-# accelerator, sized for scripts/accelerator_run.sh (docs/accelerator.md).
-PRESETS = presets.NAMES
-
 
 def base_config(preset: str, scene_dir: str, synth_name: str,
                 model: str) -> ml_collections.ConfigDict:
-  """Fields every experiment config shares, at a preset's sizes."""
-  if preset not in PRESETS:
+  """Fields every experiment config shares, at a preset's sizes (gpu: the
+  demo's recipe at the paper's sizes, full width and 224 px, on one
+  accelerator, sized for scripts/accelerator_run.sh, docs/accelerator.md)."""
+  if preset not in presets.NAMES:
     raise configlib.ConfigError(f"preset {preset!r} is not known; use one of "
-                                f"{', '.join(PRESETS)}")
+                                f"{', '.join(presets.NAMES)}")
   c = ml_collections.ConfigDict()
   c.preset = preset
   c.scene_dir = scene_dir

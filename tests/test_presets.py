@@ -20,7 +20,8 @@ def test_every_preset_table_uses_the_known_names():
   for name, table in tables.items():
     assert set(table) <= set(presets.NAMES), name
   assert set(prepare.SIFT) == set(presets.PREPARE)
-  assert set(common.PRESETS) == set(presets.NAMES)
+  with pytest.raises(configlib.ConfigError, match="preset 'huge'"):
+    common.base_config("huge", "", "", "googlenet")
 
 
 def test_the_prepare_command_offers_the_prepare_presets():
