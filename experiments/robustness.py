@@ -2,7 +2,7 @@
 tested on the real testA frames re-lit at noon, overcast and dusk.
 
     python -m posejax.sweep experiments/robustness.py --scene_dir data/stadium \
-        --preset demo --workdir_root runs
+        --preset demo --workdir_root runs [--set seeds=0,1,2]
 
 The test sets are the procedural place itself rendered at the testA frames'
 true poses under its physical lighting variants (posejax.scene.procedural: the
@@ -13,6 +13,10 @@ the preset's default synthesis (all shader variants: posejax.synth.shaders)
 and on a synthesis with the `plain` variant only (`synth/plain`, made here
 when missing). The training shaders work in image space, so the test lighting is
 not something either model saw. Needs a procedural scene (--scene).
+
+Each arm trains once per seed; a cell is the median over the seeds with the
+min–max beside it. The answer compares the two arms under each re-lit
+lighting, and a difference counts only where their seed ranges are apart.
 """
 
 from __future__ import annotations
@@ -25,6 +29,10 @@ import numpy as np
 
 NAME = "robustness"
 LIGHTINGS = ("noon", "overcast", "dusk")
+ARMS = ("with_shaders", "without_shaders")
+DEFAULT_SEEDS = "0,1,2"
+SPLITS = ("testA",) + tuple(f"robustness/{l}:testA" for l in LIGHTINGS)
+HEADS = ("capture (noon, video)",) + tuple(f"re-lit {l}" for l in LIGHTINGS)
 
 
 def build_test_sets(scene_dir: pathlib.Path) -> list[str]:
@@ -61,6 +69,10 @@ def build_test_sets(scene_dir: pathlib.Path) -> list[str]:
   return specs
 
 
+def _seeds(ctx) -> list[int]:
+  return [int(s) for s in str(ctx.extra.get("seeds", DEFAULT_SEEDS)).split(",")]
+
+
 def get_sweep(ctx):
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   scene_dir = pathlib.Path(ctx.scene_dir)
@@ -70,24 +82,100 @@ def get_sweep(ctx):
                     str(scene_dir), "--preset", ctx.preset, "--name", "plain",
                     "--variants", "plain"], check=True)
   spec = table.config_spec("googlepose", ctx.preset, scene_dir)
-  evals = ["testA"] + specs
-  return [{"name": "with_shaders", "config": spec, "eval": evals,
-           "overrides": {"synth_name": ctx.preset}},
-          {"name": "without_shaders", "config": spec, "eval": evals,
-           "overrides": {"synth_name": "plain"}}]
+  synth = {"with_shaders": ctx.preset, "without_shaders": "plain"}
+  return [{"name": f"{arm}_seed{seed}", "config": spec,
+           "eval": ["testA"] + specs,
+           "overrides": {"synth_name": synth[arm], "seed": seed}}
+          for arm in ARMS for seed in _seeds(ctx)]
+
+
+def aggregate(records) -> dict:
+  """{arm: {split: summary, median over seeds with _min/_max}}."""
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
+  per = {}
+  for r in records:
+    per.setdefault(r["name"].rsplit("_seed", 1)[0], []).append(
+        r["eval"] if r["status"] == "ok" else None)
+  return table.aggregate_seeds(per)
+
+
+def answer(results: dict) -> str:
+  """Whether the shaders help under each re-lit lighting, per measure."""
+  if not all(a in results for a in ARMS):
+    return "One arm did not finish: no answer."
+  out = []
+  for lighting in LIGHTINGS[1:]:
+    split = f"robustness/{lighting}:testA"
+    parts = []
+    for key, unit in (("median_position_m", "m"),
+                      ("median_rotation_deg", "deg")):
+      w, wo = results["with_shaders"][split], results["without_shaders"][split]
+      apart = (w[key + "_max"] < wo[key + "_min"] or
+               wo[key + "_max"] < w[key + "_min"])
+      better = "with" if w[key] < wo[key] else "without"
+      parts.append(f"{w[key]:.3g} against {wo[key]:.3g} {unit} ("
+                   + (f"{better} shaders better, ranges apart"
+                      if apart else "ranges overlap") + ")")
+    out.append(f"at {lighting} " + " and ".join(parts))
+  return "With the shaders against without, " + "; ".join(out) + "."
+
+
+def figure(results: dict, out: pathlib.Path) -> bool:
+  """Error on each test lighting per arm, medians with min–max bars."""
+  import matplotlib  # pylint: disable=g-import-not-at-top
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  arms = [a for a in ARMS if a in results]
+  if not arms:
+    return False
+  fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+  x = np.arange(len(SPLITS))
+  for ax, key, label in ((axes[0], "median_position_m", "testA median m"),
+                         (axes[1], "median_rotation_deg", "testA median deg")):
+    for i, arm in enumerate(arms):
+      rows = [results[arm].get(s) for s in SPLITS]
+      y = [r[key] if r else np.nan for r in rows]
+      err = [[r[key] - r[key + "_min"] if r else 0 for r in rows],
+             [r[key + "_max"] - r[key] if r else 0 for r in rows]]
+      ax.errorbar(x + (i - 0.5) * 0.15, y, yerr=err, fmt="os"[i % 2],
+                  capsize=3, label=arm.replace("_", " "))
+    ax.set_xticks(x, [h.replace(" (noon, video)", "") for h in HEADS])
+    ax.set_ylabel(label)
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=8)
+  out.parent.mkdir(parents=True, exist_ok=True)
+  fig.suptitle("robustness to lighting: median over seeds, min–max bars")
+  fig.tight_layout()
+  fig.savefig(out, dpi=110)
+  plt.close(fig)
+  return True
 
 
 def report(records, ctx):
-  splits = ["testA"] + [f"robustness/{l}:testA" for l in LIGHTINGS]
-  heads = ["capture (noon, video)"] + [f"re-lit {l}" for l in LIGHTINGS]
-  lines = ["Median position (m) / rotation (°) on testA:", "",
-           "| trained on | " + " | ".join(heads) + " |",
-           "|---|" + "---|" * len(heads)]
-  for r in records:
-    cells = []
-    for s in splits:
-      e = r["eval"].get(s)
-      cells.append(f"{e['median_position_m']:.2f} / "
-                   f"{e['median_rotation_deg']:.2f}" if e else "–")
-    lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
+  results = aggregate(records)
+  lines = [answer(results), "",
+           f"Seeds {','.join(map(str, _seeds(ctx)))}; median position (m) / "
+           "rotation (°) on testA, each the median over the seeds with the "
+           "(min–max):", "",
+           "| trained on | " + " | ".join(HEADS) + " |",
+           "|---|" + "---|" * len(HEADS)]
+  for arm, splits in results.items():
+    cells = [f"{table.cell(splits.get(s), 'median_position_m', '{:.2f}')} / "
+             f"{table.cell(splits.get(s), 'median_rotation_deg', '{:.2f}')}"
+             for s in SPLITS]
+    lines.append(f"| {arm} | " + " | ".join(cells) + " |")
+  failed = [f"{r['name']} ({r['status']})" for r in records
+            if r["status"] != "ok"]
+  if failed:
+    lines += ["", "Not finished: " + ", ".join(failed)]
+  png = pathlib.Path(ctx.results_dir) / f"{NAME}.png"
+  if figure(results, png):
+    lines += ["", f"![error per test lighting]({png.name})"]
   return "\n".join(lines)
+
+
+def summarize(records, ctx):
+  del ctx
+  results = aggregate(records)
+  return {"results": results, "answer": answer(results)}

@@ -84,11 +84,6 @@ def _aggregate(records, ctx) -> dict:
           if _point_key(a, v) in agg}
 
 
-def _cell(s, key, fmt):
-  return (f"{fmt.format(s[key])} ({fmt.format(s[key + '_min'])}–"
-          f"{fmt.format(s[key + '_max'])})")
-
-
 def answer(results: dict, arm: str = "euler") -> str:
   """One sentence per measure: best and worst w on testA, and whether the
   difference is larger than the seeds' spread."""
@@ -154,6 +149,7 @@ def figure(results: dict, out: pathlib.Path) -> bool:
 
 
 def report(records, ctx):
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   results = _aggregate(records, ctx)
   lines = [answer(results), "",
            f"Seeds {_opt(ctx, 'seeds')}; each cell is the median over the "
@@ -166,9 +162,8 @@ def report(records, ctx):
     cells = []
     for split in ("testA", "testB"):
       s = splits.get(split)
-      cells += ([_cell(s, "median_position_m", "{:.3f}"),
-                 _cell(s, "median_rotation_deg", "{:.2f}")] if s
-                else ["–", "–"])
+      cells += [table.cell(s, "median_position_m", "{:.3f}"),
+                table.cell(s, "median_rotation_deg", "{:.2f}")]
     lines.append(f"| {key} | " + " | ".join(cells) + " |")
   failed = [f"{r['name']} ({r['status']})" for r in records
             if r["status"] != "ok"]

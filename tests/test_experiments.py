@@ -78,3 +78,80 @@ def test_w_ablation_reports_medians_spread_answer_and_figure(tmp_path,
   assert "| euler=1 | 1.100 (1.000–1.200) |" in md
   assert (results / "w_ablation.png").stat().st_size > 10_000
   assert "![error against w](w_ablation.png)" in md
+
+
+def test_robustness_reports_each_lighting_over_seeds(tmp_path):
+  """Medians and spread per arm and lighting; the answer says an arm is
+  better only where the seed ranges are apart."""
+  exp = sweep.load_experiment(REPO / "experiments" / "robustness.py")
+
+  def run(arm, seed):
+    # Without shaders, dusk is 1 m worse in position for every seed (apart);
+    # rotation differs by less than the seeds' spread (overlapping).
+    ev = {}
+    for split in exp.SPLITS:
+      dusk = "dusk" in split and arm == "without_shaders"
+      ev[split] = {"median_position_m": 1.0 + dusk + 0.1 * seed,
+                   "median_rotation_deg": 2.0 + 0.05 * dusk + 0.5 * seed}
+    return {"name": f"{arm}_seed{seed}", "status": "ok", "eval": ev}
+
+  records = [run(a, s) for a in exp.ARMS for s in range(3)]
+  records.append({"name": "with_shaders_seed3", "status": "failed",
+                  "eval": {}})
+  ctx = sweep.Context(results_dir=str(tmp_path), extra={"seeds": "0,1,2,3"})
+  md = exp.report(records, ctx)
+  answer = md.split("\n\n")[0]
+  assert answer == exp.summarize(records, ctx)["answer"]
+  assert answer.startswith("With the shaders against without, at overcast "
+                           "1.1 against 1.1 m (ranges overlap) and ")
+  assert answer.endswith("; at dusk 1.1 against 2.1 m (with shaders better, "
+                         "ranges apart) and 2.5 against 2.55 deg (ranges "
+                         "overlap).")
+  assert ("| without_shaders | 1.10 (1.00–1.20) / 2.50 (2.00–3.00) |"
+          in md)
+  assert "Not finished: with_shaders_seed3 (failed)" in md
+  assert (tmp_path / "robustness.png").stat().st_size > 10_000
+  assert "![error per test lighting](robustness.png)" in md
+  # An arm with no finished seed gives no answer rather than a wrong one.
+  assert exp.answer(exp.aggregate(records[:3])) == \
+      "One arm did not finish: no answer."
+
+
+def test_transfer_counts_steps_to_each_level_over_seeds(tmp_path):
+  """Levels from the from-scratch runs' median final error; steps to reach
+  them per seed, their median and range; a seed that never gets there
+  leaves no median."""
+  exp = sweep.load_experiment(REPO / "experiments" / "transfer.py")
+
+  def run(arm, seed, curve):
+    workdir = tmp_path / f"{arm}_seed{seed}"
+    workdir.mkdir()
+    rows = [{"step": 100 * (i + 1), exp.KEY: m} for i, m in enumerate(curve)]
+    (workdir / "metrics.jsonl").write_text(
+        "".join(json.dumps(r) + "\n" for r in rows))
+    return {"name": workdir.name, "status": "ok", "workdir": str(workdir),
+            "eval": {"testA": {"median_position_m": curve[-1],
+                               "median_rotation_deg": 2.0 + seed}}}
+
+  # From scratch ends at 1.0 m for every seed: the levels are 2, 1.5, 1.1 m.
+  records = [run("from_scratch", s, [8, 4, 2, 1.5, 1.0]) for s in range(3)]
+  records += [run("from_stadium", 0, [3, 1.9, 1.4, 1.0, 0.9]),
+              run("from_stadium", 1, [1.9, 1.4, 1.05, 1.0, 0.8]),
+              run("from_stadium", 2, [4, 3, 2.5, 2.2, 2.1])]
+  res = exp.results(records)
+  assert [m for _, m in exp.levels(records)] == [2.0, 1.5, 1.1]
+  assert res["from_scratch"]["steps_to"]["x2"]["median"] == 300
+  x2 = res["from_stadium"]["steps_to"]["x2"]
+  assert x2["per_seed"] == [200, 100, None] and x2["median"] is None
+  assert x2["min"] == 100
+  md = exp.report(records, sweep.Context(results_dir=str(tmp_path / "r")))
+  assert md.startswith("Started from the stadium model, the courtyard "
+                       "reaches the from-scratch final testA position error "
+                       "times 2x in 2 of 3 seeds (first at 100) steps "
+                       "against 300 (300–300) from scratch")
+  assert "| from_scratch | 1.00 (1.00–1.00) | 3.00 (2.00–4.00) | 300 " in md
+  assert (tmp_path / "r" / "transfer.png").stat().st_size > 10_000
+  # Every stadium seed reaching a level gives its median and range.
+  records[-1] = run("from_stadium", 3, [1.8, 1.2, 1.0, 1.0, 1.0])
+  x15 = exp.results(records)["from_stadium"]["steps_to"]["x1.5"]
+  assert (x15["median"], x15["min"], x15["max"]) == (200, 200, 300)

@@ -5,6 +5,7 @@ subprocesses that write what the real ones write) so it runs in seconds;
 tests/test_evaluate.py covers the real trainer end to end.
 """
 
+import dataclasses
 import json
 import os
 import textwrap
@@ -167,8 +168,38 @@ def test_scaling_prefixes_are_whole_shards_without_copies(tmp_path):
   assert len(prefix) == 20 and prefix[19]["name"] == "p1_9"
   assert (src.parent / name / "train" / "00000.images.npy").is_symlink()
   ctx = sweep.Context(preset="tiny", scene_dir=str(tmp_path / "scene"),
-                      extra={"sizes": "5,20,100"})
+                      extra={"sizes": "5,20,30", "seeds": "0,1"})
   points = exp.get_sweep(ctx)
-  assert [p["name"] for p in points] == ["n=10", "n=20", "n=30"]
-  assert points[-1]["overrides"] == {"synth_name": "tiny"}
+  # tiny trains 30 steps on its 30 photos: the grown budget is N steps, and
+  # at N = 30 it is the fixed one, trained once.
+  assert [p["name"] for p in points] == [
+      "n=10_steps=30_seed0", "n=10_steps=30_seed1",
+      "n=10_steps=10_seed0", "n=10_steps=10_seed1",
+      "n=20_steps=30_seed0", "n=20_steps=30_seed1",
+      "n=20_steps=20_seed0", "n=20_steps=20_seed1",
+      "n=30_steps=30_seed0", "n=30_steps=30_seed1"]
+  assert points[2]["overrides"] == {"synth_name": "scale_10",
+                                    "total_steps": 10, "seed": 0}
   assert points[0]["eval"] == ["testA", "synth/tiny:testB"]
+  records = []
+  for p in points:
+    n, steps = exp._parse(p["name"])  # pylint: disable=protected-access
+    err = {"median_position_m": 10.0 / n * (1 + 0.1 * p["overrides"]["seed"]),
+           "median_rotation_deg": 5.0 - 0.01 * steps}
+    records.append({"name": p["name"], "status": "ok",
+                    "eval": {"testA": err, "synth/tiny:testB": err}})
+  results = exp.aggregate(records, ctx)
+  assert list(results["fixed"]) == [10, 20, 30]
+  assert results["grow"][30] == results["fixed"][30]
+  assert results["grow"][10]["steps"] == 10
+  assert abs(exp.slope(results["fixed"]) + 1.0) < 1e-6  # error ~ 1 / N
+  md = exp.report(records, dataclasses.replace(
+      ctx, results_dir=str(tmp_path / "r")))
+  assert md.startswith("More photos, at the fixed budget, 10 to 30 photos "
+                       "take testA from 1.05 m / 4.70 deg to 0.35 m / 4.70 "
+                       "deg (log-log slope -1.00 in position; seed ranges "
+                       "apart)")
+  assert "| grow | 10 | 10 | 1.05 (1.00–1.10) | 4.90 (4.90–4.90) |" in md
+  assert (tmp_path / "r" / "scaling.png").stat().st_size > 10_000
+  with pytest.raises(sweep.SweepError, match="budgets"):
+    exp.get_sweep(dataclasses.replace(ctx, extra={"budgets": "double"}))

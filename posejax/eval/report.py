@@ -114,14 +114,15 @@ def config_spec(key: str, preset: str, scene_dir) -> str:
   return f"{path}:{','.join(args)}"
 
 
-def _cell(summary, key, fmt):
+def cell(summary, key, fmt):
+  """summary[key] formatted, with (min–max) when it is a median over seeds."""
   if not summary or key not in summary:
     return "–"
-  cell = fmt.format(summary[key])
+  text = fmt.format(summary[key])
   if summary.get("seeds", 1) > 1 and f"{key}_min" in summary:
-    cell += (f" ({fmt.format(summary[key + '_min'])}–"
+    text += (f" ({fmt.format(summary[key + '_min'])}–"
              f"{fmt.format(summary[key + '_max'])})")
-  return cell
+  return text
 
 
 def table2_markdown(results: dict, paper: bool = True, units: str = "m"
@@ -146,9 +147,9 @@ def table2_markdown(results: dict, paper: bool = True, units: str = "m"
     cells = [label(key)]
     for split, _ in SPLITS:
       s = results[key].get(split)
-      cells += [_cell(s, "median_position_m", "{:.2f}"),
-                _cell(s, "median_rotation_deg", "{:.2f}"),
-                _cell(s, "recall_0.5m_5deg", "{:.0%}")]
+      cells += [cell(s, "median_position_m", "{:.2f}"),
+                cell(s, "median_rotation_deg", "{:.2f}"),
+                cell(s, "recall_0.5m_5deg", "{:.0%}")]
     if paper:
       for split, _ in SPLITS:
         p = PAPER.get((key, split))
