@@ -67,16 +67,19 @@ def exponent(frames, seconds) -> float:
 
 
 def video_scaling(workdir: pathlib.Path, counts: list[int],
-                  preset: str = "demo") -> dict:
+                  preset: str = "demo", ba_global_ratio: float = 1.1) -> dict:
   from posejax.scene.procedural import capture  # pylint: disable=g-import-not-at-top
   seconds = capture.PRESETS[preset]["num_frames"] / capture.FPS
   rows = []
   for n in counts:
-    out = workdir / f"stadium_{preset}_{n}"
+    name = f"stadium_{preset}_{n}" + (
+        "" if ba_global_ratio == 1.1 else f"_ba{ba_global_ratio:g}")
+    out = workdir / name
     if not (out / "scene.json").exists():
       wall = _prepare(["--scene", "stadium", "--preset", preset, "--fps",
                        f"{n / seconds:.6g}", "--out", str(out),
-                       "--overwrite"], workdir / f"stadium_{preset}_{n}.log")
+                       "--ba_global_ratio", f"{ba_global_ratio:g}",
+                       "--overwrite"], workdir / f"{name}.log")
     else:
       wall = float("nan")  # kept from an earlier run of this benchmark
     rows.append(_row(out, wall))
@@ -136,6 +139,8 @@ def main(argv=None) -> int:
   ap.add_argument("--frames", default="100,300,1000")
   ap.add_argument("--preset", default="demo",
                   help="capture and prepare preset of the video runs")
+  ap.add_argument("--ba_global_ratio", type=float, default=1.1,
+                  help="prepare's --ba_global_ratio for the video runs")
   ap.add_argument("--folder", type=int, default=0,
                   help="also the image-folder comparison at this many photos")
   ap.add_argument("--folder_size", default="1920x1080")
@@ -147,7 +152,8 @@ def main(argv=None) -> int:
             "command": " ".join(sys.argv)}
   if args.frames:
     result["video"] = video_scaling(
-        workdir, [int(v) for v in args.frames.split(",")], args.preset)
+        workdir, [int(v) for v in args.frames.split(",")], args.preset,
+        args.ba_global_ratio)
   if args.folder:
     w, h = (int(v) for v in args.folder_size.split("x"))
     result["folder"] = folder_pairing(workdir, args.folder, (w, h))

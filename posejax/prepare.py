@@ -80,10 +80,18 @@ def parse_args(argv=None):
                  "(default by preset)")
   p.add_argument("--overlap", type=int, default=8,
                  help="sequential neighbours matched per frame (video)")
+  p.add_argument("--ba_global_ratio", type=float, default=1.1,
+                 help="SfM: a global bundle adjustment each time the model "
+                 "grows by this factor (pycolmap's default 1.1; larger is "
+                 "faster on long captures, docs/scenes.md)")
   p.add_argument("--lighting", default="noon", help="--scene lighting")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--overwrite", action="store_true")
-  return p.parse_args(argv)
+  args = p.parse_args(argv)
+  if not args.ba_global_ratio > 1.0:
+    p.error(f"--ba_global_ratio {args.ba_global_ratio:g}: must be above 1 "
+            "(the factor the model grows by between global adjustments)")
+  return args
 
 
 def _camera_for_frames(cam: dict, width: int, height: int) -> dict:
@@ -260,7 +268,8 @@ def prepare(args) -> dict:
         max_num_features=args.max_features or sift_features,
         overlap=args.overlap, pairing=args.matching,
         ordered=not args.images or pairing.is_sequence(frames.names),
-        fix_intrinsics=fixed, seed=args.seed)
+        fix_intrinsics=fixed, ba_global_ratio=args.ba_global_ratio,
+        seed=args.seed)
     t0 = time.perf_counter()
     try:
       res = sfm.reconstruct(frames_dir, tmp / "sfm", split["train"],

@@ -225,6 +225,26 @@ def _fails_cleanly(capsys, out, pattern, *args):
   assert not list(out.parent.glob(out.name + ".partial-*"))
 
 
+def test_ba_global_ratio_reaches_pycolmaps_mapper():
+  """--ba_global_ratio sets both of pycolmap's growth ratios (in a child:
+  pycolmap stays out of this process, docs/decisions.md)."""
+  code = ("import pycolmap; from posejax.scene import sfm; "
+          "o = sfm.mapping_options(pycolmap, ['a', 'b'], "
+          "sfm.Options(ba_global_ratio=1.5, fix_intrinsics=True)); "
+          "print(o.ba_global_frames_ratio, o.ba_global_points_ratio, "
+          "o.ba_refine_focal_length, o.image_names)")
+  out = subprocess.run([sys.executable, "-c", code], capture_output=True,
+                       text=True, check=True).stdout.split()
+  assert out[:3] == ["1.5", "1.5", "False"] and "'a.jpg'," in out[3]
+  assert prepare.parse_args(["--scene", "stadium", "--out", "x"]
+                            ).ba_global_ratio == 1.1  # pycolmap's own
+
+
+def test_cli_ba_global_ratio_must_exceed_one(tmp_path, capsys):
+  _fails_cleanly(capsys, tmp_path / "s", "--ba_global_ratio 1: must be above 1",
+                 "--scene", "stadium", "--ba_global_ratio", "1")
+
+
 def test_cli_missing_file(tmp_path, capsys):
   _fails_cleanly(capsys, tmp_path / "s", "none.mp4: no such file",
                  "--video", str(tmp_path / "none.mp4"))

@@ -46,6 +46,12 @@ class Options:
   loop_k: int = 5              # loop closure: similar keyframes per keyframe
   fix_intrinsics: bool = False  # given intrinsics are exact (procedural)
   min_registered: float = 0.5  # fail below this fraction of train frames
+  # Global bundle adjustment runs when the model has grown by this factor
+  # in frames and in points since the last one (pycolmap's
+  # ba_global_{frames,points}_ratio, default 1.1). At 286 frames 1.5 mapped
+  # in 0.79x the time with the labels unchanged (docs/scenes.md); the
+  # default stays pycolmap's until larger captures are measured.
+  ba_global_ratio: float = 1.1
   num_threads: int = -1
   seed: int = 0
 
@@ -173,15 +179,7 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order,
   timings["matching"] = time.perf_counter() - t0
 
   t0 = time.perf_counter()
-  pipeline = pycolmap.IncrementalPipelineOptions()
-  pipeline.image_names = [f"{n}.jpg" for n in train]
-  pipeline.num_threads = opts.num_threads
-  pipeline.random_seed = opts.seed
-  pipeline.extract_colors = True
-  if opts.fix_intrinsics:
-    pipeline.ba_refine_focal_length = False
-    pipeline.ba_refine_principal_point = False
-    pipeline.ba_refine_extra_params = False
+  pipeline = mapping_options(pycolmap, train, opts)
   models_dir = sfm_dir / "models"
   with tqdm(total=len(train), desc="sfm: mapping", unit="frame",
             leave=False) as bar:
@@ -238,6 +236,22 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order,
   }
   out["pinhole"], out["undistort_map"] = _undistortion(pycolmap, cam)
   return out
+
+
+def mapping_options(pycolmap, train: list[str], opts: Options):
+  """pycolmap's incremental mapping options for these train frames."""
+  pipeline = pycolmap.IncrementalPipelineOptions()
+  pipeline.image_names = [f"{n}.jpg" for n in train]
+  pipeline.num_threads = opts.num_threads
+  pipeline.random_seed = opts.seed
+  pipeline.extract_colors = True
+  pipeline.ba_global_frames_ratio = opts.ba_global_ratio
+  pipeline.ba_global_points_ratio = opts.ba_global_ratio
+  if opts.fix_intrinsics:
+    pipeline.ba_refine_focal_length = False
+    pipeline.ba_refine_principal_point = False
+    pipeline.ba_refine_extra_params = False
+  return pipeline
 
 
 def _pose(cam_from_world) -> tuple[np.ndarray, np.ndarray]:
