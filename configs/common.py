@@ -97,6 +97,12 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
     # (0-255 inputs made the first outputs ~20 std off); Caffe's ImageNet
     # models expect plain mean subtraction, which the paper preset keeps.
     c.data.std = (58.395, 57.12, 57.375)
+    # CoordConv (each pixel's column and row beside the image before conv1)
+    # for the GoogLeNet family, PoseNet* included so the baseline gets every
+    # change that is not synthesis: GoogLePose-dagger's testA rotation fell
+    # from 2.00 to 1.76 deg at 1000 steps, beyond the seed spread, at no
+    # measurable cost (docs/training.md, "CoordConv").
+    c.model.coords = model in ("googlenet", "posenet")
     c.total_epochs = 0.0
     # demo: GoogLeNet at width 0.25, crop 112, GroupNorm took 213-238 s for
     # 1000 x 32 images on the 2-core CPU (docs/training.md); at 300 steps

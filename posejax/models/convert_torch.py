@@ -122,8 +122,8 @@ def load_into(variables, npz_path):
       return x
     if arrays[name].shape != x.shape:
       raise ValueError(f"{path}: {name} has shape {arrays[name].shape}, the "
-                       f"model wants {x.shape} (init_from needs width 1 and "
-                       "variant='torchvision')")
+                       f"model wants {x.shape} (init_from needs width 1, "
+                       "variant='torchvision' and model.coords=False)")
     loaded.append(name)
     return jnp.asarray(arrays[name], x.dtype)
 
