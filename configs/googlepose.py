@@ -7,12 +7,13 @@ name); GoogLePose-dagger mixes in the real train frames: real_fraction=0.5
 Command:
   python -m posejax.train --config configs/googlepose.py:preset=demo,scene_dir=data/x \
       --workdir runs/googlepose
-Result (demo preset: GroupNorm, standardized residuals with yaw as
-(sin, cos), warm-up + cosine, 1000 steps, photos within +-15 deg of the
-capture's headings with its pitch and roll), Table 2 over 3 seeds
-(experiments/results/table2.md): GoogLePose-dagger testA median 0.81 m /
-1.75 deg, testB 2.00 m / 5.70 deg, against PoseNet* 1.53 m / 1.87 deg;
-GoogLePose (synthesized only) 1.45 m / 2.65 deg and 2.07 m / 5.92 deg.
+Result (demo preset: GroupNorm, CoordConv, standardized residuals with
+yaw as (sin, cos), warm-up + cosine, 1000 steps, photos within +-15 deg of
+the capture's headings with its pitch and roll), Table 2 over 3 seeds
+(experiments/results/table2.md): GoogLePose-dagger testA median 0.64 m /
+2.04 deg, testB 2.29 m / 6.40 deg, against the stronger PoseNet* 1.47 m /
+1.71 deg; GoogLePose (synthesized only) 1.57 m / 3.54 deg and 2.11 m /
+5.57 deg.
 The paper's form: --config.model.norm=none --config.loss.units=raw
 --config.loss.rotation=euler --config.optim.decay=step. The paper's loss
 alone (--config.loss.units=raw --config.loss.rotation=euler, the demo's

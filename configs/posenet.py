@@ -8,11 +8,12 @@ Command:
   python -m posejax.train --config configs/posenet.py:preset=demo,scene_dir=data/x \
       --workdir runs/posenet
 Result (demo preset, 1000 steps, the published layout at a constant
-rate), Table 2 over 3 seeds (experiments/results/table2.md): testA median
-1.53 m / 1.87 deg, testB 7.45 m / 23.50 deg. With norm=group (the
-GoogLePose recipe) it was behind in both testA measures at the first
-pass (docs/evaluation.md);
-single-seed A/Bs in docs/training.md.
+rate, CoordConv on), Table 2 over 3 seeds (experiments/results/table2.md):
+testA median 1.91 m / 1.85 deg, testB 7.93 m / 22.86 deg; with
+--config.model.coords=False 1.47 m / 1.71 deg, within the spread. With
+norm=group (the GoogLePose recipe) it was behind in both testA measures
+at the first pass (docs/evaluation.md); single-seed A/Bs in
+docs/training.md.
 """
 
 from configs import common
