@@ -98,10 +98,10 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
     # models expect plain mean subtraction, which the paper preset keeps.
     c.data.std = (58.395, 57.12, 57.375)
     # CoordConv (each pixel's column and row beside the image before conv1)
-    # for the GoogLeNet family, PoseNet* included so the baseline gets every
-    # change that is not synthesis: GoogLePose-dagger's testA rotation fell
+    # for the GoogLeNet family: GoogLePose-dagger's testA rotation fell
     # from 2.00 to 1.76 deg at 1000 steps, beyond the seed spread, at no
-    # measurable cost (docs/training.md, "CoordConv").
+    # measurable cost (docs/training.md, "CoordConv"). PoseNet* was measured
+    # with it too and gained nothing (configs/posenet.py turns it off).
     c.model.coords = model in ("googlenet", "posenet")
     c.total_epochs = 0.0
     # demo: GoogLeNet at width 0.25, crop 112, GroupNorm took 213-238 s for

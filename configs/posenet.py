@@ -7,13 +7,13 @@ learn_weights=true swaps beta for Kendall 2017's learned weighting.
 Command:
   python -m posejax.train --config configs/posenet.py:preset=demo,scene_dir=data/x \
       --workdir runs/posenet
-Result (demo preset, 1000 steps, the published layout at a constant
-rate, CoordConv on), Table 2 over 3 seeds (experiments/results/table2.md):
-testA median 1.91 m / 1.85 deg, testB 7.93 m / 22.86 deg; with
---config.model.coords=False 1.47 m / 1.71 deg, within the spread. With
-norm=group (the GoogLePose recipe) it was behind in both testA measures
-at the first pass (docs/evaluation.md); single-seed A/Bs in
-docs/training.md.
+Result (demo preset, 1000 steps, the published layout with GoogLePose's
+warm-up and cosine decay, no CoordConv), over 3 seeds on Table 2's scene
+(experiments/results/table2.md): testA median 1.09 m / 1.71 deg, testB
+8.00 m / 26.96 deg. At a constant rate 1.47 m / 1.71 deg; at a constant
+rate with CoordConv 1.91 m / 1.85 deg. With norm=group (the GoogLePose
+recipe) it was behind in both testA measures at the first pass
+(docs/evaluation.md); single-seed A/Bs in docs/training.md.
 """
 
 from configs import common
@@ -24,15 +24,21 @@ def get_config(arg=None):
   a = configlib.parse_arg(arg, preset="paper", scene_dir="", beta=500.0,
                           learn_weights=False, norm="none")
   c = common.base_config(a.preset, a.scene_dir, "", "posenet")
+  if a.norm not in ("none", "group") or (a.preset == "paper" and
+                                         a.norm == "group"):
+    raise configlib.ConfigError(
+        f"norm {a.norm!r} at preset {a.preset}: use none, or group at a "
+        "preset that trains from scratch (tiny, demo, gpu)")
   if a.preset != "paper" and a.norm == "none":
-    # Measured the stronger baseline at the demo preset (docs/training.md):
-    # on 178 real frames GroupNorm with a cosine decay memorized them
-    # (0.02 m on its batches) and scored 2.35 m / 1.49 deg on testA, the
-    # published layout at a constant rate 1.33 m / 1.54 deg. norm=group
-    # gives PoseNet* the GoogLePose recipe (experiments/table2.py runs both).
-    c.model.norm, c.optim.decay, c.optim.warmup_steps = "none", "step", 0
-  elif a.norm != "group":
-    raise configlib.ConfigError(f"norm {a.norm!r}: use none or group")
+    # The stronger baseline, measured at the demo preset: on 178 real
+    # frames GroupNorm memorized them (0.02 m on its batches; 2.35 m /
+    # 1.49 deg on testA, docs/training.md), so the published layout stays.
+    # It takes GoogLePose's schedule (base_config: warm-up, cosine decay):
+    # over 3 seeds 1.09 m / 1.71 deg on testA against 1.47 m / 1.71 deg at
+    # a constant rate (experiments/results/table2.md). CoordConv gave it
+    # nothing (1.91 m / 1.85 deg at a constant rate, within the spread),
+    # so it is off. norm=group gives it the whole GoogLePose recipe.
+    c.model.norm, c.model.coords = "none", False
   c.data.real_fraction = 1.0
   c.loss.name, c.loss.kind = "posenet", "norm"
   c.loss.beta, c.loss.learn_weights = a.beta, a.learn_weights

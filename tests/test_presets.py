@@ -39,3 +39,26 @@ def test_training_crops_fit_the_shards_they_read(preset):
   # The numbers the docs and configs quote: Caffe's 224 of 256.
   assert presets.crop(preset) == {"tiny": 56, "demo": 112, "gpu": 224,
                                   "paper": 224}[preset]
+
+
+@pytest.mark.parametrize("preset", presets.NAMES)
+@pytest.mark.parametrize("config", ["caffepose", "googlepose", "vggpose",
+                                    "posenet"])
+def test_every_config_loads_at_every_preset(config, preset):
+  c = configlib.load(f"configs/{config}.py:preset={preset}")
+  assert c.preset == preset and c.data.crop == presets.crop(preset)
+
+
+def test_posenet_star_takes_googleposes_schedule_but_not_its_extras():
+  """The baseline's demo recipe: GoogLePose's warm-up and cosine, without
+  the GroupNorm and CoordConv that measured no better for it."""
+  star = configlib.load("configs/posenet.py:preset=demo")
+  goog = configlib.load("configs/googlepose.py:preset=demo")
+  assert (star.optim.decay, star.optim.warmup_steps, star.total_steps) == (
+      goog.optim.decay, goog.optim.warmup_steps, goog.total_steps)
+  assert (star.model.norm, star.model.coords) == ("none", False)
+  assert (goog.model.norm, goog.model.coords) == ("group", True)
+  with pytest.raises(configlib.ConfigError, match="norm 'batch'"):
+    configlib.load("configs/posenet.py:preset=demo,norm=batch")
+  with pytest.raises(configlib.ConfigError, match="at preset paper"):
+    configlib.load("configs/posenet.py:preset=paper,norm=group")
