@@ -68,9 +68,10 @@ def get_sweep(ctx):
                      "stadium_init.npz")
   spec = table.config_spec("googlepose", ctx.preset, target)
   init_of = {"from_scratch": {}, "from_stadium": {"init_from": str(init)}}
+  # Seed by seed, both arms: a sweep stopped early leaves matched pairs.
   return [{"name": f"{arm}_seed{seed}", "config": spec, "eval": ["testA"],
            "overrides": {**init_of[arm], "seed": seed}}
-          for arm in ARMS for seed in _seeds(ctx)]
+          for seed in _seeds(ctx) for arm in ARMS]
 
 
 def export_init(workdir: pathlib.Path, out: pathlib.Path) -> pathlib.Path:
