@@ -27,10 +27,11 @@ import sys
 
 import numpy as np
 
+from posejax import sweep
+
 NAME = "robustness"
 LIGHTINGS = ("noon", "overcast", "dusk")
 ARMS = ("with_shaders", "without_shaders")
-DEFAULT_SEEDS = "0,1,2"
 SPLITS = ("testA",) + tuple(f"robustness/{l}:testA" for l in LIGHTINGS)
 HEADS = ("capture (noon, video)",) + tuple(f"re-lit {l}" for l in LIGHTINGS)
 
@@ -38,7 +39,6 @@ HEADS = ("capture (noon, video)",) + tuple(f"re-lit {l}" for l in LIGHTINGS)
 def build_test_sets(scene_dir: pathlib.Path) -> list[str]:
   """Renders testA under each lighting (skipped when already complete)."""
   from posejax import geometry, imaging, shards  # pylint: disable=g-import-not-at-top,g-multiple-import
-  from posejax import sweep  # pylint: disable=g-import-not-at-top
   from posejax.scene import labels  # pylint: disable=g-import-not-at-top
   from posejax.scene import procedural  # pylint: disable=g-import-not-at-top
   from posejax.scene import scene_dir as sd  # pylint: disable=g-import-not-at-top
@@ -69,10 +69,6 @@ def build_test_sets(scene_dir: pathlib.Path) -> list[str]:
   return specs
 
 
-def _seeds(ctx) -> list[int]:
-  return [int(s) for s in str(ctx.extra.get("seeds", DEFAULT_SEEDS)).split(",")]
-
-
 def get_sweep(ctx):
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   scene_dir = pathlib.Path(ctx.scene_dir)
@@ -86,17 +82,7 @@ def get_sweep(ctx):
   return [{"name": f"{arm}_seed{seed}", "config": spec,
            "eval": ["testA"] + specs,
            "overrides": {"synth_name": synth[arm], "seed": seed}}
-          for arm in ARMS for seed in _seeds(ctx)]
-
-
-def aggregate(records) -> dict:
-  """{arm: {split: summary, median over seeds with _min/_max}}."""
-  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  per = {}
-  for r in records:
-    per.setdefault(r["name"].rsplit("_seed", 1)[0], []).append(
-        r["eval"] if r["status"] == "ok" else None)
-  return table.aggregate_seeds(per)
+          for arm in ARMS for seed in sweep.seeds(ctx)]
 
 
 def answer(results: dict) -> str:
@@ -153,9 +139,9 @@ def figure(results: dict, out: pathlib.Path) -> bool:
 
 def report(records, ctx):
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  results = aggregate(records)
+  results = sweep.over_seeds(records)
   lines = [answer(results), "",
-           f"Seeds {','.join(map(str, _seeds(ctx)))}; median position (m) / "
+           f"Seeds {','.join(map(str, sweep.seeds(ctx)))}; median position (m) / "
            "rotation (°) on testA, each the median over the seeds with the "
            "(min–max):", "",
            "| trained on | " + " | ".join(HEADS) + " |",
@@ -165,10 +151,7 @@ def report(records, ctx):
              f"{table.cell(splits.get(s), 'median_rotation_deg', '{:.2f}')}"
              for s in SPLITS]
     lines.append(f"| {arm} | " + " | ".join(cells) + " |")
-  failed = [f"{r['name']} ({r['status']})" for r in records
-            if r["status"] != "ok"]
-  if failed:
-    lines += ["", "Not finished: " + ", ".join(failed)]
+  lines += sweep.unfinished(records)
   png = pathlib.Path(ctx.results_dir) / f"{NAME}.png"
   if figure(results, png):
     lines += ["", f"![error per test lighting]({png.name})"]
@@ -177,5 +160,5 @@ def report(records, ctx):
 
 def summarize(records, ctx):
   del ctx
-  results = aggregate(records)
+  results = sweep.over_seeds(records)
   return {"results": results, "answer": answer(results)}

@@ -143,18 +143,13 @@ def get_sweep(ctx):
 
 
 def _parse(name: str) -> tuple[int, int]:
-  n, steps = name.rsplit("_seed", 1)[0].split("_")
+  n, steps = sweep.point_of(name).split("_")
   return int(n.split("=")[1]), int(steps.split("=")[1])
 
 
 def aggregate(records, ctx) -> dict:
   """{budget: {N: {split: summary over seeds}}}."""
-  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  per = {}
-  for r in records:
-    per.setdefault(r["name"].rsplit("_seed", 1)[0], []).append(
-        r["eval"] if r["status"] == "ok" else None)
-  agg = table.aggregate_seeds(per)
+  agg = sweep.over_seeds(records)
   base, ref = _base_steps(ctx), _preset_photos(ctx)
   out = {}
   for key, splits in agg.items():
@@ -248,10 +243,7 @@ def report(records, ctx):
                   table.cell(e, "median_rotation_deg", "{:.2f}")]
       lines.append(f"| {budget} | {n} | {s['steps']} | " + " | ".join(cells)
                    + " |")
-  failed = [f"{r['name']} ({r['status']})" for r in records
-            if r["status"] != "ok"]
-  if failed:
-    lines += ["", "Not finished: " + ", ".join(failed)]
+  lines += sweep.unfinished(records)
   png = pathlib.Path(ctx.results_dir) / f"{NAME}.png"
   if figure(results, png):
     lines += ["", f"![error against photos]({png.name})"]

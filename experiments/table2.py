@@ -18,6 +18,7 @@ summaries, and "per_seed" keeps every run's own.
 import functools
 import pathlib
 
+from posejax import sweep
 from posejax.eval import report as table
 
 NAME = "table2"
@@ -25,7 +26,7 @@ DEFAULT_SEEDS = "0,1,2"
 
 
 def _seeds(ctx) -> list[int]:
-  return [int(s) for s in str(ctx.extra.get("seeds", DEFAULT_SEEDS)).split(",")]
+  return sweep.seeds(ctx, DEFAULT_SEEDS)
 
 
 def _models(ctx) -> list[str]:
@@ -44,7 +45,7 @@ def get_sweep(ctx):
 
 
 def _key(record) -> str:
-  return record["name"].rsplit("_seed", 1)[0]
+  return sweep.point_of(record["name"])
 
 
 def _per_seed(records) -> dict:

@@ -27,15 +27,12 @@ import sys
 
 import numpy as np
 
+from posejax import sweep
+
 NAME = "transfer"
 LEVELS = (2.0, 1.5, 1.1)
 ARMS = ("from_scratch", "from_stadium")
-DEFAULT_SEEDS = "0,1,2"
 KEY = "testA/median_position_m"
-
-
-def _seeds(ctx) -> list[int]:
-  return [int(s) for s in str(ctx.extra.get("seeds", DEFAULT_SEEDS)).split(",")]
 
 
 def _ensure_scene(target: pathlib.Path, preset: str):
@@ -50,7 +47,6 @@ def _ensure_scene(target: pathlib.Path, preset: str):
 
 def get_sweep(ctx):
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  from posejax import sweep  # pylint: disable=g-import-not-at-top
   stadium = pathlib.Path(ctx.scene_dir)
   target = pathlib.Path(ctx.extra.get("target", stadium.parent / "courtyard"))
   _ensure_scene(target, ctx.preset)
@@ -71,7 +67,7 @@ def get_sweep(ctx):
   # Seed by seed, both arms: a sweep stopped early leaves matched pairs.
   return [{"name": f"{arm}_seed{seed}", "config": spec, "eval": ["testA"],
            "overrides": {**init_of[arm], "seed": seed}}
-          for seed in _seeds(ctx) for arm in ARMS]
+          for seed in sweep.seeds(ctx) for arm in ARMS]
 
 
 def export_init(workdir: pathlib.Path, out: pathlib.Path) -> pathlib.Path:
@@ -98,10 +94,6 @@ def steps_to_reach(log: list[dict], level: float):
   return next((r["step"] for r in log if KEY in r and r[KEY] <= level), None)
 
 
-def _arm(name: str) -> str:
-  return name.rsplit("_seed", 1)[0]
-
-
 def _logs(records) -> dict:
   """{run name: its metrics.jsonl rows} for every finished run."""
   out = {}
@@ -115,7 +107,7 @@ def _logs(records) -> dict:
 
 def _final(records, arm) -> list[float]:
   return [r["eval"]["testA"]["median_position_m"] for r in records
-          if _arm(r["name"]) == arm and r["status"] == "ok"
+          if sweep.point_of(r["name"]) == arm and r["status"] == "ok"
           and "testA" in r["eval"]]
 
 
@@ -132,7 +124,7 @@ def results(records) -> dict:
   logs = _logs(records)
   out = {}
   for arm in ARMS:
-    runs = [r for r in records if _arm(r["name"]) == arm
+    runs = [r for r in records if sweep.point_of(r["name"]) == arm
             and r["status"] == "ok" and "testA" in r["eval"]]
     if not runs:
       continue
@@ -191,7 +183,7 @@ def figure(records, out: pathlib.Path) -> bool:
   for name, log in sorted(logs.items()):
     pts = [(r["step"], r[KEY]) for r in log if KEY in r]
     if pts:
-      arm = _arm(name)
+      arm = sweep.point_of(name)
       ax.plot(*zip(*pts), "o-", ms=3, color=colours.get(arm, "gray"),
               label=arm.replace("_", " ") if name.endswith("seed0") else None)
   for f, m in levels(records):
@@ -213,7 +205,7 @@ def report(records, ctx):
   res = results(records)
   lv = levels(records)
   lines = [answer(res), "",
-           f"Seeds {','.join(map(str, _seeds(ctx)))}; final testA median "
+           f"Seeds {','.join(map(str, sweep.seeds(ctx)))}; final testA median "
            "over seeds (min–max); steps to reach each level, median over "
            "seeds (min–max).", "",
            "| run | final testA m | final testA ° | " +
@@ -225,10 +217,7 @@ def report(records, ctx):
              f"{rot[0]:.2f} ({rot[1]:.2f}–{rot[2]:.2f})"]
     cells += [_steps_cell(row["steps_to"][f"x{f:g}"]) for f, _ in lv]
     lines.append(f"| {arm} | " + " | ".join(cells) + " |")
-  failed = [f"{r['name']} ({r['status']})" for r in records
-            if r["status"] != "ok"]
-  if failed:
-    lines += ["", "Not finished: " + ", ".join(failed)]
+  lines += sweep.unfinished(records)
   if not any(KEY in x for log in _logs(records).values() for x in log):
     lines += ["", "(metrics.jsonl has no testA/median_position_m: the "
               "trainer did not evaluate during training)"]

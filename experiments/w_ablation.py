@@ -74,12 +74,7 @@ def get_sweep(ctx):
 
 
 def _aggregate(records, ctx) -> dict:
-  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  per = {}
-  for r in records:
-    per.setdefault(r["name"].rsplit("_seed", 1)[0], []).append(
-        r["eval"] if r["status"] == "ok" else None)
-  agg = table.aggregate_seeds(per)
+  agg = sweep.over_seeds(records)
   return {_point_key(a, v): agg[_point_key(a, v)] for a, v, _ in arms(ctx)
           if _point_key(a, v) in agg}
 
@@ -165,10 +160,7 @@ def report(records, ctx):
       cells += [table.cell(s, "median_position_m", "{:.3f}"),
                 table.cell(s, "median_rotation_deg", "{:.2f}")]
     lines.append(f"| {key} | " + " | ".join(cells) + " |")
-  failed = [f"{r['name']} ({r['status']})" for r in records
-            if r["status"] != "ok"]
-  if failed:
-    lines += ["", "Not finished: " + ", ".join(failed)]
+  lines += sweep.unfinished(records)
   png = pathlib.Path(ctx.results_dir) / f"{NAME}.png"
   if figure(results, png):
     lines += ["", f"![error against w]({png.name})"]

@@ -4,7 +4,8 @@
         [--scene_dir data/stadium] [--preset demo] [--parallel N] [--dry_run]
 
 An experiment file defines `get_sweep(ctx)`, returning run points built with
-`product`, `zipit` and `sweep` below. A point is a dict:
+`product`, `zipit` and `sweep` below (and reads its results over seeds with
+`seeds`, `point_of`, `over_seeds` and `unfinished`). A point is a dict:
 
     {"name": "w_rot=0.3",                       # the run's workdir name
      "config": "configs/googlepose.py:preset=demo,scene_dir=...",
@@ -83,6 +84,38 @@ def point_name(overrides: dict) -> str:
     return "default"
   parts = [f"{k.split('.')[-1]}={v}" for k, v in sorted(overrides.items())]
   return re.sub(r"[^A-Za-z0-9_.=,+-]+", "_", ",".join(parts))
+
+
+# -- reading results over seeds (for experiment files) -----------------------
+
+
+def seeds(ctx, default: str = "0,1,2") -> list[int]:
+  """`--set seeds=0,1,2` as ints (the default when it is not set)."""
+  return [int(s) for s in str(ctx.extra.get("seeds", default)).split(",")]
+
+
+def point_of(name: str) -> str:
+  """A run name less its `_seed<k>`: the point it is one seed of."""
+  return name.rsplit("_seed", 1)[0]
+
+
+def over_seeds(records) -> dict:
+  """{point: {split: summary}}, each number the median over the point's
+  finished seeds with `_min` / `_max` beside the two medians
+  (eval.report.aggregate_seeds); a seed that failed is left out."""
+  from posejax.eval import report  # pylint: disable=g-import-not-at-top
+  per = {}
+  for r in records:
+    per.setdefault(point_of(r["name"]), []).append(
+        r["eval"] if r["status"] == "ok" else None)
+  return report.aggregate_seeds(per)
+
+
+def unfinished(records) -> list[str]:
+  """Markdown lines naming the runs that did not finish ([] if all did)."""
+  failed = [f"{r['name']} ({r['status']})" for r in records
+            if r["status"] != "ok"]
+  return ["", "Not finished: " + ", ".join(failed)] if failed else []
 
 
 @dataclasses.dataclass

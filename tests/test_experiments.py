@@ -113,7 +113,7 @@ def test_robustness_reports_each_lighting_over_seeds(tmp_path):
   assert (tmp_path / "robustness.png").stat().st_size > 10_000
   assert "![error per test lighting](robustness.png)" in md
   # An arm with no finished seed gives no answer rather than a wrong one.
-  assert exp.answer(exp.aggregate(records[:3])) == \
+  assert exp.answer(sweep.over_seeds(records[:3])) == \
       "One arm did not finish: no answer."
 
 
