@@ -108,9 +108,8 @@ def answer(results: dict) -> str:
 
 def figure(results: dict, out: pathlib.Path) -> bool:
   """Error on each test lighting per arm, medians with min–max bars."""
-  import matplotlib  # pylint: disable=g-import-not-at-top
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  plt = figures.plt  # headless (Agg), as every posejax figure
   arms = [a for a in ARMS if a in results]
   if not arms:
     return False
@@ -129,11 +128,9 @@ def figure(results: dict, out: pathlib.Path) -> bool:
     ax.set_ylabel(label)
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=8)
-  out.parent.mkdir(parents=True, exist_ok=True)
   fig.suptitle("robustness to lighting: median over seeds, min–max bars")
   fig.tight_layout()
-  fig.savefig(out, dpi=110)
-  plt.close(fig)
+  figures.save(fig, out)
   return True
 
 

@@ -194,9 +194,8 @@ def answer(results: dict) -> str:
 
 def figure(results: dict, out: pathlib.Path) -> bool:
   """Error against photos, log-log, position and rotation, per budget."""
-  import matplotlib  # pylint: disable=g-import-not-at-top
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  plt = figures.plt  # headless (Agg), as every posejax figure
   if not results:
     return False
   fig, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -218,11 +217,9 @@ def figure(results: dict, out: pathlib.Path) -> bool:
     ax.set_xlabel("synthesized train photos")
     ax.set_ylabel(label)
     ax.legend(fontsize=8)
-  out.parent.mkdir(parents=True, exist_ok=True)
   fig.suptitle("scaling: median over seeds, min–max bars")
   fig.tight_layout()
-  fig.savefig(out, dpi=110)
-  plt.close(fig)
+  figures.save(fig, out)
   return True
 
 

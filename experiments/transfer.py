@@ -83,7 +83,6 @@ def export_init(workdir: pathlib.Path, out: pathlib.Path) -> pathlib.Path:
   flat = jax.tree_util.tree_flatten_with_path(variables)[0]
   arrays = {"/".join(str(getattr(k, "key", k)) for k in path): np.asarray(x)
             for path, x in flat}
-  out.parent.mkdir(parents=True, exist_ok=True)
   convert_torch.save_npz(arrays, out)
   return out
 
@@ -172,9 +171,8 @@ def answer(res: dict) -> str:
 
 def figure(records, out: pathlib.Path) -> bool:
   """testA median position against steps, one line per run."""
-  import matplotlib  # pylint: disable=g-import-not-at-top
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  plt = figures.plt  # headless (Agg), as every posejax figure
   logs = _logs(records)
   if not logs:
     return False
@@ -194,10 +192,8 @@ def figure(records, out: pathlib.Path) -> bool:
   ax.set_ylabel("courtyard testA median position (m)")
   ax.legend(fontsize=8)
   ax.set_title("transfer: every seed, levels from the from-scratch final")
-  out.parent.mkdir(parents=True, exist_ok=True)
   fig.tight_layout()
-  fig.savefig(out, dpi=110)
-  plt.close(fig)
+  figures.save(fig, out)
   return True
 
 

@@ -105,9 +105,8 @@ def answer(results: dict, arm: str = "euler") -> str:
 def figure(results: dict, out: pathlib.Path) -> bool:
   """Error against w (log x), position and rotation on two axes, the
   PoseNet arm at beta / 500 and the learned balance as lines."""
-  import matplotlib  # pylint: disable=g-import-not-at-top
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  plt = figures.plt  # headless (Agg), as every posejax figure
   fig, axes = plt.subplots(1, 2, figsize=(10, 4))
   drawn = False
   for ax, key, label in ((axes[0], "median_position_m", "testA median m"),
@@ -135,11 +134,11 @@ def figure(results: dict, out: pathlib.Path) -> bool:
     ax.set_ylabel(label)
     ax.legend(fontsize=8)
   if drawn:
-    out.parent.mkdir(parents=True, exist_ok=True)
     fig.suptitle("w ablation: median over seeds, min–max bars")
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
-  plt.close(fig)
+    figures.save(fig, out)
+  else:
+    plt.close(fig)
   return drawn
 
 

@@ -35,7 +35,8 @@ class FigureError(ValueError):
   """An input a figure cannot be drawn from."""
 
 
-def _save(fig, out) -> pathlib.Path:
+def save(fig, out) -> pathlib.Path:
+  """fig as a PNG at out, written to a temporary name and renamed; closed."""
   out = pathlib.Path(out)
   try:
     with atomic.writing(out) as f:
@@ -107,7 +108,7 @@ def map_figure(out, true_rows, pred_rows=None, points=None, colors=None,
   ax.set_ylabel("y (m)")
   ax.legend(loc="upper right")
   ax.set_title(title or "top-down map")
-  return _save(fig, out)
+  return save(fig, out)
 
 
 def cdf_figure(out, curves: dict, title: str = "") -> pathlib.Path:
@@ -128,7 +129,7 @@ def cdf_figure(out, curves: dict, title: str = "") -> pathlib.Path:
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
   fig.suptitle(title or "error CDF")
-  return _save(fig, out)
+  return save(fig, out)
 
 
 def read_metrics(path) -> list[dict]:
@@ -168,7 +169,7 @@ def curves_figure(out, runs: dict, keys=("train/loss",
       ax.set_yscale("log")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-  return _save(fig, out)
+  return save(fig, out)
 
 
 # One run's curves, a panel each: (title, metric keys, log y).
@@ -217,7 +218,7 @@ def run_curves_figure(out, records: list[dict], title: str = ""
       ax.legend(fontsize=7)
   if title:
     fig.suptitle(title)
-  return _save(fig, out)
+  return save(fig, out)
 
 
 def photos_figure(out, rows: dict, per_row: int = 8) -> pathlib.Path:
@@ -234,7 +235,7 @@ def photos_figure(out, rows: dict, per_row: int = 8) -> pathlib.Path:
     ax.imshow(np.concatenate(list(images), axis=1))
     ax.set_title(name, fontsize=9, loc="left")
     ax.axis("off")
-  return _save(fig, out)
+  return save(fig, out)
 
 
 def _run_label(workdir: pathlib.Path) -> str:
