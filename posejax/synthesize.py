@@ -125,9 +125,28 @@ def coverage(depth: np.ndarray) -> float:
   return float((np.asarray(depth) > 0).mean())
 
 
+def enclosed_holes(depth: np.ndarray) -> float:
+  """The fraction of a render's pixels that show background through a hole
+  in the model: empty regions that do not reach the photo's border.
+
+  Coverage alone missed these: the courtyard's photos had a median coverage
+  of 0.75, over the bar, with the sky showing through its plain facades
+  (docs/synthesis.md). Sky beyond a roof line reaches the border; a hole
+  in a wall does not.
+  """
+  from scipy import ndimage  # pylint: disable=g-import-not-at-top
+  empty = np.asarray(depth) <= 0
+  regions, count = ndimage.label(empty)
+  if not count:
+    return 0.0
+  edge = np.unique(np.concatenate([regions[0], regions[-1], regions[:, 0],
+                                   regions[:, -1]]))
+  return float((empty & ~np.isin(regions, edge)).mean())
+
+
 def render_covered(renderer, gl_scene, scene: Scene, row, variant, rng,
                    scfg: sampler.SamplerConfig):
-  """(image, label row, coverage, redraws) of one photo.
+  """(image, label row, coverage, redraws, enclosed holes) of one photo.
 
   A photo covering less than scfg.min_coverage of its pixels is re-drawn at
   the same position (sampler.redraw) up to scfg.redraws times; the try with
@@ -136,9 +155,9 @@ def render_covered(renderer, gl_scene, scene: Scene, row, variant, rng,
   """
   image, depth = render_photo(renderer, gl_scene, scene.cam, row, variant, rng,
                               scene.unit)
-  best = (image, np.asarray(row), coverage(depth), 0)
+  best = (image, np.asarray(row), coverage(depth), 0, depth)
   if best[2] >= scfg.min_coverage or not scfg.redraws:
-    return best
+    return best[:4] + (enclosed_holes(depth),)
   p = np.asarray(row[:3], np.float64)
   base = scene.nearest_view(p)
   for attempt in range(1, scfg.redraws + 1):
@@ -147,10 +166,10 @@ def render_covered(renderer, gl_scene, scene: Scene, row, variant, rng,
     image, depth = render_photo(renderer, gl_scene, scene.cam, new, variant,
                                 rng, scene.unit)
     if coverage(depth) > best[2]:
-      best = (image, new, coverage(depth), attempt)
+      best = (image, new, coverage(depth), attempt, depth)
     if best[2] >= scfg.min_coverage:
       break
-  return best
+  return best[:4] + (enclosed_holes(best[4]),)
 
 
 def plan(scene: Scene, preset: str, name: str, variants, seed: int,
@@ -228,13 +247,15 @@ def run(scene_dir, preset: str, name: str | None = None, variants=None,
                           np.uint8)
         rows = ps.labels[lo:hi].copy()
         cover, tries = np.zeros(hi - lo), np.zeros(hi - lo, int)
+        holes = np.zeros(hi - lo)
         for k, i in enumerate(range(lo, hi)):
-          images[k], rows[k], cover[k], tries[k] = render_covered(
+          images[k], rows[k], cover[k], tries[k], holes[k] = render_covered(
               renderer, gl_scene, scene, rows[k], variants[i % len(variants)],
               photo_rng(seed, split, i), scfg)
           bar.update(1)
         shards.write_shard(out, split, index, images, rows, ps.names[lo:hi],
                            extra={"coverage": np.round(cover, 4).tolist(),
+                                  "holes": np.round(holes, 4).tolist(),
                                   "redraws": tries.tolist()})
     finally:
       bar.close()

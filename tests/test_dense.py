@@ -248,3 +248,48 @@ def test_undistortion_maps_the_pinhole_onto_the_distorted_frame():
                                              42.0 + 0.5 * 91 / 90], atol=0.02)
   x = (remap[40, 99, 0] - 52.0) / 92.0
   assert x > (99.5 - 50.0) / 90.0
+
+
+def _plane_depth(h=60, w=80):
+  """Depth of a slanted plane: inverse depth affine in the pixel centres."""
+  v, u = np.mgrid[0:h, 0:w] + 0.5
+  return (1.0 / (0.2 + 0.002 * u + 0.001 * v)).astype(np.float32)
+
+
+def test_planar_fill_closes_an_enclosed_hole_in_a_plane():
+  truth = _plane_depth()
+  depth = truth.copy()
+  depth[20:35, 30:55] = 0.0  # 375 px of plaster the NCC rejected
+  out = stereo.fill_planar(depth, tol=0.03, max_fraction=0.3)
+  np.testing.assert_allclose(out[20:35, 30:55], truth[20:35, 30:55],
+                             rtol=1e-4)
+  np.testing.assert_array_equal(out[depth > 0], depth[depth > 0])
+
+
+def test_planar_fill_leaves_sky_corners_and_large_holes():
+  truth = _plane_depth()
+  sky = truth.copy()
+  sky[:10, 20:60] = 0.0  # touches the border: may be sky
+  np.testing.assert_array_equal(stereo.fill_planar(sky, 0.03, 0.3), sky)
+  corner = truth.copy()
+  corner[:, 40:] *= 3.0  # two surfaces; the hole's rim spans both
+  corner[20:35, 30:50] = 0.0
+  out = stereo.fill_planar(corner, 0.03, 0.3)
+  assert (out[20:35, 30:50] == 0).all()
+  big = truth.copy()
+  big[5:55, 5:75] = 0.0  # 73 % of the map
+  np.testing.assert_array_equal(stereo.fill_planar(big, 0.03, 0.3), big)
+  hole = truth.copy()
+  hole[20:35, 30:55] = 0.0
+  np.testing.assert_array_equal(stereo.fill_planar(hole, 0.0, 0.3), hole)
+
+
+def test_mesh_cover_is_what_the_grid_mesh_draws():
+  keep = np.ones((12, 16), bool)
+  cover = dense.mesh_cover(keep, 3)
+  assert cover[:9, :15].all() and not cover[9:].any()  # last grid row is 9
+  # Kept pixels off the grid's corners close no quad, so draw nothing.
+  scatter = np.zeros((12, 16), bool)
+  scatter[1::3, 1::3] = True
+  assert not dense.mesh_cover(scatter, 3).any()
+  assert dense.mesh_cover(scatter, 1) is scatter

@@ -192,15 +192,29 @@ def test_coverage_is_recorded_and_matches_a_fresh_render(room, tiny_run):
   assert got["train"]["source"] == "recorded"
   manifest = shards.read_manifest(out)
   cov = coverage.recorded(manifest, "train")
+  holes = coverage.recorded(manifest, "train", "holes")
   assert len(cov) == 48 and ((0 <= cov) & (cov <= 1)).all()
+  assert len(holes) == 48 and (holes <= 1 - cov + 1e-4).all()
+  assert "holes" in got["train"] and "holes median" in coverage.format_line(
+      "train", got["train"])
   # A synth dir made before coverage was recorded: rendered again instead.
   for record in manifest["splits"]["train"]["shards"]:
     del record["coverage"]
   again = room / "synth" / "tiny_unrecorded"
   shutil.copytree(out, again)
   shards.write_json_atomic(again / "manifest.json", manifest)
-  fresh = coverage.rendered(again, "train", progress=False)
+  fresh, fresh_holes = coverage.rendered(again, "train", progress=False)
   np.testing.assert_allclose(fresh, cov, atol=1e-3)
+  np.testing.assert_allclose(fresh_holes, holes, atol=1e-3)
+
+
+def test_enclosed_holes_count_background_inside_the_model_not_sky():
+  depth = np.ones((20, 30), np.float32)
+  depth[:4] = 0.0  # sky above a roof line: reaches the border
+  depth[10:14, 10:15] = 0.0  # a hole in the wall: 20 px of 600
+  assert synthesize.coverage(depth) == pytest.approx(1 - 140 / 600)
+  assert synthesize.enclosed_holes(depth) == pytest.approx(20 / 600)
+  assert synthesize.enclosed_holes(np.ones((5, 5))) == 0.0
 
 
 def test_photos_under_the_coverage_bar_are_redrawn(room, monkeypatch):

@@ -10,9 +10,10 @@ stereo, so this module builds one itself (docs/synthesis.md):
    sub-plane refinement;
 2. geometric consistency: a depth survives where it reprojects through
    enough neighbours' depth maps and back to the same pixel;
-3. a mesh per frame from its filtered depth grid, textured with the frame
-   itself, with pixels already explained by earlier frames dropped so the
-   union stays near the face budget; plus a fused coloured point cloud.
+3. a mesh per frame from its filtered depth grid (enclosed holes on one
+   plane filled, stereo.fill_planar), textured with the frame itself, with
+   pixels that earlier frames' meshes already draw dropped so the union
+   stays near the face budget; plus a fused coloured point cloud.
 
 Texturing with the frames keeps photographic detail while the geometry stays
 coarse enough to rasterize at >= 40 images/s on a 2-core llvmpipe (with
@@ -68,13 +69,20 @@ PRESETS = {
 
 
 def drop_redundant(views: Views, depths: np.ndarray, cfg: DenseConfig,
-                   progress=True) -> np.ndarray:
+                   progress=True, stride: int = 1) -> np.ndarray:
   """[N, H, W] bool: the pixels each view's mesh keeps.
 
   Views are visited richest first; a pixel whose surface an already kept
   view explains (same consistency test, one confirming view) is dropped, then
   the kept set is grown by one pixel so neighbouring patches overlap instead
   of leaving cracks.
+
+  "Explains" means what that view's mesh at `stride` will draw
+  (`mesh_cover`), not its kept pixels: a scatter of kept pixels between
+  which no grid quad closes draws nothing, and a later view that dropped
+  the same surface left it open to the sky (courtyard: 4.8 % of a photo's
+  pixels in enclosed holes with stride 1 here, 0.5 % with the mesh's
+  stride; docs/synthesis.md).
   """
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
   n = len(views.names)
@@ -106,9 +114,23 @@ def drop_redundant(views: Views, depths: np.ndarray, cfg: DenseConfig,
       keep[i] = own & valid
     else:
       keep[i] = valid
-    kept_depth[i] = np.where(keep[i], depths[i], 0.0)
+    kept_depth[i] = np.where(mesh_cover(keep[i], stride), depths[i], 0.0)
     done.append(int(i))
   return keep
+
+
+def mesh_cover(keep: np.ndarray, stride: int) -> np.ndarray:
+  """[H, W] bool: the pixels a view's grid mesh at `stride` draws (those
+  inside a grid quad whose four corners are kept; depth jumps ignored)."""
+  if stride <= 1:
+    return keep
+  h, w = keep.shape
+  k = keep[::stride, ::stride]
+  quad = k[:-1, :-1] & k[1:, :-1] & k[:-1, 1:] & k[1:, 1:]
+  drawn = np.kron(quad, np.ones((stride, stride), bool))[:h, :w]
+  out = np.zeros_like(keep)
+  out[:drawn.shape[0], :drawn.shape[1]] = drawn
+  return out
 
 
 def _grow(mask: np.ndarray, steps: int) -> np.ndarray:
@@ -164,11 +186,17 @@ def _count_faces(keep, stride):
   return 2 * int(quads.sum())
 
 
-def mesh_views(views: Views, depths, keep, cfg: DenseConfig):
-  """Per-view meshes under the face budget: list of (verts, uv, faces)."""
-  stride = 1
+def mesh_stride(keep, cfg: DenseConfig, least: int = 1) -> int:
+  """The finest grid stride (>= least) whose meshes fit cfg.max_faces."""
+  stride = least
   while _count_faces(keep, stride) > cfg.max_faces and stride < 16:
     stride += 1
+  return stride
+
+
+def mesh_views(views: Views, depths, keep, cfg: DenseConfig, least: int = 1):
+  """Per-view meshes under the face budget: list of (verts, uv, faces)."""
+  stride = mesh_stride(keep, cfg, least)
   # Slanted ground seen at a grazing angle needs slack (stadium coverage
   # 0.84 -> 0.91); too much lets triangles bridge occlusion edges (fox:
   # 2.4 dB lower PSNR). docs/synthesis.md has both measurements.
@@ -370,10 +398,22 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
   t_load = time.perf_counter()
   raw, filtered = stereo.stereo_depths(views, cfg, points, progress)
   t_stereo = time.perf_counter()
-  depths = np.stack([stereo.fill_holes(stereo.median3(d), cfg.fill_px)
+  filled = np.stack([stereo.fill_holes(stereo.median3(d), cfg.fill_px)
                      for d in filtered])
-  keep = drop_redundant(views, depths, cfg, progress)
-  meshes, stride = mesh_views(views, depths, keep, cfg)
+  depths = np.stack([stereo.fill_planar(d, cfg.plane_fill_tol,
+                                        cfg.plane_fill_max) for d in filled])
+  # The stride is set by the face budget and the dedupe by the stride: a
+  # first pass at pixel level finds a stride; dedupe against what meshes at
+  # it draw keeps more pixels, which may need a coarser one (stadium: 3,
+  # then 4, then stable).
+  stride = mesh_stride(drop_redundant(views, depths, cfg, progress), cfg)
+  for _ in range(3):
+    keep = drop_redundant(views, depths, cfg, progress, stride)
+    coarser = mesh_stride(keep, cfg, least=stride)
+    if coarser == stride:
+      break
+    stride = coarser
+  meshes, stride = mesh_views(views, depths, keep, cfg, least=stride)
   t_mesh = time.perf_counter()
 
   tmp = atomic.tmp_path(scene_dir / "dense")
@@ -422,7 +462,8 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
                  "vertices": int(vert_start[-1]), "points": int(len(xyz))},
       "depth_fraction": {"raw": float((raw > 0).sum() / n_px),
                          "consistent": float((filtered > 0).sum() / n_px),
-                         "filled": float((depths > 0).sum() / n_px),
+                         "filled": float((filled > 0).sum() / n_px),
+                         "plane_filled": float((depths > 0).sum() / n_px),
                          "meshed": float(keep.sum() / n_px)},
       "sparse_points_used": points is not None,
       "timings_s": {"load": t_load - t0, "stereo": t_stereo - t_load,

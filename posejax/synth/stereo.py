@@ -45,6 +45,9 @@ class DenseConfig:
   jump_base: float = 0.1      # mesh: relative depth jump allowed, plus
   jump_per_stride: float = 0.05  # this much per grid stride
   fill_px: int = 4            # fill holes up to this radius before meshing
+  plane_fill_tol: float = 0.03  # fill enclosed holes whose rim fits a plane
+                                # to this relative inverse depth (0: off)
+  plane_fill_max: float = 0.3   # ... up to this fraction of the depth map
   max_faces: int = 120_000    # mesh budget (the stride grows to fit)
   texture_short: int = 512    # texture short side (pixels)
   max_points: int = 400_000   # fused cloud cap
@@ -426,6 +429,55 @@ def fill_holes(depth: np.ndarray, radius: int) -> np.ndarray:
     valid = np.where(grow, 1.0, valid)
   out = np.where(valid > 0, 1.0 / np.maximum(inv, 1e-12), 0.0)
   return out.astype(np.float32)
+
+
+def fill_planar(depth: np.ndarray, tol: float, max_fraction: float,
+                rim_px: int = 2) -> np.ndarray:
+  """Fills each enclosed hole whose rim is one plane with that plane.
+
+  Plain plaster or paint has no texture for NCC, so a facade comes out of
+  the sweep with holes far wider than `fill_holes` reaches, and the sky box
+  showed through them in synthesized photos (the courtyard,
+  docs/synthesis.md). A plane's inverse depth is affine in the pixel
+  coordinates, so a hole whose rim of valid pixels fits 1/d = a u + b v + c
+  (median relative residual <= tol, 90th percentile <= 3 tol) is taken to
+  be that plane and filled. A hole that touches the image border may be sky
+  and is left; so is one whose rim spans two surfaces (a corner, a roof
+  line against a farther wall), since no one plane fits it.
+  """
+  from scipy import ndimage  # pylint: disable=g-import-not-at-top
+  valid = depth > 0
+  holes, count = ndimage.label(~valid)
+  if not count or tol <= 0:
+    return depth
+  h, w = depth.shape
+  border = set(np.unique(np.concatenate(
+      [holes[0], holes[-1], holes[:, 0], holes[:, -1]])).tolist())
+  inv = np.where(valid, 1.0 / np.maximum(depth, 1e-9), 0.0)
+  out = depth.astype(np.float32, copy=True)
+  for k, box in enumerate(ndimage.find_objects(holes), start=1):
+    if k in border or box is None:
+      continue
+    y0, y1 = max(box[0].start - rim_px, 0), min(box[0].stop + rim_px, h)
+    x0, x1 = max(box[1].start - rim_px, 0), min(box[1].stop + rim_px, w)
+    hole = holes[y0:y1, x0:x1] == k
+    if hole.sum() > max_fraction * h * w:
+      continue
+    rim = ndimage.binary_dilation(hole, iterations=rim_px) & valid[y0:y1, x0:x1]
+    if rim.sum() < 8:
+      continue
+    v, u = np.mgrid[y0:y1, x0:x1] + 0.5
+    a = np.stack([u[rim], v[rim], np.ones(int(rim.sum()))], -1)
+    b = inv[y0:y1, x0:x1][rim]
+    plane = np.linalg.lstsq(a, b, rcond=None)[0]
+    rel = np.abs(a @ plane - b) / b
+    if np.median(rel) > tol or np.percentile(rel, 90) > 3 * tol:
+      continue
+    fill = np.stack([u[hole], v[hole], np.ones(int(hole.sum()))], -1) @ plane
+    if (fill <= 0).any():  # the plane passes behind the camera: not a wall
+      continue
+    out[y0:y1, x0:x1][hole] = 1.0 / fill
+  return out
 
 
 def stereo_depths(views: Views, cfg: DenseConfig, points=None, progress=True):
