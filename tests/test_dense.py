@@ -3,6 +3,7 @@ like the scene it was built from (real EGL rendering, tiny sizes)."""
 
 import json
 import pathlib
+import shutil
 
 import jax.numpy as jnp
 import numpy as np
@@ -293,3 +294,39 @@ def test_mesh_cover_is_what_the_grid_mesh_draws():
   scatter[1::3, 1::3] = True
   assert not dense.mesh_cover(scatter, 3).any()
   assert dense.mesh_cover(scatter, 1) is scatter
+
+
+def test_dense_cli_overrides_name_the_bad_setting(tmp_path, capsys):
+  cfg = dense.override(dense.PRESETS["demo"],
+                       ["dedupe_drawn=true", "plane_fill_tol=0", "fill_px=2"])
+  assert cfg.dedupe_drawn is True and cfg.plane_fill_tol == 0.0
+  assert cfg.fill_px == 2 and dense.PRESETS["demo"].fill_px == 4
+  for bad in ("no_such=1", "fill_px=two", "dedupe_drawn=maybe", "fill_px"):
+    assert dense.main(["--scene_dir", str(tmp_path), "--set", bad]) == 1
+    assert bad.split("=")[0] in capsys.readouterr().err
+  assert not (tmp_path / "dense").exists()
+
+
+def test_dedupe_against_drawn_meshes_covers_at_least_as_much(tmp_path, room):
+  """dedupe_drawn keeps a surface wherever the earlier meshes leave it
+  undrawn, so held-out views are covered at least as well."""
+  shutil.copytree(room, tmp_path / "room", ignore=shutil.ignore_patterns(
+      "dense", "dense.lock", "synth"))
+  drawn = dense.build(tmp_path / "room", dense.override(
+      dense.PRESETS["tiny"], ["dedupe_drawn=true"]), progress=False)
+  assert drawn.meta["config"]["dedupe_drawn"] is True
+  assert drawn.num_faces <= dense.PRESETS["tiny"].max_faces
+  meta = json.loads((room / "scene.json").read_text())
+  cam = Pinhole.from_dict(meta["shard_camera"])
+  real = shards.ShardedSplit(room / "shards", "testA")
+  cover = {}
+  for name, model in (("default", dense.load(room)), ("drawn", drawn)):
+    gl = model.pyrender_scene()
+    with Renderer(cam) as r:
+      cover[name] = []
+      for i in range(len(real)):
+        r_wc, p = geometry.pose_from_label(
+            real[i]["pose"].astype(np.float64))
+        dense.cull(gl, cam, r_wc, p)
+        cover[name].append((r.render(gl, r_wc, p, flat=True)[1] > 0).mean())
+  assert np.mean(cover["drawn"]) >= np.mean(cover["default"]) - 0.01

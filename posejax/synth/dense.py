@@ -12,8 +12,8 @@ stereo, so this module builds one itself (docs/synthesis.md):
    enough neighbours' depth maps and back to the same pixel;
 3. a mesh per frame from its filtered depth grid (enclosed holes on one
    plane filled, stereo.fill_planar), textured with the frame itself, with
-   pixels that earlier frames' meshes already draw dropped so the union
-   stays near the face budget; plus a fused coloured point cloud.
+   pixels that earlier frames already explain dropped so the union stays
+   near the face budget; plus a fused coloured point cloud.
 
 Texturing with the frames keeps photographic detail while the geometry stays
 coarse enough to rasterize at >= 40 images/s on a 2-core llvmpipe (with
@@ -77,12 +77,14 @@ def drop_redundant(views: Views, depths: np.ndarray, cfg: DenseConfig,
   the kept set is grown by one pixel so neighbouring patches overlap instead
   of leaving cracks.
 
-  "Explains" means what that view's mesh at `stride` will draw
-  (`mesh_cover`), not its kept pixels: a scatter of kept pixels between
-  which no grid quad closes draws nothing, and a later view that dropped
-  the same surface left it open to the sky (courtyard: 4.8 % of a photo's
-  pixels in enclosed holes with stride 1 here, 0.5 % with the mesh's
-  stride; docs/synthesis.md).
+  With stride > 1 (DenseConfig.dedupe_drawn), "explains" means what that
+  view's mesh at `stride` will draw (`mesh_cover`), not its kept pixels: a
+  scatter of kept pixels between which no grid quad closes draws nothing,
+  and a later view that dropped the same surface left it open to the sky.
+  It closes most holes (courtyard: 1.6 % to 0.5 % of a photo in enclosed
+  holes, with planar filling), but the overlapping patches it keeps cost
+  stadium GoogLePose-dagger position in every seed tried, so it is off by
+  default (docs/synthesis.md, docs/training.md).
   """
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
   n = len(views.names)
@@ -402,12 +404,13 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
                      for d in filtered])
   depths = np.stack([stereo.fill_planar(d, cfg.plane_fill_tol,
                                         cfg.plane_fill_max) for d in filled])
-  # The stride is set by the face budget and the dedupe by the stride: a
-  # first pass at pixel level finds a stride; dedupe against what meshes at
-  # it draw keeps more pixels, which may need a coarser one (stadium: 3,
-  # then 4, then stable).
-  stride = mesh_stride(drop_redundant(views, depths, cfg, progress), cfg)
-  for _ in range(3):
+  # With dedupe_drawn the dedupe depends on the stride and the stride on
+  # the dedupe: the pixel-level pass finds a stride; dedupe against what
+  # meshes at it draw keeps more pixels, which may need a coarser one
+  # (stadium: 3, then 4, then stable).
+  keep = drop_redundant(views, depths, cfg, progress)
+  stride = mesh_stride(keep, cfg)
+  for _ in range(3 if cfg.dedupe_drawn else 0):
     keep = drop_redundant(views, depths, cfg, progress, stride)
     coarser = mesh_stride(keep, cfg, least=stride)
     if coarser == stride:
@@ -495,6 +498,29 @@ def ensure(scene_dir, preset: str, progress=True) -> DenseModel:
     return build(scene_dir, PRESETS[preset], progress)
 
 
+def override(cfg: DenseConfig, settings: list[str]) -> DenseConfig:
+  """cfg with KEY=VALUE settings applied (`--set plane_fill_tol=0`)."""
+  fields = {f.name: f for f in dataclasses.fields(DenseConfig)}
+  changes = {}
+  for item in settings:
+    key, sep, value = item.partition("=")
+    if not sep or key not in fields:
+      raise DenseError(f"--set {item!r}: use KEY=VALUE with KEY one of "
+                       f"{sorted(fields)}")
+    kind = type(getattr(cfg, key))
+    try:
+      if kind is bool:
+        if value.lower() not in ("true", "false", "1", "0"):
+          raise ValueError(value)
+        changes[key] = value.lower() in ("true", "1")
+      else:
+        changes[key] = kind(value)
+    except ValueError:
+      raise DenseError(f"--set {item!r}: {key} takes a {kind.__name__}, "
+                       f"not {value!r}") from None
+  return dataclasses.replace(cfg, **changes)
+
+
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(prog="python -m posejax.synth.dense",
                                    description=__doc__.splitlines()[0])
@@ -502,10 +528,14 @@ def main(argv=None) -> int:
   parser.add_argument("--preset", default="demo", choices=sorted(PRESETS))
   parser.add_argument("--force", action="store_true",
                       help="rebuild even if dense/ is complete")
+  parser.add_argument("--set", action="append", default=[], metavar="K=V",
+                      help="override a DenseConfig field of the preset "
+                           "(repeatable), e.g. --set dedupe_drawn=true")
   args = parser.parse_args(argv)
   try:
+    cfg = override(PRESETS[args.preset], args.set)
     if args.force or not is_built(args.scene_dir):
-      model = build(args.scene_dir, PRESETS[args.preset])
+      model = build(args.scene_dir, cfg)
     else:
       model = load(args.scene_dir)
   except (DenseError, labels.LabelsError) as e:

@@ -48,6 +48,7 @@ class DenseConfig:
   plane_fill_tol: float = 0.03  # fill enclosed holes whose rim fits a plane
                                 # to this relative inverse depth (0: off)
   plane_fill_max: float = 0.3   # ... up to this fraction of the depth map
+  dedupe_drawn: bool = False  # dedupe against what meshes draw at the stride
   max_faces: int = 120_000    # mesh budget (the stride grows to fit)
   texture_short: int = 512    # texture short side (pixels)
   max_points: int = 400_000   # fused cloud cap
