@@ -39,3 +39,18 @@ def square_image(image: np.ndarray, size: int) -> np.ndarray:
   if (new_w, new_h) != (w, h):
     pil = pil.resize((new_w, new_h), Image.Resampling.LANCZOS)
   return np.asarray(pil.crop((left, top, left + size, top + size)))
+
+
+def enclosed_regions(mask: np.ndarray) -> tuple[np.ndarray, int, np.ndarray]:
+  """(regions, count, edge): mask's connected regions (scipy labels, 0 off
+  the mask), their count, and the labels that reach the image border.
+
+  A region of empty pixels that reaches the border may be sky; one that
+  does not is a hole in something drawn (synthesize.enclosed_holes,
+  stereo.fill_planar).
+  """
+  from scipy import ndimage  # pylint: disable=g-import-not-at-top
+  regions, count = ndimage.label(mask)
+  edge = np.unique(np.concatenate([regions[0], regions[-1], regions[:, 0],
+                                   regions[:, -1]]))
+  return regions, count, edge

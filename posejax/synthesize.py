@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from posejax import atomic, geometry, shards
+from posejax import atomic, geometry, imaging, shards
 from posejax.geometry import Pinhole
 from posejax.render import Renderer
 from posejax.scene import labels
@@ -134,13 +134,8 @@ def enclosed_holes(depth: np.ndarray) -> float:
   (docs/synthesis.md). Sky beyond a roof line reaches the border; a hole
   in a wall does not.
   """
-  from scipy import ndimage  # pylint: disable=g-import-not-at-top
   empty = np.asarray(depth) <= 0
-  regions, count = ndimage.label(empty)
-  if not count:
-    return 0.0
-  edge = np.unique(np.concatenate([regions[0], regions[-1], regions[:, 0],
-                                   regions[:, -1]]))
+  regions, _, edge = imaging.enclosed_regions(empty)
   return float((empty & ~np.isin(regions, edge)).mean())
 
 
@@ -156,20 +151,20 @@ def render_covered(renderer, gl_scene, scene: Scene, row, variant, rng,
   image, depth = render_photo(renderer, gl_scene, scene.cam, row, variant, rng,
                               scene.unit)
   best = (image, np.asarray(row), coverage(depth), 0, depth)
-  if best[2] >= scfg.min_coverage or not scfg.redraws:
-    return best[:4] + (enclosed_holes(depth),)
-  p = np.asarray(row[:3], np.float64)
-  base = scene.nearest_view(p)
-  for attempt in range(1, scfg.redraws + 1):
-    pyr = sampler.redraw(base, attempt, scfg, rng)
-    new = geometry.label_from_pose(geometry.matrix_from_euler(pyr), p)
-    image, depth = render_photo(renderer, gl_scene, scene.cam, new, variant,
-                                rng, scene.unit)
-    if coverage(depth) > best[2]:
-      best = (image, new, coverage(depth), attempt, depth)
-    if best[2] >= scfg.min_coverage:
-      break
-  return best[:4] + (enclosed_holes(best[4]),)
+  if best[2] < scfg.min_coverage and scfg.redraws:
+    p = np.asarray(row[:3], np.float64)
+    base = scene.nearest_view(p)
+    for attempt in range(1, scfg.redraws + 1):
+      pyr = sampler.redraw(base, attempt, scfg, rng)
+      new = geometry.label_from_pose(geometry.matrix_from_euler(pyr), p)
+      image, depth = render_photo(renderer, gl_scene, scene.cam, new, variant,
+                                  rng, scene.unit)
+      if coverage(depth) > best[2]:
+        best = (image, new, coverage(depth), attempt, depth)
+      if best[2] >= scfg.min_coverage:
+        break
+  image, row, cover, tries, depth = best
+  return image, row, cover, tries, enclosed_holes(depth)
 
 
 def plan(scene: Scene, preset: str, name: str, variants, seed: int,

@@ -410,12 +410,13 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
   # (stadium: 3, then 4, then stable).
   keep = drop_redundant(views, depths, cfg, progress)
   stride = mesh_stride(keep, cfg)
-  for _ in range(3 if cfg.dedupe_drawn else 0):
-    keep = drop_redundant(views, depths, cfg, progress, stride)
-    coarser = mesh_stride(keep, cfg, least=stride)
-    if coarser == stride:
-      break
-    stride = coarser
+  if cfg.dedupe_drawn:
+    for _ in range(3):
+      keep = drop_redundant(views, depths, cfg, progress, stride)
+      coarser = mesh_stride(keep, cfg, least=stride)
+      if coarser == stride:
+        break
+      stride = coarser
   meshes, stride = mesh_views(views, depths, keep, cfg, least=stride)
   t_mesh = time.perf_counter()
 
@@ -500,7 +501,7 @@ def ensure(scene_dir, preset: str, progress=True) -> DenseModel:
 
 def override(cfg: DenseConfig, settings: list[str]) -> DenseConfig:
   """cfg with KEY=VALUE settings applied (`--set plane_fill_tol=0`)."""
-  fields = {f.name: f for f in dataclasses.fields(DenseConfig)}
+  fields = {f.name for f in dataclasses.fields(DenseConfig)}
   changes = {}
   for item in settings:
     key, sep, value = item.partition("=")

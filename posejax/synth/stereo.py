@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
-from posejax import geometry
+from posejax import geometry, imaging
 from posejax.geometry import Pinhole
 from posejax.scene import labels, sfm
 from posejax.scene import scene_dir as sd
@@ -448,12 +448,11 @@ def fill_planar(depth: np.ndarray, tol: float, max_fraction: float,
   """
   from scipy import ndimage  # pylint: disable=g-import-not-at-top
   valid = depth > 0
-  holes, count = ndimage.label(~valid)
+  holes, count, edge = imaging.enclosed_regions(~valid)
   if not count or tol <= 0:
     return depth
   h, w = depth.shape
-  border = set(np.unique(np.concatenate(
-      [holes[0], holes[-1], holes[:, 0], holes[:, -1]])).tolist())
+  border = set(edge.tolist())
   inv = np.where(valid, 1.0 / np.maximum(depth, 1e-9), 0.0)
   out = depth.astype(np.float32, copy=True)
   for k, box in enumerate(ndimage.find_objects(holes), start=1):
