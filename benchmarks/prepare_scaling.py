@@ -1,7 +1,7 @@
 """How prepare's time grows with the capture: python -m benchmarks.prepare_scaling.
 
     python -m benchmarks.prepare_scaling --workdir W [--frames 100,300,1000]
-        [--folder 129 --folder_size 1920x1080] [--json OUT]
+        [--mapper global] [--folder 129 --folder_size 1920x1080] [--json OUT]
 
 Video: the procedural stadium walk of the demo preset (2,000 video frames,
 67 s), sampled at the --fps that gives each frame count, so every capture
@@ -67,19 +67,21 @@ def exponent(frames, seconds) -> float:
 
 
 def video_scaling(workdir: pathlib.Path, counts: list[int],
-                  preset: str = "demo", ba_global_ratio: float = 1.1) -> dict:
+                  preset: str = "demo", ba_global_ratio: float = 1.1,
+                  mapper: str = "incremental") -> dict:
   from posejax.scene.procedural import capture  # pylint: disable=g-import-not-at-top
   seconds = capture.PRESETS[preset]["num_frames"] / capture.FPS
   rows = []
   for n in counts:
     name = f"stadium_{preset}_{n}" + (
-        "" if ba_global_ratio == 1.1 else f"_ba{ba_global_ratio:g}")
+        "" if ba_global_ratio == 1.1 else f"_ba{ba_global_ratio:g}") + (
+        "" if mapper == "incremental" else f"_{mapper}")
     out = workdir / name
     if not (out / "scene.json").exists():
       wall = _prepare(["--scene", "stadium", "--preset", preset, "--fps",
                        f"{n / seconds:.6g}", "--out", str(out),
                        "--ba_global_ratio", f"{ba_global_ratio:g}",
-                       "--overwrite"], workdir / f"{name}.log")
+                       "--mapper", mapper, "--overwrite"], workdir / f"{name}.log")
     else:
       wall = float("nan")  # kept from an earlier run of this benchmark
     rows.append(_row(out, wall))
@@ -141,6 +143,8 @@ def main(argv=None) -> int:
                   help="capture and prepare preset of the video runs")
   ap.add_argument("--ba_global_ratio", type=float, default=1.1,
                   help="prepare's --ba_global_ratio for the video runs")
+  ap.add_argument("--mapper", default="incremental",
+                  help="prepare's --mapper for the video runs")
   ap.add_argument("--folder", type=int, default=0,
                   help="also the image-folder comparison at this many photos")
   ap.add_argument("--folder_size", default="1920x1080")
@@ -153,7 +157,7 @@ def main(argv=None) -> int:
   if args.frames:
     result["video"] = video_scaling(
         workdir, [int(v) for v in args.frames.split(",")], args.preset,
-        args.ba_global_ratio)
+        args.ba_global_ratio, args.mapper)
   if args.folder:
     w, h = (int(v) for v in args.folder_size.split("x"))
     result["folder"] = folder_pairing(workdir, args.folder, (w, h))

@@ -84,6 +84,10 @@ def parse_args(argv=None):
                  help="SfM: a global bundle adjustment each time the model "
                  "grows by this factor (pycolmap's default 1.1; larger is "
                  "faster on long captures, docs/scenes.md)")
+  p.add_argument("--mapper", default="incremental", choices=sfm.MAPPERS,
+                 help="SfM mapping: incremental (pycolmap's, one frame at a "
+                 "time) or global (GLOMAP: every pose at once; "
+                 "docs/scenes.md measures both as captures grow)")
   p.add_argument("--lighting", default="noon", help="--scene lighting")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--overwrite", action="store_true")
@@ -269,7 +273,7 @@ def prepare(args) -> dict:
         overlap=args.overlap, pairing=args.matching,
         ordered=not args.images or pairing.is_sequence(frames.names),
         fix_intrinsics=fixed, ba_global_ratio=args.ba_global_ratio,
-        seed=args.seed)
+        mapper=args.mapper, seed=args.seed)
     t0 = time.perf_counter()
     try:
       res = sfm.reconstruct(frames_dir, tmp / "sfm", split["train"],

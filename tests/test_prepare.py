@@ -240,6 +240,25 @@ def test_ba_global_ratio_reaches_pycolmaps_mapper():
                             ).ba_global_ratio == 1.1  # pycolmap's own
 
 
+def test_global_mapper_options_keep_given_intrinsics():
+  """With exact intrinsics, GLOMAP's bundle adjustment must not refine them,
+  as the incremental mapper does not (in a child, as above)."""
+  code = ("import pycolmap; from posejax.scene import sfm; "
+          "o = sfm.global_mapping_options(pycolmap, ['a', 'b'], "
+          "sfm.Options(mapper='global', fix_intrinsics=True, seed=3)); "
+          "ba = o.mapper.bundle_adjustment; "
+          "print(ba.refine_focal_length, ba.refine_principal_point, "
+          "ba.refine_extra_params, o.random_seed, o.image_names)")
+  out = subprocess.run([sys.executable, "-c", code], capture_output=True,
+                       text=True, check=True).stdout.split()
+  assert out[:4] == ["False", "False", "False", "3"] and "'a.jpg'," in out[4]
+
+
+def test_cli_unknown_mapper(tmp_path, capsys):
+  _fails_cleanly(capsys, tmp_path / "s", "--mapper: invalid choice",
+                 "--scene", "stadium", "--mapper", "hierarchical")
+
+
 def test_cli_ba_global_ratio_must_exceed_one(tmp_path, capsys):
   _fails_cleanly(capsys, tmp_path / "s", "--ba_global_ratio 1: must be above 1",
                  "--scene", "stadium", "--ba_global_ratio", "1")
@@ -405,13 +424,17 @@ def _check_scene(out, min_registered=0.95):
   return scene
 
 
-def test_tiny_stadium(tmp_path):
+@pytest.mark.parametrize("mapper", [
+    "incremental", pytest.param("global", marks=pytest.mark.slow)])
+def test_tiny_stadium(tmp_path, mapper):
   pytest.importorskip("posejax.scene.procedural",
                       reason="procedural places not built yet")
   out = tmp_path / "stadium"
-  res = _prepare("--scene", "stadium", "--preset", "tiny", "--out", str(out))
+  res = _prepare("--scene", "stadium", "--preset", "tiny", "--mapper", mapper,
+                 "--out", str(out))
   assert res.returncode == 0, res.stderr[-3000:]
   scene = _check_scene(out)
+  assert scene.meta["sfm"]["options"]["mapper"] == mapper
   assert scene.meta["alignment"]["metric"]
   acc = scene.meta["label_accuracy"]["testA"]
   assert acc["median_position"] < 0.05 and acc["median_rotation_deg"] < 0.5

@@ -27,6 +27,7 @@ from posejax import atomic
 from posejax.scene import pairing
 
 MIN_2D3D = 12  # fewer correspondences than this cannot give a reliable pose
+MAPPERS = ("incremental", "global")
 
 
 class SfMError(RuntimeError):
@@ -52,6 +53,11 @@ class Options:
   # in 0.79x the time with the labels unchanged (docs/scenes.md); the
   # default stays pycolmap's until larger captures are measured.
   ba_global_ratio: float = 1.1
+  # "incremental" (pycolmap's incremental_mapping: registers one frame at a
+  # time, with global bundle adjustments as the model grows) or "global"
+  # (GLOMAP, pycolmap.global_mapping: rotation averaging, then all
+  # positions at once, then one bundle adjustment). MAPPERS.
+  mapper: str = "incremental"
   num_threads: int = -1
   seed: int = 0
 
@@ -179,13 +185,21 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order,
   timings["matching"] = time.perf_counter() - t0
 
   t0 = time.perf_counter()
-  pipeline = mapping_options(pycolmap, train, opts)
   models_dir = sfm_dir / "models"
-  with tqdm(total=len(train), desc="sfm: mapping", unit="frame",
-            leave=False) as bar:
-    models = pycolmap.incremental_mapping(
-        db_path, frames_dir, models_dir, options=pipeline,
-        next_image_callback=lambda: bar.update())
+  if opts.mapper == "global":
+    # GLOMAP has no per-frame callback: one bar step when it is done.
+    with tqdm(total=1, desc="sfm: mapping (global)", leave=False) as bar:
+      models = pycolmap.global_mapping(
+          db_path, frames_dir, models_dir,
+          global_mapping_options(pycolmap, train, opts))
+      bar.update()
+  else:
+    with tqdm(total=len(train), desc="sfm: mapping", unit="frame",
+              leave=False) as bar:
+      models = pycolmap.incremental_mapping(
+          db_path, frames_dir, models_dir,
+          options=mapping_options(pycolmap, train, opts),
+          next_image_callback=lambda: bar.update())
   timings["mapping"] = time.perf_counter() - t0
   if not models:
     raise SfMError(
@@ -251,6 +265,20 @@ def mapping_options(pycolmap, train: list[str], opts: Options):
     pipeline.ba_refine_focal_length = False
     pipeline.ba_refine_principal_point = False
     pipeline.ba_refine_extra_params = False
+  return pipeline
+
+
+def global_mapping_options(pycolmap, train: list[str], opts: Options):
+  """pycolmap's global (GLOMAP) mapping options for these train frames."""
+  pipeline = pycolmap.GlobalPipelineOptions()
+  pipeline.image_names = [f"{n}.jpg" for n in train]
+  pipeline.num_threads = opts.num_threads
+  pipeline.random_seed = opts.seed
+  if opts.fix_intrinsics:
+    ba = pipeline.mapper.bundle_adjustment
+    ba.refine_focal_length = False
+    ba.refine_principal_point = False
+    ba.refine_extra_params = False
   return pipeline
 
 
