@@ -115,19 +115,25 @@ def make_folder(workdir: pathlib.Path, n: int, size: tuple[int, int]):
   return folder
 
 
-def folder_pairing(workdir: pathlib.Path, n: int, size) -> dict:
+def folder_pairing(workdir: pathlib.Path, n: int, size,
+                   mapper: str = "incremental") -> dict:
+  """The folder three ways. The exhaustive arm is the reference, the old
+  default (incremental mapping); --mapper applies to the other two."""
   folder = make_folder(workdir, n, size)
   out = {}
   for method in ("exhaustive", "poses", "retrieval"):
-    dst = workdir / f"folder_{n}_{method}"
+    arm = "incremental" if method == "exhaustive" else mapper
+    dst = workdir / (f"folder_{n}_{method}" +
+                     ("" if arm == "incremental" else f"_{arm}"))
     if not (dst / "scene.json").exists():
       wall = _prepare(["--images", str(folder / "images"), "--poses",
                        str(folder / "transforms.json"), "--matching",
-                       method, "--preset", "demo", "--out", str(dst),
-                       "--overwrite"], workdir / f"folder_{n}_{method}.log")
+                       method, "--mapper", arm, "--preset", "demo",
+                       "--out", str(dst), "--overwrite"],
+                      workdir / f"{dst.name}.log")
     else:
       wall = float("nan")
-    out[method] = _row(dst, wall)
+    out[method] = _row(dst, wall) | {"mapper": arm}
     print(method, json.dumps(out[method]), flush=True)
   base = out["exhaustive"]["prepare_s"]
   for method in ("poses", "retrieval"):
@@ -144,7 +150,8 @@ def main(argv=None) -> int:
   ap.add_argument("--ba_global_ratio", type=float, default=1.1,
                   help="prepare's --ba_global_ratio for the video runs")
   ap.add_argument("--mapper", default="incremental",
-                  help="prepare's --mapper for the video runs")
+                  help="prepare's --mapper for the video runs and the "
+                  "folder's poses and retrieval arms")
   ap.add_argument("--folder", type=int, default=0,
                   help="also the image-folder comparison at this many photos")
   ap.add_argument("--folder_size", default="1920x1080")
@@ -160,7 +167,8 @@ def main(argv=None) -> int:
         args.ba_global_ratio, args.mapper)
   if args.folder:
     w, h = (int(v) for v in args.folder_size.split("x"))
-    result["folder"] = folder_pairing(workdir, args.folder, (w, h))
+    result["folder"] = folder_pairing(workdir, args.folder, (w, h),
+                                      args.mapper)
   text = json.dumps(result, indent=1)
   print(text)
   if args.json:
