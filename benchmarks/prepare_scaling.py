@@ -54,6 +54,7 @@ def _row(out: pathlib.Path, wall: float) -> dict:
       "registered": c["train_registered"] / c["train"],
       "testA_registered": c["testA_registered"] / max(1, c["testA"]),
       "pairs": c["matched_pairs"], "pairing": meta.get("pairing"),
+      "mapper": meta.get("mapper", "incremental"),
       "prepare_s": t["total"] - t.get("capture", 0.0), "wall_s": wall,
       "stages_s": {k: t[k] for k in STAGES if k in t},
       "testA_median_position": acc["median_position"],
@@ -68,7 +69,7 @@ def exponent(frames, seconds) -> float:
 
 def video_scaling(workdir: pathlib.Path, counts: list[int],
                   preset: str = "demo", ba_global_ratio: float = 1.1,
-                  mapper: str = "incremental") -> dict:
+                  mapper: str = "auto") -> dict:
   from posejax.scene.procedural import capture  # pylint: disable=g-import-not-at-top
   seconds = capture.PRESETS[preset]["num_frames"] / capture.FPS
   rows = []
@@ -116,7 +117,7 @@ def make_folder(workdir: pathlib.Path, n: int, size: tuple[int, int]):
 
 
 def folder_pairing(workdir: pathlib.Path, n: int, size,
-                   mapper: str = "incremental") -> dict:
+                   mapper: str = "auto") -> dict:
   """The folder three ways. The exhaustive arm is the reference, the old
   default (incremental mapping); --mapper applies to the other two."""
   folder = make_folder(workdir, n, size)
@@ -133,7 +134,7 @@ def folder_pairing(workdir: pathlib.Path, n: int, size,
                       workdir / f"{dst.name}.log")
     else:
       wall = float("nan")
-    out[method] = _row(dst, wall) | {"mapper": arm}
+    out[method] = _row(dst, wall)
     print(method, json.dumps(out[method]), flush=True)
   base = out["exhaustive"]["prepare_s"]
   for method in ("poses", "retrieval"):
@@ -149,7 +150,7 @@ def main(argv=None) -> int:
                   help="capture and prepare preset of the video runs")
   ap.add_argument("--ba_global_ratio", type=float, default=1.1,
                   help="prepare's --ba_global_ratio for the video runs")
-  ap.add_argument("--mapper", default="incremental",
+  ap.add_argument("--mapper", default="auto",
                   help="prepare's --mapper for the video runs and the "
                   "folder's poses and retrieval arms")
   ap.add_argument("--folder", type=int, default=0,

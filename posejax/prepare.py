@@ -84,10 +84,11 @@ def parse_args(argv=None):
                  help="SfM: a global bundle adjustment each time the model "
                  "grows by this factor (pycolmap's default 1.1; larger is "
                  "faster on long captures, docs/scenes.md)")
-  p.add_argument("--mapper", default="incremental", choices=sfm.MAPPERS,
+  p.add_argument("--mapper", default="auto", choices=sfm.MAPPERS,
                  help="SfM mapping: incremental (pycolmap's, one frame at a "
-                 "time) or global (GLOMAP: every pose at once; "
-                 "docs/scenes.md measures both as captures grow)")
+                 "time), global (GLOMAP: every pose at once) or auto: "
+                 f"global from {sfm.GLOBAL_FROM} train frames on, where it "
+                 "is the faster (docs/scenes.md)")
   p.add_argument("--lighting", default="noon", help="--scene lighting")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--overwrite", action="store_true")
@@ -366,6 +367,7 @@ def prepare(args) -> dict:
             "points": int(len(xyz_w)), "sfm_models": res["num_models"],
             "matched_pairs": res["num_pairs"]},
         "pairing": res["pairing"],
+        "mapper": res["mapper"],
         "train_unregistered": res["unregistered"],
         "testA_dropped": res["testA_dropped"],
         "testA_inliers": {n: {"inliers": v[2], "matches": v[3]}

@@ -254,6 +254,18 @@ def test_global_mapper_options_keep_given_intrinsics():
   assert out[:4] == ["False", "False", "False", "3"] and "'a.jpg'," in out[4]
 
 
+def test_auto_maps_long_captures_globally():
+  assert sfm.choose_mapper(22) == "incremental"
+  assert sfm.choose_mapper(sfm.GLOBAL_FROM - 1) == "incremental"
+  assert sfm.choose_mapper(sfm.GLOBAL_FROM) == "global"
+  assert sfm.choose_mapper(5000, "incremental") == "incremental"
+  assert sfm.choose_mapper(5, "global") == "global"
+  with pytest.raises(ValueError, match="'hierarchical'"):
+    sfm.choose_mapper(5, "hierarchical")
+  assert prepare.parse_args(["--scene", "stadium", "--out", "x"]
+                            ).mapper == "auto"
+
+
 def test_cli_unknown_mapper(tmp_path, capsys):
   _fails_cleanly(capsys, tmp_path / "s", "--mapper: invalid choice",
                  "--scene", "stadium", "--mapper", "hierarchical")
@@ -434,7 +446,8 @@ def test_tiny_stadium(tmp_path, mapper):
                  "--out", str(out))
   assert res.returncode == 0, res.stderr[-3000:]
   scene = _check_scene(out)
-  assert scene.meta["sfm"]["options"]["mapper"] == mapper
+  meta = scene.meta
+  assert meta["sfm"]["options"]["mapper"] == meta["mapper"] == mapper
   assert scene.meta["alignment"]["metric"]
   acc = scene.meta["label_accuracy"]["testA"]
   assert acc["median_position"] < 0.05 and acc["median_rotation_deg"] < 0.5

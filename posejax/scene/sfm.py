@@ -27,7 +27,11 @@ from posejax import atomic
 from posejax.scene import pairing
 
 MIN_2D3D = 12  # fewer correspondences than this cannot give a reliable pose
-MAPPERS = ("incremental", "global")
+MAPPERS = ("auto", "incremental", "global")
+# auto maps this many train frames or more globally. On the stadium walk
+# (docs/scenes.md) incremental mapping took 0.76x global's time at 89 train
+# frames and 1.20x at 255; at 889 global mapped in 649 s.
+GLOBAL_FROM = 250
 
 
 class SfMError(RuntimeError):
@@ -54,10 +58,11 @@ class Options:
   # default stays pycolmap's until larger captures are measured.
   ba_global_ratio: float = 1.1
   # "incremental" (pycolmap's incremental_mapping: registers one frame at a
-  # time, with global bundle adjustments as the model grows) or "global"
+  # time, with global bundle adjustments as the model grows), "global"
   # (GLOMAP, pycolmap.global_mapping: rotation averaging, then all
-  # positions at once, then one bundle adjustment). MAPPERS.
-  mapper: str = "incremental"
+  # positions at once, then one bundle adjustment) or "auto" (global from
+  # GLOBAL_FROM train frames on). MAPPERS.
+  mapper: str = "auto"
   num_threads: int = -1
   seed: int = 0
 
@@ -72,6 +77,15 @@ def pairs_for(train: list[str], test: list[str], order: list[str],
   return pairing.select(train, test, order, method, opts.overlap,
                         opts.neighbours, opts.loop_every, opts.loop_k,
                         poses, descriptors), method
+
+
+def choose_mapper(num_train: int, mapper: str = "auto") -> str:
+  """The mapper that runs: `mapper` itself unless it is auto."""
+  if mapper not in MAPPERS:
+    raise ValueError(f"mapper {mapper!r}: use one of {MAPPERS}")
+  if mapper != "auto":
+    return mapper
+  return "global" if num_train >= GLOBAL_FROM else "incremental"
 
 
 def reconstruct(frames_dir, sfm_dir, train: list[str], test: list[str],
@@ -186,7 +200,8 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order,
 
   t0 = time.perf_counter()
   models_dir = sfm_dir / "models"
-  if opts.mapper == "global":
+  mapper = choose_mapper(len(train), opts.mapper)
+  if mapper == "global":
     # GLOMAP has no per-frame callback: one bar step when it is done.
     with tqdm(total=1, desc="sfm: mapping (global)", leave=False) as bar:
       models = pycolmap.global_mapping(
@@ -241,6 +256,7 @@ def _reconstruct(frames_dir, sfm_dir, train, test, camera, opts, order,
       "num_models": len(models),
       "num_pairs": len(pairs),
       "pairing": method,
+      "mapper": mapper,
       "mean_reprojection_error_px":
           float(rec.compute_mean_reprojection_error()),
       "mean_track_length": float(rec.compute_mean_track_length()),
