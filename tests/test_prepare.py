@@ -225,16 +225,21 @@ def _fails_cleanly(capsys, out, pattern, *args):
   assert not list(out.parent.glob(out.name + ".partial-*"))
 
 
+def _sfm_in_child(statements: str) -> list[str]:
+  """What `statements` print, run with pycolmap and posejax.scene.sfm in a
+  child: pycolmap stays out of this process (docs/decisions.md)."""
+  code = "import pycolmap; from posejax.scene import sfm; " + statements
+  return subprocess.run([sys.executable, "-c", code], capture_output=True,
+                        text=True, check=True).stdout.split()
+
+
 def test_ba_global_ratio_reaches_pycolmaps_mapper():
-  """--ba_global_ratio sets both of pycolmap's growth ratios (in a child:
-  pycolmap stays out of this process, docs/decisions.md)."""
-  code = ("import pycolmap; from posejax.scene import sfm; "
-          "o = sfm.mapping_options(pycolmap, ['a', 'b'], "
-          "sfm.Options(ba_global_ratio=1.5, fix_intrinsics=True)); "
-          "print(o.ba_global_frames_ratio, o.ba_global_points_ratio, "
-          "o.ba_refine_focal_length, o.image_names)")
-  out = subprocess.run([sys.executable, "-c", code], capture_output=True,
-                       text=True, check=True).stdout.split()
+  """--ba_global_ratio sets both of pycolmap's growth ratios."""
+  out = _sfm_in_child(
+      "o = sfm.mapping_options(pycolmap, ['a', 'b'], "
+      "sfm.Options(ba_global_ratio=1.5, fix_intrinsics=True)); "
+      "print(o.ba_global_frames_ratio, o.ba_global_points_ratio, "
+      "o.ba_refine_focal_length, o.image_names)")
   assert out[:3] == ["1.5", "1.5", "False"] and "'a.jpg'," in out[3]
   assert prepare.parse_args(["--scene", "stadium", "--out", "x"]
                             ).ba_global_ratio == 1.1  # pycolmap's own
@@ -242,15 +247,13 @@ def test_ba_global_ratio_reaches_pycolmaps_mapper():
 
 def test_global_mapper_options_keep_given_intrinsics():
   """With exact intrinsics, GLOMAP's bundle adjustment must not refine them,
-  as the incremental mapper does not (in a child, as above)."""
-  code = ("import pycolmap; from posejax.scene import sfm; "
-          "o = sfm.global_mapping_options(pycolmap, ['a', 'b'], "
-          "sfm.Options(mapper='global', fix_intrinsics=True, seed=3)); "
-          "ba = o.mapper.bundle_adjustment; "
-          "print(ba.refine_focal_length, ba.refine_principal_point, "
-          "ba.refine_extra_params, o.random_seed, o.image_names)")
-  out = subprocess.run([sys.executable, "-c", code], capture_output=True,
-                       text=True, check=True).stdout.split()
+  as the incremental mapper does not."""
+  out = _sfm_in_child(
+      "o = sfm.global_mapping_options(pycolmap, ['a', 'b'], "
+      "sfm.Options(mapper='global', fix_intrinsics=True, seed=3)); "
+      "ba = o.mapper.bundle_adjustment; "
+      "print(ba.refine_focal_length, ba.refine_principal_point, "
+      "ba.refine_extra_params, o.random_seed, o.image_names)")
   assert out[:4] == ["False", "False", "False", "3"] and "'a.jpg'," in out[4]
 
 
