@@ -141,8 +141,8 @@ def run(args) -> int:
 
 
 # prepare's options that the demo passes through when given.
-PASS_THROUGH = ("poses", "fps", "max_size", "matching", "camera_height",
-                "scale", "test_every", "path")
+PASS_THROUGH = ("poses", "fps", "max_size", "matching", "mapper",
+                "camera_height", "scale", "test_every", "path")
 
 
 def prepare_args(args) -> list[str]:
@@ -374,7 +374,7 @@ def main(argv=None) -> int:
   parser.add_argument("--poses", "--transforms", dest="poses", default=None,
                       help="known poses for --video/--images (prepare)")
   for name, kind in (("fps", float), ("max_size", int), ("matching", str),
-                     ("camera_height", float), ("scale", float),
+                     ("mapper", str), ("camera_height", float), ("scale", float),
                      ("test_every", int), ("path", str)):
     parser.add_argument(f"--{name}", type=kind, default=None,
                         help="passed to posejax.prepare")
