@@ -82,7 +82,8 @@ def video_scaling(workdir: pathlib.Path, counts: list[int],
       wall = _prepare(["--scene", "stadium", "--preset", preset, "--fps",
                        f"{n / seconds:.6g}", "--out", str(out),
                        "--ba_global_ratio", f"{ba_global_ratio:g}",
-                       "--mapper", mapper, "--overwrite"], workdir / f"{name}.log")
+                       "--mapper", mapper, "--overwrite"],
+                      workdir / f"{name}.log")
     else:
       wall = float("nan")  # kept from an earlier run of this benchmark
     rows.append(_row(out, wall))
