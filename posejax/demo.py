@@ -374,8 +374,8 @@ def main(argv=None) -> int:
   parser.add_argument("--poses", "--transforms", dest="poses", default=None,
                       help="known poses for --video/--images (prepare)")
   for name, kind in (("fps", float), ("max_size", int), ("matching", str),
-                     ("mapper", str), ("camera_height", float), ("scale", float),
-                     ("test_every", int), ("path", str)):
+                     ("mapper", str), ("camera_height", float),
+                     ("scale", float), ("test_every", int), ("path", str)):
     parser.add_argument(f"--{name}", type=kind, default=None,
                         help="passed to posejax.prepare")
   parser.add_argument("--scene_dir", default=None,

@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
-from posejax import atomic, ply
+from posejax import atomic, configlib, ply
 from posejax.geometry import Pinhole
 from posejax.scene import labels
 from posejax.synth import stereo
@@ -500,7 +500,8 @@ def ensure(scene_dir, preset: str, progress=True) -> DenseModel:
 
 
 def override(cfg: DenseConfig, settings: list[str]) -> DenseConfig:
-  """cfg with KEY=VALUE settings applied (`--set plane_fill_tol=0`)."""
+  """cfg with KEY=VALUE settings applied (`--set plane_fill_tol=0`), each
+  value parsed to its field's type by configlib.parse_value."""
   fields = {f.name for f in dataclasses.fields(DenseConfig)}
   changes = {}
   for item in settings:
@@ -508,17 +509,11 @@ def override(cfg: DenseConfig, settings: list[str]) -> DenseConfig:
     if not sep or key not in fields:
       raise DenseError(f"--set {item!r}: use KEY=VALUE with KEY one of "
                        f"{sorted(fields)}")
-    kind = type(getattr(cfg, key))
     try:
-      if kind is bool:
-        if value.lower() not in ("true", "false", "1", "0"):
-          raise ValueError(value)
-        changes[key] = value.lower() in ("true", "1")
-      else:
-        changes[key] = kind(value)
-    except ValueError:
-      raise DenseError(f"--set {item!r}: {key} takes a {kind.__name__}, "
-                       f"not {value!r}") from None
+      changes[key] = configlib.parse_value(value, getattr(cfg, key),
+                                           f"--set {item!r}")
+    except configlib.ConfigError as e:
+      raise DenseError(str(e)) from None
   return dataclasses.replace(cfg, **changes)
 
 
