@@ -51,6 +51,9 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                  decay="step", warmup_steps=0)
   c.data = dict(crop=presets.crop(preset),
                 std=(1.0, 1.0, 1.0), real_fraction=0.0, photometric=0.0,
+                # Train on every k-th real train frame only (capture order):
+                # how much synthesis is worth when the walk is sparse.
+                real_every=1,
                 # Max |tilt, pan, roll| (degrees) of the label-consistent
                 # turn each train photo gets (input_pipeline.turned_crop);
                 # 0 = the paper's plain centre crop.

@@ -209,6 +209,9 @@ def main(argv=None) -> int:
                       help="with --retrieval: synth/<name> (default: preset)")
   parser.add_argument("--preset", default="demo",
                       help="with --retrieval: the preset (testB's default)")
+  parser.add_argument("--every", type=int, default=1,
+                      help="with --retrieval: keep every k-th database image "
+                      "(capture order), as config.data.real_every does")
   parser.add_argument("--split", action="append", default=None,
                       help="testA, testB, train or DIR:SPLIT (repeatable; "
                       "default testA)")
@@ -230,8 +233,12 @@ def main(argv=None) -> int:
       if not args.scene_dir:
         parser.error("--retrieval needs --scene_dir")
       predictor = retrieval.Predictor(args.scene_dir, args.retrieval,
-                                      args.synth_name, args.preset)
+                                      args.synth_name, args.preset,
+                                      every=args.every)
       predictor.write_config(workdir)
+    elif args.every != 1:
+      parser.error("--every thins a retrieval database; a trained run's "
+                   "frames are set by its config.data.real_every")
     else:
       predictor = inference.load_workdir(workdir, step=args.step)
   except (inference.WorkdirError, retrieval.RetrievalError) as e:

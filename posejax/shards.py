@@ -229,3 +229,41 @@ class ShardedSplit:
 
   def all_names(self) -> list[str]:
     return [str(n) for names in self.names for n in names]
+
+
+class EveryKth:
+  """Every k-th item of a ShardedSplit (0, k, 2k, ...), with its interface.
+
+  Shards keep capture order, so this thins a walk evenly along it: how a
+  run sees a sparser capture of the same place without a second
+  preparation (config.data.real_every, python -m posejax.evaluate
+  --retrieval --every).
+  """
+
+  def __init__(self, split: ShardedSplit, k: int):
+    if int(k) != k or k < 1:
+      raise ShardError(f"{split.root}: keep every k-th {split.split} image "
+                       f"needs an integer k >= 1, got {k!r}")
+    self.base, self.k = split, int(k)
+    self.root, self.split, self.manifest = split.root, split.split, \
+        split.manifest
+    self.image_shape = split.image_shape
+
+  def __len__(self) -> int:
+    return (len(self.base) + self.k - 1) // self.k
+
+  def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+    if not -len(self) <= i < len(self):
+      raise IndexError(f"index {i} out of range for {len(self)} images")
+    return self.base[(int(i) % len(self)) * self.k]
+
+  def all_poses(self) -> np.ndarray:
+    return self.base.all_poses()[::self.k]
+
+  def all_names(self) -> list[str]:
+    return self.base.all_names()[::self.k]
+
+
+def every_kth(split: ShardedSplit, k: int):
+  """`split` itself for k = 1, else its EveryKth view."""
+  return split if k == 1 else EveryKth(split, k)

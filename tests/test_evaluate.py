@@ -351,6 +351,24 @@ def test_retrieval_copies_the_nearest_train_frames_pose(tmp_path):
   assert summary["model"] == "retrieval_real"
 
 
+def test_retrieval_on_every_kth_frame_finds_only_those(tmp_path):
+  """A thinned database holds frames 0, 3, 6, ...: those queries find
+  themselves, and the CLI refuses --every without --retrieval."""
+  from posejax.eval import retrieval  # pylint: disable=g-import-not-at-top
+  scene, rows, base = _retrieval_scene(tmp_path)
+  predictor = retrieval.Predictor(scene, "real", every=3)
+  assert predictor.config.retrieval.size == 7
+  assert predictor.names == [f"frame_{i:06d}" for i in range(0, 20, 3)]
+  np.testing.assert_allclose(predictor(base[::3]), rows[::3])
+  assert not np.allclose(predictor(base[1:2]), rows[1:2])
+  with pytest.raises(retrieval.RetrievalError, match="integer k >= 1"):
+    retrieval.Predictor(scene, "real", every=0)
+  bad = subprocess.run([sys.executable, "-m", "posejax.evaluate", "--every",
+                        "2", "--workdir", str(tmp_path / "x")],
+                       capture_output=True, text=True, timeout=300)
+  assert bad.returncode == 2 and "--every" in bad.stderr
+
+
 def test_evaluate_cli_scores_retrieval(tmp_path):
   scene, _, _ = _retrieval_scene(tmp_path)
   work = tmp_path / "retrieval_real"

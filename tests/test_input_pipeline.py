@@ -54,6 +54,26 @@ def test_every_epoch_visits_each_image_once(scene):
   assert sorted(map(tuple, poses.round(5))) == sorted(map(tuple, truth.round(5)))
 
 
+def test_real_every_keeps_every_kth_frame_and_its_statistics(scene):
+  c = _config(scene, **{"data.real_fraction": 1.0, "data.real_every": 5})
+  real = input_pipeline.train_sources(c)["real"]
+  full = input_pipeline.train_sources(_config(scene, **{
+      "data.real_fraction": 1.0}))["real"]
+  assert len(real) == 5  # frames 0, 5, 10, 15, 20 of 24
+  np.testing.assert_array_equal(real.all_poses(), full.all_poses()[::5])
+  np.testing.assert_array_equal(real[4]["image"], full[20]["image"])
+  assert real.all_names() == full.all_names()[::5]
+  with pytest.raises(IndexError):
+    real[5]  # pylint: disable=pointless-statement
+  ds = input_pipeline.train_dataset(c, {"real": real}, [0.0, 0.0, 0.0])
+  poses = np.concatenate([ds[b]["pose"] for b in range(5)])  # 5 epochs of 8
+  assert {tuple(p) for p in poses.round(5)} == {
+      tuple(p) for p in real.all_poses().round(5)}
+  with pytest.raises(input_pipeline.DataError, match="data.real_every"):
+    input_pipeline.train_sources(_config(scene, **{
+        "data.real_fraction": 1.0, "data.real_every": 0}))
+
+
 def test_mixing_ratio_and_process_shards(scene):
   c = _config(scene, **{"data.real_fraction": 0.25})
   sources = input_pipeline.train_sources(c)

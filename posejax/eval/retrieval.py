@@ -10,6 +10,7 @@ a lookup table.
 
     python -m posejax.evaluate --retrieval real --scene_dir D --workdir W
     python -m posejax.evaluate --retrieval synth --synth_name demo --scene_dir D --workdir W
+    python -m posejax.evaluate --retrieval real --every 4 ...  (every 4th frame)
 """
 
 from __future__ import annotations
@@ -72,11 +73,11 @@ class Predictor:
   """
 
   def __init__(self, scene_dir, database: str = "real", synth_name: str = "",
-               preset: str = "demo", chunk: int = 500):
+               preset: str = "demo", chunk: int = 500, every: int = 1):
     synth_name = sd.synth_name(synth_name, preset)
     root = database_dir(scene_dir, database, synth_name)
     try:
-      data = shards.ShardedSplit(root, "train")
+      data = shards.every_kth(shards.ShardedSplit(root, "train"), every)
     except shards.ShardError as e:
       raise RetrievalError(f"retrieval database {database}: {e}") from None
     n = len(data)
@@ -96,7 +97,7 @@ class Predictor:
         "synth_name": synth_name if database == "synth" else "",
         "model": {"name": f"retrieval_{database}"},
         "retrieval": {"database": database, "root": str(root),
-                      "thumbnail": THUMB, "size": n}})
+                      "thumbnail": THUMB, "size": n, "every": every}})
 
   def write_config(self, workdir) -> None:
     """workdir/config.json, as a trained run's workdir has one."""

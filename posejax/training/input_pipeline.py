@@ -64,7 +64,11 @@ def train_sources(config) -> dict[str, shards.ShardedSplit]:
   frac = config.data.real_fraction
   sdir = synth_dir(config)
   if sdir is None or frac != 0:
-    sources["real"] = _open(real_dir(config), "train")
+    try:
+      sources["real"] = shards.every_kth(_open(real_dir(config), "train"),
+                                         config.data.get("real_every", 1))
+    except shards.ShardError as e:
+      raise DataError(f"data.real_every: {e}") from None
   if sdir is not None and frac != 1:
     sources["synth"] = _open(sdir, "train")
   if not sources:
