@@ -203,3 +203,61 @@ def test_scaling_prefixes_are_whole_shards_without_copies(tmp_path):
   assert (tmp_path / "r" / "scaling.png").stat().st_size > 10_000
   with pytest.raises(sweep.SweepError, match="budgets"):
     exp.get_sweep(dataclasses.replace(ctx, extra={"budgets": "double"}))
+
+
+def test_sparse_real_thins_both_methods_and_reports_the_ratio_per_k(tmp_path):
+  import numpy as np
+  from posejax import geometry
+  from posejax import shards
+  exp = sweep.load_experiment("experiments/sparse_real.py")
+  rng = np.random.default_rng(0)
+  scene = tmp_path / "scene"
+  rows = geometry.label_from_pose(geometry.random_rotations(12, rng),
+                                  rng.normal(size=(12, 3)))
+  images = rng.uniform(0, 255, (12, 40, 40, 3)).astype(np.uint8)
+  names = [f"frame_{i:06d}" for i in range(12)]
+  for root, split in ((scene / "shards", "train"), (scene / "shards", "testA"),
+                      (scene / "synth" / "tiny", "train")):
+    shards.write_shard(root, split, 0, images, rows, names)
+  shards.write_manifest(scene / "shards", {"train": 1, "testA": 1},
+                        {"image_size": 40})
+  shards.write_manifest(scene / "synth" / "tiny", {"train": 1},
+                        {"image_size": 40})
+  ctx = sweep.Context(preset="tiny", scene_dir=str(scene),
+                      workdir_root=str(tmp_path / "runs"),
+                      results_dir=str(tmp_path / "r"),
+                      extra={"every": "1,4", "seeds": "0,1"})
+  points = exp.get_sweep(ctx)
+  assert [p["name"] for p in points][:3] == [
+      "posenet_star_every=1_seed0", "posenet_star_every=1_seed1",
+      "googlepose_dagger_every=1_seed0"]
+  assert len(points) == 8
+  assert points[-1]["overrides"] == {"data.real_every": 4, "seed": 1}
+  assert points[-1]["config"].startswith("configs/googlepose.py:")
+  records = []
+  for p in points:  # PoseNet* loses 3x its error as k grows 1 -> 4
+    k, seed = p["overrides"]["data.real_every"], p["overrides"]["seed"]
+    base = (1.0 if p["name"].startswith("posenet") else 0.5) * (
+        k if p["name"].startswith("posenet") else 1)
+    err = {"median_position_m": base + 0.01 * seed,
+           "median_rotation_deg": 2 * base + 0.01 * seed}
+    records.append({"name": p["name"], "status": "ok", "workdir":
+                    str(tmp_path / "none"), "eval": {"testA": err,
+                                                     "testB": err}})
+  res = exp.results(records, ctx)
+  assert res["every"][4]["frames"] == 3  # frames 0, 4, 8 of 12
+  assert res["every"][4]["ratio"]["position"] == pytest.approx(4.005 / 0.505)
+  assert res["every"][4]["ratio"]["position_apart"]
+  # Thinning leaves retrieval only the kept frames: a query between them
+  # no longer finds itself.
+  assert res["every"][1]["retrieval_real"]["median_position_m"] < 1e-6
+  assert res["every"][4]["retrieval_real"]["median_position_m"] > 0.1
+  md = exp.report(records, ctx)
+  assert md.startswith("On testA, with 12 real frames (every 1) PoseNet*'s "
+                       "median error is 1.99x GoogLePose†'s in position and "
+                       "2.00x in rotation (seed ranges apart in position and "
+                       "rotation)")
+  assert "| 3 (every 4) | **ratio** | **7.93x** |" in md
+  assert (tmp_path / "r" / "sparse_real.png").stat().st_size > 10_000
+  with pytest.raises(sweep.SweepError, match="k must be"):
+    exp.get_sweep(dataclasses.replace(ctx, extra={"every": "0"}))
