@@ -2,7 +2,7 @@
 PoseNet* against GoogLePose† trained on every k-th real train frame.
 
     python -m posejax.sweep experiments/sparse_real.py --scene_dir data/stadium \
-        --preset demo --workdir_root runs [--set every=1,8] [--set seeds=0,1,2]
+        --preset demo --workdir_root runs [--set every=1,12] [--set seeds=0,1,2]
 
 Table 2 scores both methods on testA frames that sit between real train
 frames a few metres apart, so PoseNet* on the real frames alone interpolates
@@ -14,7 +14,11 @@ densely the real frames cover testA. The synthesized photos come from the
 same dense model (built from all frames), as for a user who reconstructed
 a place from one video and labelled only some of its frames; the retrieval
 baseline on the thinned frames says how much of testA is still
-interpolation. A row is the median over its seeds with the min–max beside
+interpolation. Pick k against testA's own period: prepare holds out every
+9th frame, so the train split repeats every 8 frames, and k = 8 keeps the
+frame beside each testA frame (on the demo stadium the retrieval baseline
+stays at 0.44 m with 23 frames, against 2.43 m at k = 12 with 15). A row is
+the median over its seeds with the min–max beside
 it; the ratio is GoogLePose†'s median error over PoseNet*'s, per k.
 """
 
@@ -28,7 +32,7 @@ from posejax import sweep
 
 NAME = "sparse_real"
 MODELS = ("posenet_star", "googlepose_dagger")
-DEFAULTS = {"every": "1,8"}
+DEFAULTS = {"every": "1,12"}
 _MEASURES = (("position", "median_position_m"),
              ("rotation", "median_rotation_deg"))
 
@@ -92,7 +96,7 @@ def results(records, ctx) -> dict:
   ret = _retrieval(str(ctx.scene_dir), ctx.preset, str(ctx.workdir_root),
                    tuple(_every(ctx)))
   out = {}
-  for k in _every(ctx):
+  for k in sorted(_every(ctx)):
     row = {"frames": _num_real(ctx, k), "retrieval_real": ret[k]}
     for key in _models(ctx):
       if f"{key}_every={k}" in agg:
