@@ -244,7 +244,9 @@ def report(records, ctx):
   png = pathlib.Path(ctx.results_dir) / f"{NAME}.png"
   if figure(results, png):
     lines += ["", f"![error against photos]({png.name})"]
-  return "\n".join(lines)
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  return "\n".join(lines + figures.sweep_curves(records, ctx.results_dir,
+                                                NAME))
 
 
 def summarize(records, ctx):

@@ -168,20 +168,6 @@ def figure(res: dict, out: pathlib.Path) -> bool:
   return True
 
 
-def _curves(records, ctx) -> list[str]:
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
-  lines = ["", "Training curves per run (loss by part, gradient norm, "
-           "learning rate, train/testB/testA medians by step):", ""]
-  for r in records:
-    path = pathlib.Path(r["workdir"]) / "metrics.jsonl"
-    if path.exists():
-      out = pathlib.Path(ctx.results_dir) / NAME / f"curves_{r['name']}.png"
-      figures.run_curves_figure(out, figures.read_metrics(path),
-                                title=r["name"])
-      lines.append(f"- [{r['name']}]({NAME}/{out.name})")
-  return lines
-
-
 def report(records, ctx):
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   res = results(records, ctx)
@@ -216,7 +202,9 @@ def report(records, ctx):
   png = pathlib.Path(ctx.results_dir) / f"{NAME}.png"
   if figure(res, png):
     lines += ["", f"![testA error against real frames kept]({png.name})"]
-  return "\n".join(lines + _curves(records, ctx))
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  return "\n".join(lines + figures.sweep_curves(records, ctx.results_dir,
+                                                NAME))
 
 
 def summarize(records, ctx):

@@ -96,21 +96,6 @@ def _cdfs(records, ctx) -> list[str]:
   return lines
 
 
-def _curves(records, ctx) -> list[str]:
-  """Each run's training curves, linked from the results."""
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
-  lines = ["", "Training curves per run (loss by part, gradient norm, "
-           "learning rate, train/testB/testA medians by step):", ""]
-  for r in records:
-    path = pathlib.Path(r["workdir"]) / "metrics.jsonl"
-    if not path.exists():
-      continue
-    out = pathlib.Path(ctx.results_dir) / NAME / f"curves_{r['name']}.png"
-    figures.run_curves_figure(out, figures.read_metrics(path), title=r["name"])
-    lines.append(f"- [{r['name']}]({NAME}/{out.name})")
-  return lines
-
-
 def report(records, ctx):
   results = _results(records, ctx)
   ok, claim = table.must_show(results)
@@ -121,7 +106,9 @@ def report(records, ctx):
            claim]
   if failed:
     lines += ["", "Not finished: " + ", ".join(failed)]
-  return "\n".join(lines + _cdfs(records, ctx) + _curves(records, ctx))
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  return "\n".join(lines + _cdfs(records, ctx)
+                   + figures.sweep_curves(records, ctx.results_dir, NAME))
 
 
 def summarize(records, ctx):

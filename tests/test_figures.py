@@ -98,6 +98,21 @@ def test_run_curves_draw_every_logged_part(tmp_path):
   with pytest.raises(figures.FigureError):
     figures.run_curves_figure(tmp_path / "none.png", [])
   assert not (tmp_path / "none.png").exists()
+  # A sweep's results link each run's curves with its max / first loss.
+  work = tmp_path / "runs" / "a_seed0"
+  work.mkdir(parents=True)
+  rows[3]["train/loss"] = 4 * rows[0]["train/loss"]  # a spike at step 100
+  (work / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n"
+                                              for r in rows))
+  lines = figures.sweep_curves(
+      [{"name": "a_seed0", "workdir": str(work)},
+       {"name": "failed_seed0", "workdir": str(tmp_path / "gone")},
+       {"name": "no_workdir"}], tmp_path / "results", "exp")
+  assert lines[-1] == ("- [a_seed0](exp/curves_a_seed0.png) (max / first "
+                       "loss 4.00)")
+  assert len(lines) == 4  # heading, blank, blank, one run
+  assert Image.open(tmp_path / "results" / "exp" /
+                    "curves_a_seed0.png").size[0] > 1000
   # The CLI reads a workdir's metrics.jsonl.
   work = tmp_path / "w"
   work.mkdir()

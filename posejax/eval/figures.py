@@ -221,6 +221,35 @@ def run_curves_figure(out, records: list[dict], title: str = ""
   return save(fig, out)
 
 
+def loss_ratio(records: list[dict]) -> float | None:
+  """Max over first logged train loss (None: fewer than one): the number
+  the divergence guard (config.max_loss_ratio) watches."""
+  losses = [r["train/loss"] for r in records if "train/loss" in r]
+  return max(losses) / losses[0] if losses and losses[0] > 0 else None
+
+
+def sweep_curves(records, results_dir, name: str) -> list[str]:
+  """Each sweep run's curves as `<results_dir>/<name>/curves_<run>.png`.
+
+  Markdown lines linking them, each with the run's max / first logged
+  loss, so a results file shows at a glance that no run diverged.
+  """
+  lines = ["", "Training curves per run (loss by part, gradient norm, "
+           "learning rate, train/testB/testA medians by step; max / first "
+           "logged loss):", ""]
+  for r in records:
+    path = pathlib.Path(r.get("workdir") or "-") / "metrics.jsonl"
+    if not path.exists():
+      continue
+    rows = read_metrics(path)
+    out = pathlib.Path(results_dir) / name / f"curves_{r['name']}.png"
+    run_curves_figure(out, rows, title=r["name"])
+    ratio = loss_ratio(rows)
+    lines.append(f"- [{r['name']}]({name}/{out.name})"
+                 + (f" (max / first loss {ratio:.2f})" if ratio else ""))
+  return lines
+
+
 def photos_figure(out, rows: dict, per_row: int = 8) -> pathlib.Path:
   """A grid of photos, one row per source ({label: uint8 [N, S, S, 3]}):
   synthesized photos beside real frames, to see what the model learns from."""
