@@ -87,6 +87,7 @@ def get_sweep(ctx):
 
 def answer(results: dict) -> str:
   """Whether the shaders help under each re-lit lighting, per measure."""
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   if not all(a in results for a in ARMS):
     return "One arm did not finish: no answer."
   out = []
@@ -96,8 +97,7 @@ def answer(results: dict) -> str:
     for key, unit in (("median_position_m", "m"),
                       ("median_rotation_deg", "deg")):
       w, wo = results["with_shaders"][split], results["without_shaders"][split]
-      apart = (w[key + "_max"] < wo[key + "_min"] or
-               wo[key + "_max"] < w[key + "_min"])
+      apart = table.ranges_apart(w, wo, key)
       better = "with" if w[key] < wo[key] else "without"
       parts.append(f"{w[key]:.3g} against {wo[key]:.3g} {unit} ("
                    + (f"{better} shaders better, ranges apart"
@@ -108,6 +108,7 @@ def answer(results: dict) -> str:
 
 def figure(results: dict, out: pathlib.Path) -> bool:
   """Error on each test lighting per arm, medians with min–max bars."""
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   from posejax.eval import figures  # pylint: disable=g-import-not-at-top
   plt = figures.plt  # headless (Agg), as every posejax figure
   arms = [a for a in ARMS if a in results]
@@ -120,9 +121,7 @@ def figure(results: dict, out: pathlib.Path) -> bool:
     for i, arm in enumerate(arms):
       rows = [results[arm].get(s) for s in SPLITS]
       y = [r[key] if r else np.nan for r in rows]
-      err = [[r[key] - r[key + "_min"] if r else 0 for r in rows],
-             [r[key + "_max"] - r[key] if r else 0 for r in rows]]
-      ax.errorbar(x + (i - 0.5) * 0.15, y, yerr=err, fmt="os"[i % 2],
+      ax.errorbar(x + (i - 0.5) * 0.15, y, yerr=table.spread(rows, key), fmt="os"[i % 2],
                   capsize=3, label=arm.replace("_", " "))
     ax.set_xticks(x, [h.replace(" (noon, video)", "") for h in HEADS])
     ax.set_ylabel(label)

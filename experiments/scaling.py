@@ -194,6 +194,7 @@ def answer(results: dict) -> str:
 
 def figure(results: dict, out: pathlib.Path) -> bool:
   """Error against photos, log-log, position and rotation, per budget."""
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   from posejax.eval import figures  # pylint: disable=g-import-not-at-top
   plt = figures.plt  # headless (Agg), as every posejax figure
   if not results:
@@ -208,9 +209,8 @@ def figure(results: dict, out: pathlib.Path) -> bool:
         if not pts:
           continue
         y = [p[1][key] for p in pts]
-        err = [[p[1][key] - p[1][key + "_min"] for p in pts],
-               [p[1][key + "_max"] - p[1][key] for p in pts]]
-        ax.errorbar([p[0] for p in pts], y, yerr=err, fmt=style, capsize=3,
+        ax.errorbar([p[0] for p in pts], y,
+                    yerr=table.spread([p[1] for p in pts], key), fmt=style, capsize=3,
                     label=f"{split}, {budget} budget")
     ax.set_xscale("log")
     ax.set_yscale("log")

@@ -92,6 +92,7 @@ def _retrieval(scene_dir: str, preset: str, workdir_root: str,
 def results(records, ctx) -> dict:
   """{k: {"frames": n, model: {split: summary over seeds}, "retrieval_real":
   testA summary, "ratio": {"position", "rotation"}}}, and "retrieval_synth"."""
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   agg = sweep.over_seeds(records)
   ret = _retrieval(str(ctx.scene_dir), ctx.preset, str(ctx.workdir_root),
                    tuple(_every(ctx)))
@@ -104,11 +105,8 @@ def results(records, ctx) -> dict:
     a, b = (row.get(m, {}).get("testA") for m in MODELS)
     if a and b:
       row["ratio"] = {m: a[key] / b[key] for m, key in _MEASURES}
-      # Seed ranges that do not overlap, either way round.
-      row["ratio"].update({
-          f"{m}_apart": (b[f"{key}_max"] < a[f"{key}_min"]
-                         or a[f"{key}_max"] < b[f"{key}_min"])
-          for m, key in _MEASURES})
+      row["ratio"].update({f"{m}_apart": table.ranges_apart(a, b, key)
+                           for m, key in _MEASURES})
     out[k] = row
   return {"every": out, "retrieval_synth": ret["synth"]}
 
@@ -148,9 +146,8 @@ def figure(res: dict, out: pathlib.Path) -> bool:
       if not pts:
         continue
       y = [s[key] for _, s in pts]
-      err = [[s[key] - s[key + "_min"] for _, s in pts],
-             [s[key + "_max"] - s[key] for _, s in pts]]
-      ax.errorbar([n for n, _ in pts], y, yerr=err, fmt=style, capsize=3,
+      ax.errorbar([n for n, _ in pts], y,
+                  yerr=table.spread([s for _, s in pts], key), fmt=style, capsize=3,
                   label=table.label(m))
     ret = sorted((r["frames"], r["retrieval_real"][key])
                  for r in rows.values())

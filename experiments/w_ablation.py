@@ -105,6 +105,7 @@ def answer(results: dict, arm: str = "euler") -> str:
 def figure(results: dict, out: pathlib.Path) -> bool:
   """Error against w (log x), position and rotation on two axes, the
   PoseNet arm at beta / 500 and the learned balance as lines."""
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   from posejax.eval import figures  # pylint: disable=g-import-not-at-top
   plt = figures.plt  # headless (Agg), as every posejax figure
   fig, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -120,9 +121,7 @@ def figure(results: dict, out: pathlib.Path) -> bool:
         continue
       x = [p[0] for p in pts]
       y = [p[1][key] for p in pts]
-      err = [[p[1][key] - p[1][key + "_min"] for p in pts],
-             [p[1][key + "_max"] - p[1][key] for p in pts]]
-      ax.errorbar(x, y, yerr=err, fmt=style, capsize=3,
+      ax.errorbar(x, y, yerr=table.spread([p[1] for p in pts], key), fmt=style, capsize=3,
                   label="Euler loss, w" if arm == "euler"
                   else "PoseNet loss, beta / 500")
       drawn = True

@@ -66,6 +66,19 @@ def score_retrieval(scene_dir, preset: str, out_root, synth_name: str = "",
   return out
 
 
+def ranges_apart(a: dict, b: dict, key: str) -> bool:
+  """Whether two aggregate_seeds summaries' min–max ranges of `key` (a
+  median over seeds) do not overlap, either way round."""
+  return a[key + "_max"] < b[key + "_min"] or b[key + "_max"] < a[key + "_min"]
+
+
+def spread(summaries, key: str) -> list[list[float]]:
+  """matplotlib's yerr for medians over seeds: [below, above] each median,
+  to its seeds' min and max (0 for a summary that is None)."""
+  return [[s[key] - s[key + "_min"] if s else 0.0 for s in summaries],
+          [s[key + "_max"] - s[key] if s else 0.0 for s in summaries]]
+
+
 def aggregate_seeds(per_seed: dict) -> dict:
   """{row key: [{split: summary} per seed]} -> {row key: {split: summary}}.
 
