@@ -5,8 +5,9 @@ PoseNet* against GoogLePose† trained on every k-th real train frame.
         --preset demo --workdir_root runs [--set every=1,12] [--set seeds=0,1,2]
 
 Table 2 scores both methods on testA frames that sit between real train
-frames a few metres apart, so PoseNet* on the real frames alone interpolates
-along the walk (its retrieval baseline copies a neighbour's pose). Here
+frames (0.44 m apart on the demo stadium), so PoseNet* on the real frames
+alone interpolates along the walk, and so does the retrieval baseline that
+copies a neighbour's pose. Here
 both methods see only frames 0, k, 2k, ... of the real train split
 (config.data.real_every = k, capture order); GoogLePose† keeps the same
 synthesized photos and its half-real mix, so what changes between k is how
@@ -17,9 +18,10 @@ baseline on the thinned frames says how much of testA is still
 interpolation. Pick k against testA's own period: prepare holds out every
 9th frame, so the train split repeats every 8 frames, and k = 8 keeps the
 frame beside each testA frame (on the demo stadium the retrieval baseline
-stays at 0.44 m with 23 frames, against 2.43 m at k = 12 with 15). A row is
-the median over its seeds with the min–max beside
-it; the ratio is GoogLePose†'s median error over PoseNet*'s, per k.
+stays at 0.44 m with 23 frames, against 2.43 m at k = 12 with 15, whose
+frames are 5.8 m apart). A row is the median over its seeds with the
+min–max beside it; the ratio is PoseNet*'s median error over GoogLePose†'s,
+per k, so above 1 is GoogLePose† ahead.
 """
 
 from __future__ import annotations
