@@ -288,7 +288,11 @@ def test_each_model_fits_32_images(config_name):
   # CaffeNet's stride-4 conv1 and three 3/2 pools need >= 64 pixels.
   # Adam rates that converged here (CaffeNet diverged at 2e-3).
   lr = 3e-4 if config_name == "caffepose" else 1e-3
-  pos, rot = _fit(config_name, steps=500,
+  # GoogLeNet's loss spikes once at 1e-3 in raw units (step 300 on a 2-core
+  # AMD EPYC: 24 -> 390), and 500 steps then left 0.078 m, where earlier
+  # CI machines had passed; with 800 (decay at 480) it ends at 0.002 m.
+  steps = 800 if config_name == "googlepose" else 500
+  pos, rot = _fit(config_name, steps=steps,
                   size=64 if config_name == "caffepose" else 32, lr=lr)
   # Median training error, the statistic the paper reports (the worst of
   # the 32 images lags: caffepose reached 0.056 m / 1.8 deg max in 500 steps).
