@@ -37,11 +37,16 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                                      "gpu": 1.0, "paper": 1.0}[preset],
                  head_dim=2048, dropout=preset == "paper", variant="caffe",
                  norm="none", pool=1, coords=False,
+                 # K > 0: position as K anchor classes plus an offset
+                 # (posejax.training.anchors); 0 regresses it directly.
+                 anchors=0,
                  # Off in the paper preset: the paper regresses raw units.
                  normalize_targets=preset != "paper")
   c.loss = dict(name="euclidean", kind="squared", w=(1.0,) * 6,
                 rotation="euler", units="raw",
                 wrap_angles=True, beta=500.0, learn_weights=False,
+                # Weight of each head's anchor cross-entropy (model.anchors).
+                anchor_weight=1.0,
                 init_s_x=0.0, init_s_q=-3.0, aux_weights={})
   # The paper's SGD settings; tiny/demo train from scratch in minutes on a
   # CPU, where those rates would barely move, so they use Adam.

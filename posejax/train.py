@@ -116,6 +116,13 @@ def target_scaling(config, stats):
           jnp.asarray(stats["target_std"], jnp.float32))
 
 
+def position_anchors(config, stats):
+  """The [K, 3] anchors (metres) of config.model.anchors, or None."""
+  if not config.model.get("anchors", 0):
+    return None
+  return jnp.asarray(stats["anchors"], jnp.float32)
+
+
 def global_norm(tree) -> jax.Array:
   """sqrt(sum of squares) over every leaf, each summed by xla_cpu.sum_rows.
 
@@ -164,14 +171,16 @@ def make_train_step(config, model, tx, sched, stats=None):
   kind = losses.target_kind(config.loss)
   k = config.accum_steps
   shift, scale = target_scaling(config, stats)
+  anchors = position_anchors(config, stats)
 
   def loss_fn(params, model_state, images, poses, rng):
     variables = {"params": params["model"], **model_state}
     pose, extras = model.apply(variables, images, train=True,
                                rngs={"dropout": rng})
-    pose, extras = models.scale_outputs(pose, extras, shift, scale)
+    pose, extras, logits = models.decode_outputs(pose, extras, shift, scale,
+                                                 anchors)
     loss, parts = losses.total_loss(pose, extras, poses, config.loss,
-                                    params["loss"], scale)
+                                    params["loss"], scale, logits, anchors)
     # The main head's mean |residual| per target dimension (metres,
     # degrees, or the unitless sin/cos/quaternion parts): which part learns.
     resid = jnp.mean(jnp.abs(losses.residual(pose, losses.targets(poses, kind),
@@ -348,7 +357,8 @@ def train(config, workdir, allow_config_change: bool = False,
   num_train = sum(len(s) for s in sources.values())
   steps_per_epoch, total_steps = _steps(config, num_train)
   kind = losses.target_kind(config.loss)
-  stats = input_pipeline.load_or_compute_stats(workdir, sources, kind)
+  stats = input_pipeline.load_or_compute_stats(workdir, sources, kind,
+                                               config.model.get("anchors", 0))
   mean = stats["mean"]
   ds = input_pipeline.train_dataset(config, sources, mean, pi, pc)
 

@@ -176,7 +176,7 @@ def curves_figure(out, runs: dict, keys=("train/loss",
 RUN_PANELS = (
     ("loss by part", ("train/loss", "train/loss_main_position",
                       "train/loss_main_rotation", "train/loss_aux1",
-                      "train/loss_aux2"), True),
+                      "train/loss_aux2", "train/loss_main_anchor"), True),
     ("main head |residual| per dimension", "train/abs_residual_", True),
     ("gradient norm", ("train/grad_norm",), True),
     ("learning rate", ("train/lr",), False),

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import importlib
 
+import jax
+
 import ml_collections
 
 from posejax import geometry
@@ -43,23 +45,44 @@ def build(model_config: ml_collections.ConfigDict, target: str):
       raise ValueError(f"model.coords applies to googlenet only, not "
                        f"{model_config.name}")
     kwargs["coords"] = True
-  return cls(num_outputs=TARGET_WIDTH[target], width=model_config.width,
+  # With anchors, each head also gives one logit per anchor
+  # (posejax.training.anchors).
+  num_anchors = model_config.get("anchors", 0)
+  if num_anchors < 0:
+    raise ValueError(f"model.anchors must be >= 0 (0 regresses position), "
+                     f"got {num_anchors}")
+  num_outputs = TARGET_WIDTH[target] + num_anchors
+  return cls(num_outputs=num_outputs, width=model_config.width,
              head_dim=model_config.head_dim, dropout=model_config.dropout,
              variant=model_config.variant,
              # Workdirs written before the option existed have no norm.
              norm=model_config.get("norm", "none"), **kwargs)
 
 
-def scale_outputs(pose, extras, shift, scale):
-  """Maps every head's output from standardized units to metres / degrees.
+def decode_outputs(pose, extras, shift, scale, anchors=None):
+  """Every head's raw output -> its target in metres / degrees, and the
+  anchor logits by head name ({} without anchors).
 
   With config.model.normalize_targets the heads regress (P - mean) / std of
-  the train labels, so a freshly initialized head (outputs ~0) starts at the
-  mean pose and every target dimension has unit scale; without it a head
-  must grow weights to reach yaw = 180 by steps of the learning rate.
+  the train labels (shift, scale), so a freshly initialized head (outputs
+  ~0) starts at the mean pose and every target dimension has unit scale;
+  without it a head must grow weights to reach yaw = 180 by steps of the
+  learning rate. With anchors ([K, 3] metres, config.model.anchors) a head's
+  last K outputs are the anchors' logits, and its position is their
+  softmax-weighted mean plus the regressed offset, in the same units.
   """
-  if shift is None:
-    return pose, extras
-  out = {k: (v * scale + shift if k != "pre_logits" else v)
-         for k, v in extras.items()}
-  return pose * scale + shift, out
+  heads = {"main": pose, **{k: v for k, v in extras.items()
+                            if k != "pre_logits"}}
+  out, logits = {}, {}
+  for name, v in heads.items():
+    if anchors is not None:
+      k = anchors.shape[0]
+      v, logits[name] = v[:, :-k], v[:, -k:]
+      a = anchors if shift is None else (anchors - shift[:3]) / scale[:3]
+      soft = jax.nn.softmax(logits[name], axis=-1) @ a.astype(v.dtype)
+      v = v.at[:, :3].add(soft)
+    out[name] = v if shift is None else v * scale + shift
+  pose = out.pop("main")
+  if "pre_logits" in extras:
+    out["pre_logits"] = extras["pre_logits"]
+  return pose, out, logits

@@ -33,7 +33,8 @@ class Predictor:
   """Callable: uint8 images [N, S, S, 3] -> float64 label rows [N, 10]."""
 
   def __init__(self, config, variables, stats: dict, step: int | None = None):
-    """stats: the workdir's mean.json ({"mean", "target_mean", "target_std"})."""
+    """stats: the workdir's mean.json ({"mean", "target_mean", "target_std"},
+    and "anchors" when config.model.anchors > 0)."""
     self.config = config
     self.step = step
     self.kind = losses.target_kind(config.loss)
@@ -49,8 +50,10 @@ class Predictor:
     if config.model.get("normalize_targets", False):
       shift = np.asarray(stats["target_mean"], np.float32)
       scale = np.asarray(stats["target_std"], np.float32)
-    self._apply = jax.jit(lambda v, x: models.scale_outputs(
-        *self.model.apply(v, x, train=False), shift, scale)[0])
+    anchors = (np.asarray(stats["anchors"], np.float32)
+               if config.model.get("anchors", 0) else None)
+    self._apply = jax.jit(lambda v, x: models.decode_outputs(
+        *self.model.apply(v, x, train=False), shift, scale, anchors)[0])
 
   def predict_raw(self, images) -> np.ndarray:
     """The model's own output ([N, 6] or [N, 7]) for uint8 images."""

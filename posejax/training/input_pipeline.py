@@ -31,6 +31,7 @@ import numpy as np
 
 from posejax import geometry
 from posejax import shards
+from posejax.training import anchors
 
 
 class DataError(ValueError):
@@ -131,17 +132,28 @@ def target_stats(splits, kind: str, floor: float = 1e-2):
   return t.mean(0).tolist(), np.maximum(t.std(0), floor).tolist()
 
 
-def load_or_compute_stats(workdir: pathlib.Path, sources, kind: str) -> dict:
+def load_or_compute_stats(workdir: pathlib.Path, sources, kind: str,
+                          num_anchors: int = 0) -> dict:
   """The run's statistics, from workdir/mean.json or computed and stored:
-  {"mean": per-channel image mean, "target_mean", "target_std"}."""
+  {"mean": per-channel image mean, "target_mean", "target_std"}, and
+  "anchors" (k-means centres of the train positions, metres) when
+  num_anchors > 0."""
   path = pathlib.Path(workdir) / "mean.json"
   if path.exists():
-    return json.loads(path.read_text())
+    stats = json.loads(path.read_text())
+    if num_anchors and len(stats.get("anchors", ())) != num_anchors:
+      raise DataError(f"{path} holds {len(stats.get('anchors', ()))} "
+                      f"position anchors, config.model.anchors is "
+                      f"{num_anchors}: use a new --workdir")
+    return stats
   splits = list(sources.values())
   t_mean, t_std = target_stats(splits, kind)
   stats = {"mean": channel_mean(splits), "target_mean": t_mean,
            "target_std": t_std, "target": kind,
            "sources": {k: str(v.root) for k, v in sources.items()}}
+  if num_anchors:
+    positions = np.concatenate([s.all_poses()[:, :3] for s in splits])
+    stats["anchors"] = anchors.fit(positions, num_anchors).tolist()
   shards.write_json_atomic(path, stats)
   return stats
 

@@ -20,6 +20,9 @@ Either one can learn its position/rotation balance instead (learn_weights,
 Kendall 2017): L_x exp(-s_x) + s_x + L_q exp(-s_q) + s_q, with (s_x, s_q)
 trained beside the model (`init_loss_params`).
 Auxiliary heads add their own loss times config.loss.aux_weights[name].
+With position anchors (config.model.anchors, posejax.training.anchors) each
+head adds loss.anchor_weight times the cross-entropy of its anchor logits
+against the label's nearest anchor, as "<head>_anchor" in the parts.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import jax.numpy as jnp
 import ml_collections
 
 from posejax import geometry
+from posejax.training import anchors as anchors_lib
 
 NAMES = ("euclidean", "posenet")
 # loss.rotation -> the target kind the heads regress (geometry.TARGET_WIDTH).
@@ -163,14 +167,15 @@ def head_loss(pred, target, loss_config, loss_params, scale=None):
 
 
 def total_loss(pose, extras, labels, loss_config, loss_params=None,
-               scale=None):
+               scale=None, anchor_logits=None, anchors=None):
   """Weighted sum over the main head (weight 1) and the aux heads by key.
 
   Returns (loss, parts): parts["main"] and parts[<aux head>] are each head's
   loss, parts["main_position"] and parts["main_rotation"] the main head's
   two parts. A head named in aux_weights that the model does not have is an
   error, so a misspelt key cannot silently drop a head. scale: the targets'
-  std (loss.units "standardized").
+  std (loss.units "standardized"). anchor_logits: [N, K] per head name
+  (models.decode_outputs), with the [K, 3] anchors in metres.
   """
   target = targets(labels, target_kind(loss_config))
   main, lx, lq = head_loss(pose, target, loss_config, loss_params, scale)
@@ -185,6 +190,14 @@ def total_loss(pose, extras, labels, loss_config, loss_params=None,
     parts[name] = head_loss(extras[name], target, loss_config, loss_params,
                             scale)[0]
     total = total + weight * parts[name]
+  if anchor_logits:
+    head_weights = {"main": 1.0, **dict(loss_config.aux_weights)}
+    for name, logits in anchor_logits.items():
+      if head_weights.get(name, 0) == 0:
+        continue
+      ce = anchors_lib.cross_entropy(logits, labels[:, :3], anchors)
+      parts[f"{name}_anchor"] = ce
+      total = total + head_weights[name] * loss_config.anchor_weight * ce
   return total, parts
 
 
