@@ -97,12 +97,15 @@ def scene(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_tiny_googlepose_cli_writes_metrics_and_config(scene, tmp_path):
+@pytest.mark.parametrize("anchors", [0, 4])
+def test_tiny_googlepose_cli_writes_metrics_and_config(scene, tmp_path,
+                                                       anchors):
   work = tmp_path / "run"
   t = time.time()
   r = run_train(["--config",
                  f"configs/googlepose.py:preset=tiny,scene_dir={scene}",
-                 "--workdir", str(work), "--no_progress"])
+                 "--workdir", str(work), "--no_progress",
+                 f"--config.model.anchors={anchors}"])
   elapsed = time.time() - t
   assert r.returncode == 0, r.stderr[-3000:]
   assert elapsed < 120, f"tiny run took {elapsed:.0f} s"
@@ -114,6 +117,10 @@ def test_tiny_googlepose_cli_writes_metrics_and_config(scene, tmp_path):
               "testB/median_rotation_deg"):
     assert key in rows[-1], sorted(rows[-1])
   assert all(np.isfinite(v) for r in rows for v in r.values())
+  # Position anchors: stored with the run, their cross-entropy logged.
+  stats = json.loads((work / "mean.json").read_text())
+  assert len(stats.get("anchors", [])) == anchors
+  assert ("train/loss_main_anchor" in rows[-1]) == bool(anchors)
   assert list((work / "tb").iterdir()), "no TensorBoard events"
   # The workdir loads back as a predictor that reproduces the logged eval.
   from posejax.training import inference  # pylint: disable=g-import-not-at-top
