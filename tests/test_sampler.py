@@ -180,6 +180,35 @@ def test_roll_jitter_spreads_train_rolls_apart_from_position():
   np.testing.assert_allclose(yaw(plain), yaw(jittered), atol=1e-6)
 
 
+def test_position_jitter_fills_the_cells_and_keeps_clear_of_walls():
+  """position_jitter=0.5: train positions spread over whole cells (not a
+  few nodes), each within half a step of its node in x and y and at its
+  height; the moves respect the wall; testB stays as it was."""
+  xs, zs = np.meshgrid(np.linspace(-3, 23, 130), np.linspace(0, 3, 16))
+  wall = np.stack([xs.ravel(), np.full(xs.size, 1.0), zs.ravel()], -1)
+  cfg = dataclasses.replace(CFG, margin_m=2.5, clearance_m=0.3)
+  plain = sampler.sample(walk_labels(), cfg, seed=0, points=wall)
+  moved = sampler.sample(walk_labels(), dataclasses.replace(
+      cfg, position_jitter=0.5), seed=0, points=wall)
+  _, p0 = geometry.pose_from_label(plain["train"].labels)
+  _, p1 = geometry.pose_from_label(moved["train"].labels)
+  spacing = plain["train"].spacing
+  assert len(np.unique(p0, axis=0)) == len(plain["train"].nodes)
+  # (Moves into or behind the wall, 1 m off the walk, are refused.)
+  assert len(np.unique(p1, axis=0)) > 0.75 * len(p1)
+  offset = p1 - p0
+  assert np.abs(offset[:, :2]).max() <= 0.5 * spacing + 1e-9
+  assert np.abs(offset[:, :2]).mean() > 0.2 * spacing  # uniform: 0.25
+  np.testing.assert_array_equal(offset[:, 2], 0.0)
+  assert cKDTree(wall).query(p1)[0].min() > 0.3
+  assert p1[:, 1].max() < 1.0
+  np.testing.assert_array_equal(plain["testB"].labels, moved["testB"].labels)
+  # The nearest testB position is nearer on average once the cells fill.
+  _, pb = geometry.pose_from_label(plain["testB"].labels)
+  near = lambda p: np.median(cKDTree(p).query(pb)[0])  # pylint: disable=g-long-lambda
+  assert near(p1) < 0.8 * near(p0)
+
+
 def test_override_sets_fields_and_names_the_bad_one():
   cfg = sampler.override(CFG, "roll_jitter_deg=5, pitches_deg=-5:0:5,"
                          "random=true,orientations=12")

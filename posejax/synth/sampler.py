@@ -67,6 +67,12 @@ class SamplerConfig:
   # coverage recorded. 0 keeps every first draw (the paper's sphere as is).
   min_coverage: float = 0.0
   redraws: int = 0
+  # Each train photo moved off its node by a uniform draw within +- this
+  # fraction of the grid step in x and y (kept on the node when the move
+  # would break the clearance or the sight line). 0 is the paper's grid:
+  # every train photo on one of a few nodes, so testB, on the grid shifted
+  # by half a step, sits half a cell's diagonal from every train position.
+  position_jitter: float = 0.0
 
 
 PRESETS = {
@@ -220,6 +226,18 @@ def grid_nodes(train_p: np.ndarray, spacing: float, margin: float,
   return np.concatenate(nodes) if nodes else np.zeros((0, 3))
 
 
+def jitter_positions(p: np.ndarray, half_width: float, train_p: np.ndarray,
+                     points: np.ndarray | None, clearance: float,
+                     rng: np.random.Generator) -> np.ndarray:
+  """p [N, 3] moved by uniform draws within +- half_width in x and y; a
+  moved position that free_nodes refuses stays where it was. Heights are
+  the node's (the local camera height changes little within a cell)."""
+  moved = p.copy()
+  moved[:, :2] += rng.uniform(-half_width, half_width, (len(p), 2))
+  ok = free_nodes(moved, train_p, points, clearance)
+  return np.where(ok[:, None], moved, p)
+
+
 class NearestView:
   """(pitch, yaw, roll) of the train camera nearest a position; the tree is
   built once per scene, not once per photo."""
@@ -316,6 +334,9 @@ def sample(train_labels: np.ndarray, cfg: SamplerConfig, seed: int,
       pyr[:, 0] += jitter[:, 0] * cfg.pitch_jitter_deg
       pyr[:, 2] += jitter[:, 1] * cfg.roll_jitter_deg
     p = nodes[node_idx]
+    if split == "train" and cfg.position_jitter:
+      p = jitter_positions(p, cfg.position_jitter * spacing, train_p, points,
+                           clearance, np.random.default_rng([seed, 2]))
     # Pitch and roll about the nearest train camera's, so the photos span
     # the capture's own spread: a walk pitches a few degrees, an orbit
     # 30-60 down, and a hand rolls a little (heights follow the nearest
