@@ -111,6 +111,13 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
     # measurable cost (docs/training.md, "CoordConv"). PoseNet* was measured
     # with it too and gained nothing (configs/posenet.py turns it off).
     c.model.coords = model in ("googlenet", "posenet")
+    # Position as 64 anchor classes plus an offset (posejax.training.anchors)
+    # for every model: with the sampler's photos spread over their grid
+    # cells (sampler.position_jitter), GoogLePose-dagger's testA position
+    # fell from 0.77 to 0.38 m over 3 seeds (ranges apart; rotation 1.58 to
+    # 1.78 deg, within the spread), and PoseNet*'s from 1.27 to 1.14 m
+    # (docs/training.md, "Position anchors").
+    c.model.anchors = {"tiny": 8, "demo": 64, "gpu": 64}[preset]
     c.total_epochs = 0.0
     # demo: GoogLeNet at width 0.25, crop 112, GroupNorm took 213-238 s for
     # 1000 x 32 images on the 2-core CPU (docs/training.md); at 300 steps

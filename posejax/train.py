@@ -120,6 +120,9 @@ def position_anchors(config, stats):
   """The [K, 3] anchors (metres) of config.model.anchors, or None."""
   if not config.model.get("anchors", 0):
     return None
+  if not stats or "anchors" not in stats:
+    raise TrainError(f"config.model.anchors={config.model.anchors} needs "
+                     "the anchors of the run's statistics (mean.json)")
   return jnp.asarray(stats["anchors"], jnp.float32)
 
 

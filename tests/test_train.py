@@ -289,17 +289,18 @@ def _state_and_step(config, mesh_devices, stats=None):
   import jax  # pylint: disable=g-import-not-at-top
   from posejax import models, train  # pylint: disable=g-import-not-at-top
   from posejax.training import losses, optim  # pylint: disable=g-import-not-at-top
+  if stats is None:  # no label statistics: raw outputs, raw residuals
+    config.unlock()
+    config.model.normalize_targets = False
+    config.model.anchors = 0
+    config.loss.units = "raw"
+    config.lock()
   model = models.build(config.model, losses.target_kind(config.loss))
   state, tx, sched = train.init_state(
       config, model,
       lambda p: optim.make(config.optim, p, 1, config.total_steps), 1)
   mesh = jax.make_mesh((len(mesh_devices),), ("data",), devices=mesh_devices,
                        axis_types=(jax.sharding.AxisType.Auto,))
-  if stats is None:  # no label statistics: raw outputs, raw residuals
-    config.unlock()
-    config.model.normalize_targets = False
-    config.loss.units = "raw"
-    config.lock()
   step, repl, data = train.compile_step(config, model, tx, sched, mesh, stats)
   return jax.device_put(state, repl), step, data
 

@@ -82,11 +82,14 @@ PRESETS = {
     # full circle, 28% of the demo's photos showed under 2% of the model
     # (sky and horizon) and taught no position; +- 15 beat +- 45 over
     # three seeds in both position and rotation on testA (docs/training.md).
+    # Each train photo anywhere in its grid cell (position_jitter 0.5):
+    # with position anchors GoogLePose-dagger's testA position went from
+    # 0.66 m on the nodes to 0.38 m (docs/training.md, "Position anchors").
     "demo": SamplerConfig(num_photos=3000, yaw_window_deg=15.0,
-                          min_coverage=0.5, redraws=4),
+                          min_coverage=0.5, redraws=4, position_jitter=0.5),
     # The demo's sampler with 20k photos (scripts/accelerator_run.sh).
     "gpu": SamplerConfig(num_photos=20_000, yaw_window_deg=15.0,
-                         min_coverage=0.5, redraws=4),
+                         min_coverage=0.5, redraws=4, position_jitter=0.5),
     "paper": SamplerConfig(num_photos=100_000, yaw_step_deg=15.0,
                            pitches_deg=(-20.0, -10.0, 0.0, 10.0, 20.0),
                            rolls_deg=(-5.0, 0.0, 5.0),
