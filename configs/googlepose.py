@@ -8,12 +8,14 @@ Command:
   python -m posejax.train --config configs/googlepose.py:preset=demo,scene_dir=data/x \
       --workdir runs/googlepose
 Result (demo preset: GroupNorm, CoordConv, standardized residuals with
-yaw as (sin, cos), warm-up + cosine, 1000 steps, photos within +-15 deg of
-the capture's headings with its pitch and roll), Table 2 over 3 seeds
-(experiments/results/table2.md): GoogLePose-dagger testA median 0.64 m /
-2.04 deg, testB 2.29 m / 6.40 deg, against the stronger PoseNet* 1.47 m /
-1.71 deg; GoogLePose (synthesized only) 1.57 m / 3.54 deg and 2.11 m /
-5.57 deg.
+yaw as (sin, cos), position as 64 anchors plus an offset, warm-up + cosine,
+1000 steps, photos within +-15 deg of the capture's headings with its
+pitch and roll, spread over their grid cells), over 3 seeds
+(docs/training.md, "Position anchors"): GoogLePose-dagger testA median
+0.38 m (0.37-0.48) / 1.78 deg, testB 1.38 m / 6.43 deg, against the
+stronger PoseNet* 1.14 m / 1.45 deg; GoogLePose (synthesized only, seed 0)
+0.78 m / 3.28 deg and 1.46 m / 6.24 deg. Before the anchors and the
+cells, Table 2 (experiments/results/table2.md): 0.95 m / 1.61 deg.
 The paper's form: --config.model.norm=none --config.loss.units=raw
 --config.loss.rotation=euler --config.optim.decay=step. The paper's loss
 alone (--config.loss.units=raw --config.loss.rotation=euler, the demo's

@@ -8,9 +8,12 @@ Command:
   python -m posejax.train --config configs/posenet.py:preset=demo,scene_dir=data/x \
       --workdir runs/posenet
 Result (demo preset, 1000 steps, the published layout with GoogLePose's
-warm-up and cosine decay, no CoordConv), over 3 seeds on Table 2's scene
-(experiments/results/table2.md): testA median 1.09 m / 1.71 deg, testB
-8.00 m / 26.96 deg. At a constant rate 1.47 m / 1.71 deg; at a constant
+warm-up and cosine decay, no CoordConv, position as 64 anchors plus an
+offset), over 3 seeds (docs/training.md, "Position anchors"): testA median
+1.14 m (1.07-1.15) / 1.45 deg, testB 7.40 m / 28.6 deg; without the
+anchors 1.27 m (1.17-1.75) / 1.65 deg on the same scene. On Table 2's scene
+(experiments/results/table2.md), before the anchors: testA 1.09 m /
+1.71 deg, testB 8.00 m / 26.96 deg. At a constant rate 1.47 m / 1.71 deg; at a constant
 rate with CoordConv 1.91 m / 1.85 deg. With norm=group (the GoogLePose
 recipe) it was behind in both testA measures at the first pass
 (docs/evaluation.md); single-seed A/Bs in docs/training.md.
