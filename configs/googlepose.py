@@ -15,7 +15,8 @@ pitch and roll, spread over their grid cells), over 3 seeds
 0.38 m (0.37-0.48) / 1.78 deg, testB 1.38 m / 6.43 deg, against the
 stronger PoseNet* 1.14 m / 1.45 deg; GoogLePose (synthesized only, seed 0)
 0.78 m / 3.28 deg and 1.46 m / 6.24 deg. Before the anchors and the
-cells, Table 2 (experiments/results/table2.md): 0.95 m / 1.61 deg.
+cells, Table 2 (experiments/results/table2_2026-12-21_planar.md):
+0.95 m / 1.61 deg.
 The paper's form: --config.model.norm=none --config.loss.units=raw
 --config.loss.rotation=euler --config.optim.decay=step. The paper's loss
 alone (--config.loss.units=raw --config.loss.rotation=euler, the demo's

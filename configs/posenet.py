@@ -11,10 +11,11 @@ Result (demo preset, 1000 steps, the published layout with GoogLePose's
 warm-up and cosine decay, no CoordConv, position as 64 anchors plus an
 offset), over 3 seeds (docs/training.md, "Position anchors"): testA median
 1.14 m (1.07-1.15) / 1.45 deg, testB 7.40 m / 28.6 deg; without the
-anchors 1.27 m (1.17-1.75) / 1.65 deg on the same scene. On Table 2's scene
-(experiments/results/table2.md), before the anchors: testA 1.09 m /
-1.71 deg, testB 8.00 m / 26.96 deg. At a constant rate 1.47 m / 1.71 deg; at a constant
-rate with CoordConv 1.91 m / 1.85 deg. With norm=group (the GoogLePose
+anchors 1.27 m (1.17-1.75) / 1.65 deg on the same scene. Before the
+anchors, on Table 2's scene of 2026-12-21
+(experiments/results/table2_2026-12-21_planar.md): testA 1.09 m /
+1.71 deg, testB 8.00 m / 26.96 deg; at a constant rate 1.47 m /
+1.71 deg; at a constant rate with CoordConv 1.91 m / 1.85 deg. With norm=group (the GoogLePose
 recipe) it was behind in both testA measures at the first pass
 (docs/evaluation.md); single-seed A/Bs in docs/training.md.
 """
@@ -38,9 +39,9 @@ def get_config(arg=None):
     # 1.49 deg on testA, docs/training.md), so the published layout stays.
     # It takes GoogLePose's schedule (base_config: warm-up, cosine decay):
     # over 3 seeds 1.09 m / 1.71 deg on testA against 1.47 m / 1.71 deg at
-    # a constant rate (experiments/results/table2.md). CoordConv gave it
-    # nothing (1.91 m / 1.85 deg at a constant rate, within the spread),
-    # so it is off. norm=group gives it the whole GoogLePose recipe.
+    # a constant rate (experiments/results/table2_2026-12-21_planar.md).
+    # CoordConv gave it nothing (1.91 m / 1.85 deg at a constant rate,
+    # within the spread), so it is off. norm=group gives it the whole GoogLePose recipe.
     c.model.norm, c.model.coords = "none", False
   c.data.real_fraction = 1.0
   c.loss.name, c.loss.kind = "posenet", "norm"
