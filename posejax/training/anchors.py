@@ -72,7 +72,3 @@ def cross_entropy(logits, positions, anchors):
   log_p = jax.nn.log_softmax(logits, axis=-1)
   return -jnp.mean(jnp.take_along_axis(log_p, target[:, None], axis=1))
 
-
-def accuracy(logits, positions, anchors):
-  """Fraction of rows whose top logit is their nearest anchor."""
-  return jnp.mean(jnp.argmax(logits, -1) == nearest(positions, anchors))
