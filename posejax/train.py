@@ -39,6 +39,7 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 
 from posejax import configlib, geometry, models, shards
 from posejax.models import layers, xla_cpu
+from posejax.training import anchors as anchors_lib
 from posejax.training import input_pipeline, logger, losses, optim
 from posejax.training.checkpointing import Checkpointer
 
@@ -116,16 +117,6 @@ def target_scaling(config, stats):
           jnp.asarray(stats["target_std"], jnp.float32))
 
 
-def position_anchors(config, stats):
-  """The [K, 3] anchors (metres) of config.model.anchors, or None."""
-  if not config.model.get("anchors", 0):
-    return None
-  if not stats or "anchors" not in stats:
-    raise TrainError(f"config.model.anchors={config.model.anchors} needs "
-                     "the anchors of the run's statistics (mean.json)")
-  return jnp.asarray(stats["anchors"], jnp.float32)
-
-
 def global_norm(tree) -> jax.Array:
   """sqrt(sum of squares) over every leaf, each summed by xla_cpu.sum_rows.
 
@@ -174,7 +165,7 @@ def make_train_step(config, model, tx, sched, stats=None):
   kind = losses.target_kind(config.loss)
   k = config.accum_steps
   shift, scale = target_scaling(config, stats)
-  anchors = position_anchors(config, stats)
+  anchors = anchors_lib.from_stats(config.model, stats)
 
   def loss_fn(params, model_state, images, poses, rng):
     variables = {"params": params["model"], **model_state}

@@ -73,12 +73,13 @@ def decode_outputs(pose, extras, shift, scale, anchors=None):
   """
   heads = {"main": pose, **{k: v for k, v in extras.items()
                             if k != "pre_logits"}}
+  if anchors is not None:  # in the heads' units, like their offsets
+    k = anchors.shape[0]
+    a = anchors if shift is None else (anchors - shift[:3]) / scale[:3]
   out, logits = {}, {}
   for name, v in heads.items():
     if anchors is not None:
-      k = anchors.shape[0]
       v, logits[name] = v[:, :-k], v[:, -k:]
-      a = anchors if shift is None else (anchors - shift[:3]) / scale[:3]
       soft = jax.nn.softmax(logits[name], axis=-1) @ a.astype(v.dtype)
       v = v.at[:, :3].add(soft)
     out[name] = v if shift is None else v * scale + shift

@@ -72,3 +72,14 @@ def cross_entropy(logits, positions, anchors):
   log_p = jax.nn.log_softmax(logits, axis=-1)
   return -jnp.mean(jnp.take_along_axis(log_p, target[:, None], axis=1))
 
+
+def from_stats(model_config, stats) -> np.ndarray | None:
+  """The run's [K, 3] anchors (metres) for config.model.anchors = K, from
+  its statistics (mean.json); None when it regresses position directly."""
+  k = model_config.get("anchors", 0)  # workdirs from before have none
+  if not k:
+    return None
+  if not stats or len(stats.get("anchors", ())) != k:
+    raise ValueError(f"config.model.anchors={k} needs as many anchors in the "
+                     "run's statistics (mean.json)")
+  return np.asarray(stats["anchors"], np.float32)

@@ -19,6 +19,7 @@ import jax
 import numpy as np
 
 from posejax import configlib, geometry, models
+from posejax.training import anchors as anchors_lib
 from posejax.training import input_pipeline, losses
 from posejax.training.checkpointing import Checkpointer
 
@@ -50,8 +51,7 @@ class Predictor:
     if config.model.get("normalize_targets", False):
       shift = np.asarray(stats["target_mean"], np.float32)
       scale = np.asarray(stats["target_std"], np.float32)
-    anchors = (np.asarray(stats["anchors"], np.float32)
-               if config.model.get("anchors", 0) else None)
+    anchors = anchors_lib.from_stats(config.model, stats)
     self._apply = jax.jit(lambda v, x: models.decode_outputs(
         *self.model.apply(v, x, train=False), shift, scale, anchors)[0])
 
