@@ -40,6 +40,9 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                  # K > 0: position as K anchor classes plus an offset
                  # (posejax.training.anchors); 0 regresses it directly.
                  anchors=0,
+                 # The same for the rotation's unitless part: yaw's
+                 # (sin, cos), or PoseNet's quaternion.
+                 rotation_anchors=0,
                  # Off in the paper preset: the paper regresses raw units.
                  normalize_targets=preset != "paper")
   c.loss = dict(name="euclidean", kind="squared", w=(1.0,) * 6,

@@ -165,7 +165,7 @@ def make_train_step(config, model, tx, sched, stats=None):
   kind = losses.target_kind(config.loss)
   k = config.accum_steps
   shift, scale = target_scaling(config, stats)
-  anchors = anchors_lib.from_stats(config.model, stats)
+  anchors = anchors_lib.from_stats(config.model, stats, kind)
 
   def loss_fn(params, model_state, images, poses, rng):
     variables = {"params": params["model"], **model_state}
@@ -352,7 +352,7 @@ def train(config, workdir, allow_config_change: bool = False,
   steps_per_epoch, total_steps = _steps(config, num_train)
   kind = losses.target_kind(config.loss)
   stats = input_pipeline.load_or_compute_stats(workdir, sources, kind,
-                                               config.model.get("anchors", 0))
+                                               config.model)
   mean = stats["mean"]
   ds = input_pipeline.train_dataset(config, sources, mean, pi, pc)
 

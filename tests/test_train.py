@@ -97,15 +97,18 @@ def scene(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("anchors", [0, 4])
+# (position, rotation) anchors: none, and both sets at once.
+@pytest.mark.parametrize("anchors,rotation_anchors", [(0, 0), (4, 3)])
 def test_tiny_googlepose_cli_writes_metrics_and_config(scene, tmp_path,
-                                                       anchors):
+                                                       anchors,
+                                                       rotation_anchors):
   work = tmp_path / "run"
   t = time.time()
   r = run_train(["--config",
                  f"configs/googlepose.py:preset=tiny,scene_dir={scene}",
                  "--workdir", str(work), "--no_progress",
-                 f"--config.model.anchors={anchors}"])
+                 f"--config.model.anchors={anchors}",
+                 f"--config.model.rotation_anchors={rotation_anchors}"])
   elapsed = time.time() - t
   assert r.returncode == 0, r.stderr[-3000:]
   assert elapsed < 120, f"tiny run took {elapsed:.0f} s"
@@ -117,10 +120,13 @@ def test_tiny_googlepose_cli_writes_metrics_and_config(scene, tmp_path,
               "testB/median_rotation_deg"):
     assert key in rows[-1], sorted(rows[-1])
   assert all(np.isfinite(v) for r in rows for v in r.values())
-  # Position anchors: stored with the run, their cross-entropy logged.
+  # Anchors: stored with the run, their cross-entropies logged.
   stats = json.loads((work / "mean.json").read_text())
   assert len(stats.get("anchors", [])) == anchors
+  assert len(stats.get("rotation_anchors", [])) == rotation_anchors
   assert ("train/loss_main_anchor" in rows[-1]) == bool(anchors)
+  assert (("train/loss_main_rotation_anchor" in rows[-1])
+          == bool(rotation_anchors))
   assert list((work / "tb").iterdir()), "no TensorBoard events"
   # The workdir loads back as a predictor that reproduces the logged eval.
   from posejax.training import inference  # pylint: disable=g-import-not-at-top
@@ -292,7 +298,7 @@ def _state_and_step(config, mesh_devices, stats=None):
   if stats is None:  # no label statistics: raw outputs, raw residuals
     config.unlock()
     config.model.normalize_targets = False
-    config.model.anchors = 0
+    config.model.anchors = config.model.rotation_anchors = 0
     config.loss.units = "raw"
     config.lock()
   model = models.build(config.model, losses.target_kind(config.loss))

@@ -11,8 +11,8 @@ from __future__ import annotations
 import importlib
 
 import jax
-
 import ml_collections
+import numpy as np
 
 from posejax import geometry
 
@@ -46,12 +46,14 @@ def build(model_config: ml_collections.ConfigDict, target: str):
                        f"{model_config.name}")
     kwargs["coords"] = True
   # With anchors, each head also gives one logit per anchor
-  # (posejax.training.anchors).
-  num_anchors = model_config.get("anchors", 0)
-  if num_anchors < 0:
-    raise ValueError(f"model.anchors must be >= 0 (0 regresses position), "
-                     f"got {num_anchors}")
-  num_outputs = TARGET_WIDTH[target] + num_anchors
+  # (posejax.training.anchors), position's then rotation's.
+  num_outputs = TARGET_WIDTH[target]
+  for field in ("anchors", "rotation_anchors"):
+    k = model_config.get(field, 0)  # workdirs from before have neither
+    if k < 0:
+      raise ValueError(f"model.{field} must be >= 0 (0 regresses the pose "
+                       f"directly), got {k}")
+    num_outputs += k
   return cls(num_outputs=num_outputs, width=model_config.width,
              head_dim=model_config.head_dim, dropout=model_config.dropout,
              variant=model_config.variant,
@@ -59,30 +61,40 @@ def build(model_config: ml_collections.ConfigDict, target: str):
              norm=model_config.get("norm", "none"), **kwargs)
 
 
-def decode_outputs(pose, extras, shift, scale, anchors=None):
+def decode_outputs(pose, extras, shift, scale, anchors=()):
   """Every head's raw output -> its target in metres / degrees, and the
-  anchor logits by head name ({} without anchors).
+  anchor logits by head and set name ({} without anchors).
 
   With config.model.normalize_targets the heads regress (P - mean) / std of
   the train labels (shift, scale), so a freshly initialized head (outputs
   ~0) starts at the mean pose and every target dimension has unit scale;
   without it a head must grow weights to reach yaw = 180 by steps of the
-  learning rate. With anchors ([K, 3] metres, config.model.anchors) a head's
-  last K outputs are the anchors' logits, and its position is their
-  softmax-weighted mean plus the regressed offset, in the same units.
+  learning rate. anchors: the run's anchors.AnchorSet's (config.model.anchors,
+  rotation_anchors). A head's outputs after the target are each set's K
+  logits in turn, and the set's dimensions are their softmax-weighted
+  centre plus the regressed offset, in the same units.
   """
   heads = {"main": pose, **{k: v for k, v in extras.items()
                             if k != "pre_logits"}}
-  if anchors is not None:  # in the heads' units, like their offsets
-    k = anchors.shape[0]
-    a = anchors if shift is None else (anchors - shift[:3]) / scale[:3]
+  placed = []  # (name, dims, centres in the heads' units, like the offsets)
+  for s in anchors:
+    dims = np.asarray(s.dims)
+    c = s.centres if shift is None else (s.centres - shift[dims]) / scale[dims]
+    placed.append((s.name, dims, c))
+  num_logits = sum(len(c) for _, _, c in placed)
   out, logits = {}, {}
-  for name, v in heads.items():
-    if anchors is not None:
-      v, logits[name] = v[:, :-k], v[:, -k:]
-      soft = jax.nn.softmax(logits[name], axis=-1) @ a.astype(v.dtype)
-      v = v.at[:, :3].add(soft)
-    out[name] = v if shift is None else v * scale + shift
+  for head, v in heads.items():
+    if placed:
+      start = v.shape[1] - num_logits
+      v, head_logits = v[:, :start], {}
+      for name, dims, c in placed:
+        set_logits = heads[head][:, start:start + len(c)]
+        start += len(c)
+        v = v.at[:, dims].add(jax.nn.softmax(set_logits, axis=-1)
+                              @ c.astype(v.dtype))
+        head_logits[name] = set_logits
+      logits[head] = head_logits
+    out[head] = v if shift is None else v * scale + shift
   pose = out.pop("main")
   if "pre_logits" in extras:
     out["pre_logits"] = extras["pre_logits"]

@@ -35,7 +35,7 @@ class Predictor:
 
   def __init__(self, config, variables, stats: dict, step: int | None = None):
     """stats: the workdir's mean.json ({"mean", "target_mean", "target_std"},
-    and "anchors" when config.model.anchors > 0)."""
+    and the anchors config.model asks for)."""
     self.config = config
     self.step = step
     self.kind = losses.target_kind(config.loss)
@@ -51,7 +51,7 @@ class Predictor:
     if config.model.get("normalize_targets", False):
       shift = np.asarray(stats["target_mean"], np.float32)
       scale = np.asarray(stats["target_std"], np.float32)
-    anchors = anchors_lib.from_stats(config.model, stats)
+    anchors = anchors_lib.from_stats(config.model, stats, self.kind)
     self._apply = jax.jit(lambda v, x: models.decode_outputs(
         *self.model.apply(v, x, train=False), shift, scale, anchors)[0])
 

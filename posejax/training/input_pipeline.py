@@ -120,40 +120,47 @@ def channel_mean(splits, max_images: int = 2000) -> list[float]:
   return (total / count).tolist()
 
 
-def target_stats(splits, kind: str, floor: float = 1e-2):
+def train_targets(splits, kind: str) -> np.ndarray:
+  """[N, TARGET_WIDTH[kind]] regression targets of every train label."""
+  from posejax.training import losses  # pylint: disable=g-import-not-at-top
+  return np.concatenate([losses.targets(s.all_poses().astype(np.float64),
+                                        kind) for s in splits])
+
+
+def target_stats(targets: np.ndarray, floor: float = 1e-2):
   """Mean and std of the regression targets over the train labels.
 
   The std is floored so a dimension that never varies (a camera carried at
   one height) does not blow up the standardized target.
   """
-  from posejax.training import losses  # pylint: disable=g-import-not-at-top
-  t = np.concatenate([losses.targets(s.all_poses().astype(np.float64), kind)
-                      for s in splits])
-  return t.mean(0).tolist(), np.maximum(t.std(0), floor).tolist()
+  return targets.mean(0).tolist(), np.maximum(targets.std(0), floor).tolist()
 
 
 def load_or_compute_stats(workdir: pathlib.Path, sources, kind: str,
-                          num_anchors: int = 0) -> dict:
+                          model_config=None) -> dict:
   """The run's statistics, from workdir/mean.json or computed and stored:
-  {"mean": per-channel image mean, "target_mean", "target_std"}, and
-  "anchors" (k-means centres of the train positions, metres) when
-  num_anchors > 0."""
+  {"mean": per-channel image mean, "target_mean", "target_std"}, and the
+  anchors config.model asks for (anchors.fit_sets: "anchors", the k-means
+  centres of the train positions in metres; "rotation_anchors", of the
+  target's unitless rotation part)."""
   path = pathlib.Path(workdir) / "mean.json"
+  wanted = anchors.counts(model_config) if model_config is not None else {}
   if path.exists():
     stats = json.loads(path.read_text())
-    if num_anchors and len(stats.get("anchors", ())) != num_anchors:
-      raise DataError(f"{path} holds {len(stats.get('anchors', ()))} "
-                      f"position anchors, config.model.anchors is "
-                      f"{num_anchors}: use a new --workdir")
+    for name, k in wanted.items():
+      have = len(stats.get(anchors.FIELDS[name], ()))
+      if have != k:
+        raise DataError(f"{path} holds {have} {name} anchors, config.model."
+                        f"{anchors.FIELDS[name]} is {k}: use a new --workdir")
     return stats
   splits = list(sources.values())
-  t_mean, t_std = target_stats(splits, kind)
+  t = train_targets(splits, kind)
+  t_mean, t_std = target_stats(t)
   stats = {"mean": channel_mean(splits), "target_mean": t_mean,
            "target_std": t_std, "target": kind,
            "sources": {k: str(v.root) for k, v in sources.items()}}
-  if num_anchors:
-    positions = np.concatenate([s.all_poses()[:, :3] for s in splits])
-    stats["anchors"] = anchors.fit(positions, num_anchors).tolist()
+  if wanted:
+    stats.update(anchors.fit_sets(t, kind, model_config))
   shards.write_json_atomic(path, stats)
   return stats
 

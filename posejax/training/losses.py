@@ -20,9 +20,10 @@ Either one can learn its position/rotation balance instead (learn_weights,
 Kendall 2017): L_x exp(-s_x) + s_x + L_q exp(-s_q) + s_q, with (s_x, s_q)
 trained beside the model (`init_loss_params`).
 Auxiliary heads add their own loss times config.loss.aux_weights[name].
-With position anchors (config.model.anchors, posejax.training.anchors) each
-head adds loss.anchor_weight times the cross-entropy of its anchor logits
-against the label's nearest anchor, as "<head>_anchor" in the parts.
+With anchors (config.model.anchors, rotation_anchors; posejax.training.anchors)
+each head adds loss.anchor_weight times the cross-entropy of each set's
+logits against the label's nearest anchor, as "<head>_anchor" (position)
+and "<head>_rotation_anchor" in the parts.
 """
 
 from __future__ import annotations
@@ -167,15 +168,15 @@ def head_loss(pred, target, loss_config, loss_params, scale=None):
 
 
 def total_loss(pose, extras, labels, loss_config, loss_params=None,
-               scale=None, anchor_logits=None, anchors=None):
+               scale=None, anchor_logits=None, anchors=()):
   """Weighted sum over the main head (weight 1) and the aux heads by key.
 
   Returns (loss, parts): parts["main"] and parts[<aux head>] are each head's
   loss, parts["main_position"] and parts["main_rotation"] the main head's
   two parts. A head named in aux_weights that the model does not have is an
   error, so a misspelt key cannot silently drop a head. scale: the targets'
-  std (loss.units "standardized"). anchor_logits: [N, K] per head name
-  (models.decode_outputs), with the [K, 3] anchors in metres.
+  std (loss.units "standardized"). anchor_logits: {head: {set name: [N, K]}}
+  (models.decode_outputs) for the run's anchors.AnchorSet's.
   """
   target = targets(labels, target_kind(loss_config))
   main, lx, lq = head_loss(pose, target, loss_config, loss_params, scale)
@@ -192,12 +193,14 @@ def total_loss(pose, extras, labels, loss_config, loss_params=None,
     total = total + weight * parts[name]
   if anchor_logits:
     head_weights = {"main": 1.0, **dict(loss_config.aux_weights)}
-    for name, logits in anchor_logits.items():
-      if head_weights.get(name, 0) == 0:
+    for head, by_set in anchor_logits.items():
+      if head_weights.get(head, 0) == 0:
         continue
-      ce = anchors_lib.cross_entropy(logits, labels[:, :3], anchors)
-      parts[f"{name}_anchor"] = ce
-      total = total + head_weights[name] * loss_config.anchor_weight * ce
+      for s in anchors:
+        ce = anchors_lib.cross_entropy(by_set[s.name],
+                                       target[:, list(s.dims)], s.centres)
+        parts[f"{head}_{s.loss_suffix}"] = ce
+        total = total + head_weights[head] * loss_config.anchor_weight * ce
   return total, parts
 
 
