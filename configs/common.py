@@ -93,7 +93,8 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
     # and yaw's seam at +-180 sat in the middle of the walk's headings);
     # a warm-up and a cosine decay. The paper's form stays selectable:
     # --config.model.norm=none --config.loss.units=raw
-    # --config.loss.rotation=euler --config.optim.decay=step.
+    # --config.loss.rotation=euler --config.optim.decay=step
+    # --config.model.rotation_anchors=0.
     c.model.norm = "group"
     c.loss.units, c.loss.rotation = "standardized", "yaw_sincos"
     c.optim.decay, c.optim.warmup_steps = "cosine", {"tiny": 3, "demo": 30,
@@ -121,6 +122,13 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
     # 1.78 deg, within the spread), and PoseNet*'s from 1.27 to 1.14 m
     # (docs/training.md, "Position anchors").
     c.model.anchors = {"tiny": 8, "demo": 64, "gpu": 64}[preset]
+    # The heading as 16 anchor classes plus an offset as well, for every
+    # model (yaw's (sin, cos), PoseNet's quaternion): on the courtyard, whose
+    # walk looks through the whole circle, GoogLePose-dagger's testA
+    # rotation fell from 5.82 to 3.16 deg over 3 seeds (ranges apart) and
+    # PoseNet*'s from 5.65 to 3.51 deg; on the stadium 2.02 to 1.70 deg,
+    # within the spread (docs/training.md, "Heading anchors").
+    c.model.rotation_anchors = {"tiny": 4, "demo": 16, "gpu": 16}[preset]
     c.total_epochs = 0.0
     # demo: GoogLeNet at width 0.25, crop 112, GroupNorm took 213-238 s for
     # 1000 x 32 images on the 2-core CPU (docs/training.md); at 300 steps

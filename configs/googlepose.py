@@ -18,8 +18,10 @@ stronger PoseNet* 1.14 m / 1.45 deg; GoogLePose (synthesized only, seed 0)
 cells, Table 2 (experiments/results/table2_2026-12-21_planar.md):
 0.95 m / 1.61 deg.
 The paper's form: --config.model.norm=none --config.loss.units=raw
---config.loss.rotation=euler --config.optim.decay=step. The paper's loss
-alone (--config.loss.units=raw --config.loss.rotation=euler, the demo's
+--config.loss.rotation=euler --config.optim.decay=step
+--config.model.rotation_anchors=0. The paper's loss
+alone (--config.loss.units=raw --config.loss.rotation=euler
+--config.model.rotation_anchors=0, the demo's
 recipe otherwise) is swept over w in experiments/results/w_ablation.md:
 rotation is best at w = 0.3 (2.41 deg), position flat for w <= 0.1
 (0.77-0.86 m), and no w beats this config's default.

@@ -284,8 +284,15 @@ def _check_config(config, n_devices: int, process_count: int):
   if b % process_count:
     raise configlib.ConfigError(f"batch_size {b} does not split over "
                                 f"{process_count} processes")
-  losses.target_kind(config.loss)
+  kind = losses.target_kind(config.loss)
   models.get_model_cls(config.model.name)
+  k = config.model.get("rotation_anchors", 0)
+  if k and not anchors_lib.rotation_dims(kind):
+    raise configlib.ConfigError(
+        f"model.rotation_anchors={k} classifies the rotation's unitless part "
+        f"(yaw's sin/cos, or a quaternion), which the {kind} target of "
+        f"loss.rotation {config.loss.get('rotation')!r} does not have: add "
+        "--config.model.rotation_anchors=0, or use loss.rotation yaw_sincos")
 
 
 def evaluate(predictor, splits, max_images: int) -> dict:

@@ -226,3 +226,17 @@ def test_build_widens_every_head_by_the_anchor_count():
   config.anchors, config.rotation_anchors = 0, -2
   with pytest.raises(ValueError, match="model.rotation_anchors must be >= 0"):
     models.build(config, "pose7sc")
+
+
+def test_rotation_anchors_with_the_euler_target_are_refused_with_the_fix():
+  from posejax import configlib, train  # pylint: disable=g-import-not-at-top
+  config = configlib.load("configs/googlepose.py:preset=demo,scene_dir=x",
+                          [("loss.rotation", "euler")])
+  with pytest.raises(configlib.ConfigError,
+                     match=r"rotation_anchors=16 .* pose6 .* "
+                           r"--config.model.rotation_anchors=0"):
+    train._check_config(config, 1, 1)
+  config = configlib.load("configs/googlepose.py:preset=demo,scene_dir=x",
+                          [("loss.rotation", "euler"),
+                           ("model.rotation_anchors", "0")])
+  train._check_config(config, 1, 1)

@@ -250,7 +250,8 @@ def _fit(config_name: str, steps: int, n: int = 32, size: int = 32,
        ("optim.decay_factor", "0.1"),
        # The recipe these thresholds were measured with (docs/training.md):
        # the layouts as published, raw units, step decay.
-       ("model.norm", "none"), ("model.anchors", "0"), ("loss.units", "raw"),
+       ("model.norm", "none"), ("model.anchors", "0"),
+       ("model.rotation_anchors", "0"), ("loss.units", "raw"),
        ("loss.rotation", "euler"), ("optim.decay", "step"),
        ("optim.warmup_steps", "0")] + (
            # Metres and degrees share one loss; w (the paper's per-dimension
