@@ -126,8 +126,9 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
     # model (yaw's (sin, cos), PoseNet's quaternion): on the courtyard, whose
     # walk looks through the whole circle, GoogLePose-dagger's testA
     # rotation fell from 5.82 to 3.16 deg over 3 seeds (ranges apart) and
-    # PoseNet*'s from 5.65 to 3.51 deg; on the stadium 2.02 to 1.70 deg,
-    # within the spread (docs/training.md, "Heading anchors").
+    # PoseNet*'s from 5.65 to 3.78 deg (two seeds); on the stadium 2.02 to
+    # 1.70 deg, within the spread, with testB position 1.48 to 1.79 m
+    # (docs/training.md, "Heading anchors").
     c.model.rotation_anchors = {"tiny": 4, "demo": 16, "gpu": 16}[preset]
     c.total_epochs = 0.0
     # demo: GoogLeNet at width 0.25, crop 112, GroupNorm took 213-238 s for
