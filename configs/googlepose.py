@@ -8,14 +8,18 @@ Command:
   python -m posejax.train --config configs/googlepose.py:preset=demo,scene_dir=data/x \
       --workdir runs/googlepose
 Result (demo preset: GroupNorm, CoordConv, standardized residuals with
-yaw as (sin, cos), position as 64 anchors plus an offset, warm-up + cosine,
-1000 steps, photos within +-15 deg of the capture's headings with its
-pitch and roll, spread over their grid cells), over 3 seeds
-(docs/training.md, "Position anchors"): GoogLePose-dagger testA median
-0.38 m (0.37-0.48) / 1.78 deg, testB 1.38 m / 6.43 deg, against the
-stronger PoseNet* 1.14 m / 1.45 deg; GoogLePose (synthesized only, seed 0)
-0.78 m / 3.28 deg and 1.46 m / 6.24 deg. Before the anchors and the
-cells, Table 2 (experiments/results/table2_2026-12-21_planar.md):
+yaw as (sin, cos), position as 64 anchors plus an offset and the heading
+as 16, warm-up + cosine, 1000 steps, photos within +-15 deg of the
+capture's headings with its pitch and roll, spread over their grid
+cells), Table 2 over 3 seeds on d0a0954's `make demo` scene
+(experiments/results/table2.md): GoogLePose-dagger testA median 0.59 m
+(0.57-0.66) / 1.74 deg (1.54-1.80), testB 1.69 m / 5.33 deg, against
+PoseNet* 1.17 m / 1.66 deg. Without the heading anchors, on 357da76's
+scene (table2_2026-12-22_position_anchors.md): 0.41 m / 2.02 deg; on the
+courtyard they took rotation from 5.82 to 3.16 deg (docs/training.md,
+"Heading anchors"). GoogLePose (synthesized only, seed 0, position
+anchors only) 0.78 m / 3.28 deg and 1.46 m / 6.24 deg. Before the
+anchors and the cells, Table 2 (table2_2026-12-21_planar.md):
 0.95 m / 1.61 deg.
 The paper's form: --config.model.norm=none --config.loss.units=raw
 --config.loss.rotation=euler --config.optim.decay=step

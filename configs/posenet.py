@@ -9,9 +9,13 @@ Command:
       --workdir runs/posenet
 Result (demo preset, 1000 steps, the published layout with GoogLePose's
 warm-up and cosine decay, no CoordConv, position as 64 anchors plus an
-offset), over 3 seeds (docs/training.md, "Position anchors"): testA median
-1.14 m (1.07-1.15) / 1.45 deg, testB 7.40 m / 28.6 deg; without the
-anchors 1.27 m (1.17-1.75) / 1.65 deg on the same scene. Before the
+offset and the quaternion as 16), Table 2 over 3 seeds on d0a0954's
+`make demo` scene (experiments/results/table2.md): testA median 1.17 m
+(1.11-1.29) / 1.66 deg (1.43-1.91), testB 7.35 m / 21.4 deg. With the
+position anchors only, over 3 seeds (docs/training.md, "Position
+anchors"): 1.14 m (1.07-1.15) / 1.45 deg, testB 7.40 m / 28.6 deg;
+without any anchors 1.27 m (1.17-1.75) / 1.65 deg on the same scene.
+Before the
 anchors, on Table 2's scene of 2026-12-21
 (experiments/results/table2_2026-12-21_planar.md): testA 1.09 m /
 1.71 deg, testB 8.00 m / 26.96 deg; at a constant rate 1.47 m /
