@@ -147,10 +147,8 @@ def from_stats(model_config, stats, target_kind: str
   """The run's anchor sets for config.model.anchors / rotation_anchors,
   from its statistics (mean.json); () when it regresses the pose directly."""
   out = []
-  for name, field in FIELDS.items():
-    k = model_config.get(field, 0)
-    if not k:
-      continue
+  for name, k in counts(model_config).items():
+    field = FIELDS[name]
     if not stats or len(stats.get(field, ())) != k:
       raise ValueError(f"config.model.{field}={k} needs as many anchors in "
                        "the run's statistics (mean.json)")
