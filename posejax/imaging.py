@@ -41,6 +41,17 @@ def square_image(image: np.ndarray, size: int) -> np.ndarray:
   return np.asarray(pil.crop((left, top, left + size, top + size)))
 
 
+def square_depth(depth: np.ndarray, size: int) -> np.ndarray:
+  """float32 [H, W] -> [size, size]: square_image's resize and crop, by the
+  nearest sample (a depth averaged across an edge is a surface nowhere)."""
+  h, w = depth.shape[:2]
+  _, new_w, new_h, left, top = _square_box(w, h, size)
+  pil = Image.fromarray(np.asarray(depth, np.float32), mode="F")
+  if (new_w, new_h) != (w, h):
+    pil = pil.resize((new_w, new_h), Image.Resampling.NEAREST)
+  return np.asarray(pil.crop((left, top, left + size, top + size)))
+
+
 def enclosed_regions(mask: np.ndarray) -> tuple[np.ndarray, int, np.ndarray]:
   """(regions, count, edge): mask's connected regions (scipy labels, 0 off
   the mask), their count, and the labels that reach the image border.
