@@ -163,7 +163,8 @@ def test_pitch_and_roll_follow_the_nearest_camera():
 def test_roll_jitter_spreads_train_rolls_apart_from_position():
   """roll_jitter_deg=5: a walk held level gives train rolls over +-5,
   spread at each node (not a function of where the photo stands), while
-  the grid, yaws and testB stay the ones without jitter."""
+  the grid and yaws stay the ones without jitter; testB's places and yaws
+  stay too, and its rolls widen to the train photos' +-5."""
   plain = sampler.sample(walk_labels(), CFG, seed=0)
   jittered = sampler.sample(walk_labels(),
                             dataclasses.replace(CFG, roll_jitter_deg=5.0), 0)
@@ -173,8 +174,15 @@ def test_roll_jitter_spreads_train_rolls_apart_from_position():
   node = np.unique(p, axis=0, return_inverse=True)[1].ravel()
   assert np.median([roll[node == k].std() for k in range(node.max() + 1)]) > 2
   np.testing.assert_array_equal(plain["train"].nodes, jittered["train"].nodes)
-  np.testing.assert_array_equal(plain["testB"].labels,
-                                jittered["testB"].labels)
+  np.testing.assert_array_equal(plain["testB"].labels[:, :3],
+                                jittered["testB"].labels[:, :3])
+  euler = lambda s: geometry.euler_from_matrix(  # pylint: disable=g-long-lambda
+      geometry.pose_from_label(s["testB"].labels)[0])
+  np.testing.assert_allclose(euler(plain)[:, 1], euler(jittered)[:, 1],
+                             atol=1e-6)
+  np.testing.assert_allclose(euler(plain)[:, 2], 0.0, atol=1e-6)
+  assert np.abs(euler(jittered)[:, 2]).max() <= 5.0 + 1e-6
+  assert euler(jittered)[:, 2].std() > 2.0
   yaw = lambda s: geometry.euler_from_matrix(  # pylint: disable=g-long-lambda
       geometry.pose_from_label(s["train"].labels)[0])[:, 1]
   np.testing.assert_allclose(yaw(plain), yaw(jittered), atol=1e-6)
@@ -221,3 +229,27 @@ def test_override_sets_fields_and_names_the_bad_one():
     sampler.override(CFG, "roll_jitter_deg=x")
   with pytest.raises(sampler.SamplerError, match="not a field=value"):
     sampler.override(CFG, "roll_jitter_deg")
+
+
+def test_testb_tilts_stay_within_what_the_train_photos_show():
+  """testB's pitch and roll (fixed mode) span the train sphere's, not the
+  random mode's +-15 / +-5: the demo's testB rolled +-5 deg while no train
+  photo rolled, and its roll error (2.4 deg) was that spread. "ranges"
+  keeps the old draw; its places and yaws are the same either way."""
+  span = sampler.sample(walk_labels(), CFG, seed=0)
+  ranges = sampler.sample(walk_labels(), dataclasses.replace(
+      CFG, testb_orientations="ranges"), seed=0)
+  e_span, e_ranges = (geometry.euler_from_matrix(geometry.pose_from_label(
+      s["testB"].labels)[0]) for s in (span, ranges))
+  assert np.abs(e_span[:, 0]).max() <= 10.0 + 1e-6  # pitches -10..10
+  assert e_span[:, 0].std() > 4.0  # drawn over the span, not on its steps
+  np.testing.assert_allclose(e_span[:, 2], 0.0, atol=1e-6)  # rolls (0,)
+  assert np.abs(e_ranges[:, 0]).max() > 10.0
+  assert np.abs(e_ranges[:, 2]).max() > 4.0
+  np.testing.assert_allclose(e_span[:, 1], e_ranges[:, 1], atol=1e-6)
+  np.testing.assert_array_equal(span["testB"].labels[:, :3],
+                                ranges["testB"].labels[:, :3])
+  np.testing.assert_array_equal(span["train"].labels, ranges["train"].labels)
+  with pytest.raises(sampler.SamplerError, match="testb_orientations"):
+    sampler.sample(walk_labels(), dataclasses.replace(
+        CFG, testb_orientations="sphere"), seed=0)

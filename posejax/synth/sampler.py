@@ -73,6 +73,13 @@ class SamplerConfig:
   # every train photo on one of a few nodes, so testB, on the grid shifted
   # by half a step, sits half a cell's diagonal from every train position.
   position_jitter: float = 0.0
+  # testB's pitch and roll in fixed mode: "train_span" draws them uniformly
+  # over the span the train photos cover (the sphere's pitches and rolls,
+  # widened by their jitter), so testB asks for new places and headings,
+  # not for tilts no train photo shows; "ranges" draws them within
+  # +- pitch_range_deg and roll_range_deg (the paper sphere's span, which
+  # gave the demo's testB rolls of +-5 deg against none in train).
+  testb_orientations: str = "train_span"
 
 
 PRESETS = {
@@ -171,6 +178,25 @@ def orientations_random(cfg: SamplerConfig, pitch0: float, n: int,
   yaw = geometry.wrap_deg(rng.uniform(-180.0, 180.0, n))
   roll = rng.uniform(-cfg.roll_range_deg, cfg.roll_range_deg, n)
   return np.stack([np.clip(pitch, -90, 90), yaw, roll], -1)
+
+
+TESTB_ORIENTATIONS = ("train_span", "ranges")
+
+
+def orientations_testb(cfg: SamplerConfig, n: int,
+                       rng: np.random.Generator) -> np.ndarray:
+  """[n, 3] (pitch, yaw, roll) offsets of testB's photos, yaw all round."""
+  if cfg.testb_orientations not in TESTB_ORIENTATIONS:
+    raise SamplerError(f"testb_orientations={cfg.testb_orientations!r}: "
+                       f"choose from {', '.join(TESTB_ORIENTATIONS)}")
+  pyr = orientations_random(cfg, 0.0, n, rng)
+  if cfg.random or cfg.testb_orientations == "ranges":
+    return pyr
+  for axis, values, jitter in ((0, cfg.pitches_deg, cfg.pitch_jitter_deg),
+                               (2, cfg.rolls_deg, cfg.roll_jitter_deg)):
+    lo, hi = min(values) - jitter, max(values) + jitter
+    pyr[:, axis] = rng.uniform(lo, hi, n) if hi > lo else lo
+  return pyr
 
 
 def yaw_near_walk(yaw: np.ndarray, positions: np.ndarray,
@@ -324,7 +350,7 @@ def sample(train_labels: np.ndarray, cfg: SamplerConfig, seed: int,
                       rng.integers(0, k, len(nodes))[node_idx]) % k]
     else:
       node_idx = rng.integers(0, len(nodes), count)
-      pyr = orientations_random(cfg, 0.0, count, rng)
+      pyr = orientations_testb(cfg, count, rng)
       if not cfg.random:
         # Off the fixed yaw steps: half a step away at least a little.
         step, phase = cfg.yaw_step_deg, yaw_phase(cfg)
