@@ -101,7 +101,14 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                                                       "gpu": 100}[preset]
     c.eval_every_steps = {"tiny": 20, "demo": 100, "gpu": 500}[preset]
     c.optim.name = "adam"
-    c.optim.base_lr = 1e-3
+    # 3e-3 for the GoogLeNet family at demo: over 3 seeds on one scene
+    # GoogLePose-dagger's testB rotation fell from 3.90 to 3.35 deg (ranges
+    # apart) and PoseNet*'s testA from 1.17 m / 1.66 deg to 0.87 m /
+    # 1.45 deg (medians; ranges overlap); 1e-2 lost position in both
+    # (docs/training.md, "Learning rate"). The other families, tiny and gpu
+    # keep 1e-3 (not measured).
+    c.optim.base_lr = 3e-3 if preset == "demo" and model in (
+        "googlenet", "posenet") else 1e-3
     c.optim.weight_decay = 0.0
     c.optim.lr_mults = ()
     c.optim.decay_epochs = 0.0
