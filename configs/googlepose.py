@@ -9,12 +9,17 @@ Command:
       --workdir runs/googlepose
 Result (demo preset: GroupNorm, CoordConv, standardized residuals with
 yaw as (sin, cos), position as 64 anchors plus an offset and the heading
-as 16, warm-up + cosine, 1000 steps, photos within +-15 deg of the
-capture's headings with its pitch and roll, spread over their grid
-cells), Table 2 over 3 seeds on d0a0954's `make demo` scene
-(experiments/results/table2.md): GoogLePose-dagger testA median 0.59 m
-(0.57-0.66) / 1.74 deg (1.54-1.80), testB 1.69 m / 5.33 deg, against
-PoseNet* 1.17 m / 1.66 deg. Without the heading anchors, on 357da76's
+as 16, warm-up to 3e-3 + cosine, 1000 steps, photos within +-15 deg of
+the capture's headings with its pitch and roll, spread over their grid
+cells), Table 2 over 3 seeds on e0f27da's `make demo` scene
+(experiments/results/table2.md): GoogLePose-dagger testA median 0.47 m
+(0.34-0.55) / 1.75 deg (1.66-1.79), testB 1.43 m / 3.55 deg, against
+PoseNet* 0.85 m / 1.40 deg. At a peak of 1e-3 and the old testB, on
+d0a0954's scene (table2_2026-12-22_heading_anchors.md): 0.59 m / 1.74
+deg, testB 1.69 m / 5.33 deg. On photos rendered from the true place
+(synth_name=demo_oracle, posejax.synth.oracle): 0.63 m / 1.93 deg over
+3 seeds (docs/training.md, "Oracle photos"). Without the heading
+anchors, on 357da76's
 scene (table2_2026-12-22_position_anchors.md): 0.41 m / 2.02 deg; on the
 courtyard they took rotation from 5.82 to 3.16 deg (docs/training.md,
 "Heading anchors"). GoogLePose (synthesized only, seed 0, position

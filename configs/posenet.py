@@ -8,10 +8,13 @@ Command:
   python -m posejax.train --config configs/posenet.py:preset=demo,scene_dir=data/x \
       --workdir runs/posenet
 Result (demo preset, 1000 steps, the published layout with GoogLePose's
-warm-up and cosine decay, no CoordConv, position as 64 anchors plus an
-offset and the quaternion as 16), Table 2 over 3 seeds on d0a0954's
-`make demo` scene (experiments/results/table2.md): testA median 1.17 m
-(1.11-1.29) / 1.66 deg (1.43-1.91), testB 7.35 m / 21.4 deg. With the
+warm-up (peak 3e-3) and cosine decay, no CoordConv, position as 64
+anchors plus an offset and the quaternion as 16), Table 2 over 3 seeds
+on e0f27da's `make demo` scene (experiments/results/table2.md): testA
+median 0.85 m (0.78-0.91) / 1.40 deg (1.26-1.46), testB 6.24 m /
+11.7 deg. At a peak of 1e-3, on d0a0954's scene
+(table2_2026-12-22_heading_anchors.md): 1.17 m (1.11-1.29) / 1.66 deg
+(1.43-1.91), testB 7.35 m / 21.4 deg. With the
 position anchors only, over 3 seeds (docs/training.md, "Position
 anchors"): 1.14 m (1.07-1.15) / 1.45 deg, testB 7.40 m / 28.6 deg;
 without any anchors 1.27 m (1.17-1.75) / 1.65 deg on the same scene.
