@@ -99,3 +99,26 @@ def test_oracle_names_a_missing_synth_set(tmp_path):
   root, _, _ = _scene(tmp_path / "scene")
   with pytest.raises(oracle.OracleError, match="nope"):
     oracle.run(root, "nope", progress=False)
+
+
+def test_oracle_resumes_its_own_shards_and_refuses_a_changed_source(tmp_path):
+  root, shard_cam, poses = _scene(tmp_path / "scene")
+  oracle.run(root, "walk", progress=False)
+  out = root / "synth" / "walk_oracle"
+  (out / "manifest.json").unlink()
+  (out / "testB" / "00000.json").unlink()  # as a killed run leaves it
+  again = oracle.run(root, "walk", progress=False)
+  assert again["rendered"] == len(poses["testB"])  # train was kept
+  assert shards.read_manifest(out)["splits"]["testB"]["count"] == len(
+      poses["testB"])
+  # The source synthesized anew (other poses): its old oracle is refused.
+  src = root / "synth" / "walk"
+  rows = poses["train"][::-1].copy()
+  shards.write_shard(src, "train", 0, np.zeros((len(rows), 32, 32, 3)), rows,
+                     [f"train_{i:05d}" for i in range(len(rows))])
+  shards.write_manifest(src, {"train": 1, "testB": 1}, {
+      "image_size": 32, "camera": shard_cam.to_dict(), "config": {"unit": 1.0},
+      "variants": {s: ["plain"] * len(r) for s, r in poses.items()}})
+  with pytest.raises(oracle.OracleError, match="made from another"):
+    oracle.run(root, "walk", progress=False)
+  capture.close_renderer()

@@ -75,7 +75,10 @@ def run(scene_dir, name: str = "demo", out_name: str | None = None,
     cam = scene.pinhole  # the real frames' own camera
   except sd.SceneError as e:
     raise OracleError(str(e)) from None
-  source = _true_source(scene)
+  try:
+    source = _true_source(scene)
+  except (sd.SceneError, labels.LabelsError) as e:
+    raise OracleError(str(e)) from None
   src = scene.path / "synth" / name
   try:
     manifest = shards.read_manifest(src)
@@ -93,7 +96,17 @@ def run(scene_dir, name: str = "demo", out_name: str | None = None,
                       f"to {size} px is not the shard camera")
   unit = float(manifest.get("config", {}).get("unit", 1.0))
   variants = manifest.get("variants") or {}
+  # Complete shards are skipped on a rerun, so they must come from these
+  # very source shards: a source synthesized anew would otherwise be mixed.
+  source_id = {"source": name, "shards": {
+      s: [r["sha256"]["poses"] for r in info["shards"]]
+      for s, info in manifest["splits"].items()}}
+  stamp = out / "oracle.json"
+  if stamp.exists() and json.loads(stamp.read_text()) != source_id:
+    raise OracleError(f"{stamp}: made from another synth/{name} (its poses "
+                      "changed since); delete the folder or pick --out_name")
   out.mkdir(parents=True, exist_ok=True)
+  shards.write_json_atomic(stamp, source_id)
   atomic.sweep(out)
   counts, total, t0 = {}, 0, time.perf_counter()
   cover_all = {}
