@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from posejax import atomic, geometry, imaging, shards
+from posejax import atomic, geometry, imaging, shards, synthesize
 from posejax.scene import labels
 from posejax.scene import scene_dir as sd
 from posejax.synth import shaders
@@ -108,8 +108,8 @@ def run(scene_dir, name: str = "demo", out_name: str | None = None,
   out.mkdir(parents=True, exist_ok=True)
   shards.write_json_atomic(stamp, source_id)
   atomic.sweep(out)
+  seed = manifest.get("seed") or 0
   counts, total, t0 = {}, 0, time.perf_counter()
-  cover_all = {}
   try:
     for split, info in manifest["splits"].items():
       counts[split] = len(info["shards"])
@@ -136,25 +136,25 @@ def run(scene_dir, name: str = "demo", out_name: str | None = None,
           variant = names_all[lo + k] if names_all else "plain"
           images[k] = shaders.shade(
               variant, small, small_depth, shard_cam, r_wc,
-              np.random.default_rng([0, 0 if split == "train" else 1, lo + k]),
-              unit)
+              synthesize.photo_rng(seed, split, lo + k), unit)
           cover[k] = float((small_depth > 0).mean())
         shards.write_shard(out, split, index, images, rows, names,
                            extra={"coverage": np.round(cover, 4).tolist()})
-        cover_all.setdefault(split, []).extend(cover.tolist())
         total += n
   finally:
     capture.close_renderer()
   elapsed = time.perf_counter() - t0
-  shards.write_manifest(out, counts, {
+  written = shards.write_manifest(out, counts, {
       "image_size": size, "camera": shard_cam.to_dict(),
       "config": {**manifest.get("config", {}), "name": out_name,
                  "oracle_of": name},
       "seed": manifest.get("seed"), "generator": "posejax.synth.oracle",
       "variants": variants})
   return {"out": str(out), "rendered": total, "seconds": round(elapsed, 1),
-          "median_coverage": {s: float(np.median(c))
-                              for s, c in cover_all.items()}}
+          "median_coverage": {
+              s: float(np.median([c for r in info["shards"]
+                                  for c in r["coverage"]]))
+              for s, info in written["splits"].items()}}
 
 
 def main(argv=None) -> int:

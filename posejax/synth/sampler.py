@@ -189,6 +189,8 @@ def orientations_testb(cfg: SamplerConfig, n: int,
   if cfg.testb_orientations not in TESTB_ORIENTATIONS:
     raise SamplerError(f"testb_orientations={cfg.testb_orientations!r}: "
                        f"choose from {', '.join(TESTB_ORIENTATIONS)}")
+  # Drawn in full either way, so the yaws (and the rng after them) are
+  # those of "ranges"; train_span then redraws only pitch and roll.
   pyr = orientations_random(cfg, 0.0, n, rng)
   if cfg.random or cfg.testb_orientations == "ranges":
     return pyr
