@@ -62,6 +62,9 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                 # Train on every k-th real train frame only (capture order):
                 # how much synthesis is worth when the walk is sparse.
                 real_every=1,
+                # > 0: the last N steps train on the real train frames only
+                # (a fine-tune after the synthesized photos).
+                real_tail_steps=0,
                 # Max |tilt, pan, roll| (degrees) of the label-consistent
                 # turn each train photo gets (input_pipeline.turned_crop);
                 # 0 = the paper's plain centre crop.

@@ -361,7 +361,8 @@ def train(config, workdir, allow_config_change: bool = False,
   stats = input_pipeline.load_or_compute_stats(workdir, sources, kind,
                                                config.model)
   mean = stats["mean"]
-  ds = input_pipeline.train_dataset(config, sources, mean, pi, pc)
+  ds = input_pipeline.train_dataset(config, sources, mean, pi, pc,
+                                   total_steps)
 
   model = models.build(config.model, kind)
   state, tx, sched = init_state(

@@ -84,6 +84,38 @@ def test_mixing_ratio_and_process_shards(scene):
   assert frac == pytest.approx(0.25, abs=0.05)
 
 
+def test_real_tail_steps_end_the_run_on_real_frames_only(scene):
+  """Batches total - N onwards are real frames; those before are the mix,
+  unchanged; synthesized-only runs load the real frames for their tail."""
+  for frac in (0.25, 0.0):
+    c = _config(scene, **{"data.real_fraction": frac,
+                          "data.real_tail_steps": 4})
+    sources = input_pipeline.train_sources(c)
+    assert set(sources) == {"real", "synth"}
+    real = {tuple(r) for r in sources["real"].all_poses().round(5)}
+    ds = input_pipeline.train_dataset(c, sources, [0.0] * 3, total_steps=10)
+    plain = input_pipeline.train_dataset(_config(
+        scene, **{"data.real_fraction": frac}), sources, [0.0] * 3)
+    head = np.concatenate([ds[b]["pose"] for b in range(6)])
+    np.testing.assert_array_equal(
+        head, np.concatenate([plain[b]["pose"] for b in range(6)]))
+    in_real = [tuple(p) in real for p in head.round(5)]
+    assert (not any(in_real)) if frac == 0 else 0 < np.mean(in_real) < 0.6
+    tail = np.concatenate([ds[b]["pose"] for b in range(6, 10)])
+    assert all(tuple(p) in real for p in tail.round(5))
+    # 32 rows from 24 frames: one epoch and a bit, every frame seen
+    assert {tuple(p) for p in tail.round(5)} == real
+  with pytest.raises(input_pipeline.DataError, match="real_tail_steps=12"):
+    input_pipeline.train_dataset(_config(scene, **{
+        "data.real_fraction": 0.5, "data.real_tail_steps": 12}), sources,
+                                 [0.0] * 3, total_steps=10)
+  with pytest.raises(input_pipeline.DataError, match="needs synthesized"):
+    c = _config(scene, **{"data.real_fraction": 1.0,
+                          "data.real_tail_steps": 4})
+    input_pipeline.train_dataset(c, input_pipeline.train_sources(c),
+                                 [0.0] * 3, total_steps=10)
+
+
 def test_process_parts_assemble_the_one_process_batch(scene):
   """Each process reads its contiguous rows of every global batch, with the
   photometric jitter seeded as in one process, so the global batch the

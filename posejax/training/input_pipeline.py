@@ -64,7 +64,7 @@ def train_sources(config) -> dict[str, shards.ShardedSplit]:
   sources = {}
   frac = config.data.real_fraction
   sdir = synth_dir(config)
-  if sdir is None or frac != 0:
+  if sdir is None or frac != 0 or config.data.get("real_tail_steps", 0):
     try:
       sources["real"] = shards.every_kth(_open(real_dir(config), "train"),
                                          config.data.get("real_every", 1))
@@ -90,6 +90,19 @@ def eval_sources(config) -> dict[str, shards.ShardedSplit]:
     if "testB" in shards.read_manifest(sdir)["splits"]:
       out["testB"] = _open(sdir, "testB")
   return out
+
+
+class _Tail:
+  """Elements [0, switch) from `head`, the rest from `tail` (its own order)."""
+
+  def __init__(self, head, tail, switch: int):
+    self.head, self.tail, self.switch = head, tail, switch
+
+  def __len__(self):
+    return len(self.head)
+
+  def __getitem__(self, i):
+    return self.head[i] if i < self.switch else self.tail[i - self.switch]
 
 
 class _Pooled:
@@ -247,16 +260,21 @@ def shard_intrinsics(sources) -> np.ndarray:
 
 
 def train_dataset(config, sources, mean, process_index: int = 0,
-                  process_count: int = 1) -> grain.MapDataset:
+                  process_count: int = 1,
+                  total_steps: int = 0) -> grain.MapDataset:
   """Batches {"image": float32 [B, crop, crop, 3], "pose": [B, 10]} by index.
 
   B is this process's share of config.batch_size. Index b is batch b of the
-  run, whatever process or restart reads it.
+  run, whatever process or restart reads it. With data.real_tail_steps = N,
+  batches total_steps - N onwards hold real train frames only (a fine-tune
+  on the real frames after training on the mix).
   """
   seed = config.seed
   frac = config.data.real_fraction
-  if frac == -1 or len(sources) == 1:
-    ds = grain.MapDataset.source(_Pooled(sources.values()))
+  tail_steps = config.data.get("real_tail_steps", 0)
+  head = {k: v for k, v in sources.items() if k != "real" or frac != 0}
+  if frac == -1 or len(head) == 1:
+    ds = grain.MapDataset.source(_Pooled(head.values()))
     ds = ds.shuffle(seed=seed).repeat()
   elif 0 < frac < 1:
     parts = [grain.MapDataset.source(sources[k]).shuffle(seed=seed + i).repeat()
@@ -265,6 +283,19 @@ def train_dataset(config, sources, mean, process_index: int = 0,
   else:
     raise DataError(f"data.real_fraction={frac}: use -1 (pool), 0 (synth "
                     "only), 1 (real only) or a fraction in (0, 1)")
+  if tail_steps:
+    if not 0 < tail_steps <= total_steps:
+      raise DataError(f"data.real_tail_steps={tail_steps} must be in "
+                      f"(0, total steps = {total_steps}]")
+    if frac == 1 or "synth" not in sources:
+      raise DataError("data.real_tail_steps needs synthesized photos in the "
+                      "head of the run (synth_name set, real_fraction < 1)")
+    tail = grain.MapDataset.source(sources["real"]).shuffle(
+        seed=seed + 17).repeat()
+    # The switch is in elements, so batch total_steps - N is the first
+    # all-real batch whatever the process count (ProcessRows cuts after).
+    ds = grain.MapDataset.source(
+        _Tail(ds, tail, (total_steps - tail_steps) * config.batch_size))
   crop, std = config.data.crop, tuple(config.data.std)
   strength = config.data.photometric
   turn_max = np.asarray(config.data.rotate_deg, np.float64)
