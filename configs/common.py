@@ -63,7 +63,9 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                 # how much synthesis is worth when the walk is sparse.
                 real_every=1,
                 # > 0: the last N steps train on the real train frames only
-                # (a fine-tune after the synthesized photos).
+                # (a fine-tune after the synthesized photos). At N = 200 of
+                # the demo's 1000 it left testA where it was, over 3 seeds
+                # (docs/training.md, "Real-frame tail").
                 real_tail_steps=0,
                 # Max |tilt, pan, roll| (degrees) of the label-consistent
                 # turn each train photo gets (input_pipeline.turned_crop);
