@@ -37,7 +37,10 @@ rotation is best at w = 0.3 (2.41 deg), position flat for w <= 0.1
 --config.data.rotate_deg=2,2,2 turns each train photo (and its label) by
 up to 2 deg: at 1000 steps GoogLePose-dagger 0.63 m / 1.70 deg against
 0.95 m / 2.00 deg plain, within the spread of 1250 plain steps, its
-wall-clock (docs/training.md, "Turned photos").
+wall-clock (docs/training.md, "Turned photos"); at 3e-3 over 3 seeds
+0.45 m / 1.44 deg against 0.52 m / 1.34 deg, testB 1.32 m / 3.57 deg
+against 1.66 / 4.06, while PoseNet* turned goes from 0.79 m / 1.54 deg
+to 1.31 m / 1.21 deg ("Real-frame tail, and turned photos at 3e-3").
 The tiny preset runs in CI.
 """
 
