@@ -71,6 +71,10 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                 # turn each train photo gets (input_pipeline.turned_crop);
                 # 0 = the paper's plain centre crop.
                 rotate_deg=(0.0, 0.0, 0.0),
+                # > 0: the crop is resized to this side before the net (its
+                # field of view kept, its pixels per degree scaled); 0 = the
+                # crop as it is. An A/B of the input's angular resolution.
+                input_size=0,
                 num_threads=8 if preset == "gpu" else 2)
   c.batch_size = {"tiny": 8, "demo": 32, "gpu": 64, "paper": 90}[preset]
   c.accum_steps = 1

@@ -83,7 +83,8 @@ class TrainState:
 
 
 def _model_input_shape(config):
-  return (1, config.data.crop, config.data.crop, 3)
+  side = input_pipeline.net_side(config)
+  return (1, side, side, 3)
 
 
 def init_state(config, model, tx_factory, steps_per_epoch):

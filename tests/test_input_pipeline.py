@@ -146,6 +146,33 @@ def test_center_crop_and_mean_subtraction():
     input_pipeline.center_crop(img, 8)
 
 
+def test_resize_is_pils_antialiased_bilinear():
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  rng = np.random.default_rng(0)
+  img = rng.uniform(0, 255, (112, 112, 3)).astype(np.float32)
+  for side in (84, 56, 150):
+    ours = input_pipeline.resize_square(img, side)
+    pil = np.stack([np.asarray(Image.fromarray(img[..., c], mode="F").resize(
+        (side, side), Image.Resampling.BILINEAR)) for c in range(3)], -1)
+    np.testing.assert_allclose(ours, pil, atol=1e-3)
+  w = input_pipeline.resize_weights(112, 84)
+  np.testing.assert_allclose(w.sum(axis=1), 1, rtol=1e-6)
+
+
+def test_input_size_resizes_the_crop_the_net_sees(scene):
+  c = _config(scene, **{"data.real_fraction": 1.0, "data.input_size": 40})
+  sources = input_pipeline.train_sources(c)
+  batch = input_pipeline.train_dataset(c, sources, [0.0, 0.0, 0.0])[0]
+  assert batch["image"].shape == (8, 40, 40, 3)
+  plain = input_pipeline.train_dataset(_config(scene, **{
+      "data.real_fraction": 1.0}), sources, [0.0, 0.0, 0.0])[0]
+  np.testing.assert_allclose(
+      batch["image"], input_pipeline.resize_square(plain["image"], 40),
+      atol=1e-4)
+  with pytest.raises(input_pipeline.DataError, match="input_size"):
+    input_pipeline.net_side(_config(scene, **{"data.input_size": -1}))
+
+
 def test_missing_shards_name_the_file(tmp_path):
   c = _config(tmp_path)
   with pytest.raises(input_pipeline.DataError, match="manifest.json"):

@@ -97,18 +97,22 @@ def scene(tmp_path_factory):
 
 
 @pytest.mark.slow
-# (position, rotation) anchors: none, and both sets at once.
-@pytest.mark.parametrize("anchors,rotation_anchors", [(0, 0), (4, 3)])
+# (position, rotation) anchors: none, and both sets at once; the second
+# also resizes the 56 px crop to 40 px before the net (data.input_size).
+@pytest.mark.parametrize("anchors,rotation_anchors,input_size",
+                         [(0, 0, 0), (4, 3, 40)])
 def test_tiny_googlepose_cli_writes_metrics_and_config(scene, tmp_path,
                                                        anchors,
-                                                       rotation_anchors):
+                                                       rotation_anchors,
+                                                       input_size):
   work = tmp_path / "run"
   t = time.time()
   r = run_train(["--config",
                  f"configs/googlepose.py:preset=tiny,scene_dir={scene}",
                  "--workdir", str(work), "--no_progress",
                  f"--config.model.anchors={anchors}",
-                 f"--config.model.rotation_anchors={rotation_anchors}"])
+                 f"--config.model.rotation_anchors={rotation_anchors}",
+                 f"--config.data.input_size={input_size}"])
   elapsed = time.time() - t
   assert r.returncode == 0, r.stderr[-3000:]
   assert elapsed < 120, f"tiny run took {elapsed:.0f} s"

@@ -62,12 +62,15 @@ class Predictor:
       raise ValueError(f"images must be uint8 [N, S, S, 3], got "
                        f"{images.dtype} {images.shape}")
     crop = self.config.data.crop
+    side = input_pipeline.net_side(self.config)
     out = []
     for start in range(0, len(images), self.batch_size):
       chunk = images[start:start + self.batch_size]
       n = len(chunk)
-      x = input_pipeline.normalize(
-          input_pipeline.center_crop(chunk, crop), self.mean, self.std)
+      x = input_pipeline.center_crop(chunk, crop)
+      if side != crop:
+        x = input_pipeline.resize_square(x, side)
+      x = input_pipeline.normalize(x, self.mean, self.std)
       if n < self.batch_size:  # one compiled shape for every call
         x = np.concatenate([x, np.zeros((self.batch_size - n,) + x.shape[1:],
                                         x.dtype)])

@@ -187,6 +187,41 @@ def center_crop(images: np.ndarray, crop: int) -> np.ndarray:
   return images[..., top:top + crop, left:left + crop, :]
 
 
+def net_side(config) -> int:
+  """The side of the square image the net sees: data.input_size, else the
+  crop itself (the paper's)."""
+  size = int(config.data.get("input_size", 0))
+  if size < 0:
+    raise DataError(f"data.input_size={size}: use a side in pixels, or 0 "
+                    "for the crop as it is")
+  return size or int(config.data.crop)
+
+
+def resize_weights(src: int, dst: int) -> np.ndarray:
+  """[dst, src] rows of a linear (triangle) resample from src to dst pixels,
+  its support widened by the scale when shrinking (PIL's antialiased
+  BILINEAR), so a smaller side averages what it drops instead of aliasing.
+  Each row sums to 1."""
+  scale = src / dst
+  support = max(scale, 1.0)
+  centres = (np.arange(dst) + 0.5) * scale
+  taps = np.arange(src) + 0.5
+  w = np.maximum(0.0, 1.0 - np.abs(taps[None, :] - centres[:, None]) / support)
+  return (w / w.sum(axis=1, keepdims=True)).astype(np.float32)
+
+
+def resize_square(images: np.ndarray, side: int) -> np.ndarray:
+  """[..., S, S, C] -> float32 [..., side, side, C] (resize_weights on both
+  axes); the same crop seen with fewer or more pixels, its field of view
+  unchanged, so the input's angular resolution is what changes."""
+  images = np.asarray(images, np.float32)
+  if images.shape[-3] == side and images.shape[-2] == side:
+    return images
+  rows = resize_weights(images.shape[-3], side)
+  cols = resize_weights(images.shape[-2], side)
+  return np.einsum("ij,...jkc,lk->...ilc", rows, images, cols)
+
+
 def turned_crop(image: np.ndarray, k, turn, crop: int) -> np.ndarray:
   """The centre crop that `image`'s camera (intrinsics k) sees turned by `turn`.
 
@@ -262,7 +297,8 @@ def shard_intrinsics(sources) -> np.ndarray:
 def train_dataset(config, sources, mean, process_index: int = 0,
                   process_count: int = 1,
                   total_steps: int = 0) -> grain.MapDataset:
-  """Batches {"image": float32 [B, crop, crop, 3], "pose": [B, 10]} by index.
+  """Batches {"image": float32 [B, side, side, 3], "pose": [B, 10]} by index
+  (side: net_side, the crop unless data.input_size resizes it).
 
   B is this process's share of config.batch_size. Index b is batch b of the
   run, whatever process or restart reads it. With data.real_tail_steps = N,
@@ -297,6 +333,7 @@ def train_dataset(config, sources, mean, process_index: int = 0,
     ds = grain.MapDataset.source(
         _Tail(ds, tail, (total_steps - tail_steps) * config.batch_size))
   crop, std = config.data.crop, tuple(config.data.std)
+  side = net_side(config)
   strength = config.data.photometric
   turn_max = np.asarray(config.data.rotate_deg, np.float64)
   k = shard_intrinsics(sources) if turn_max.any() else None
@@ -313,6 +350,8 @@ def train_dataset(config, sources, mean, process_index: int = 0,
     if strength > 0:  # seeded by the global stream index: any process count
       rng = np.random.default_rng([seed, 7, index])
       image = photometric(image, strength, rng)
+    if side != crop:
+      image = resize_square(image, side)
     return {"image": normalize(image, mean, std),
             "pose": pose.astype(np.float32)}
 
