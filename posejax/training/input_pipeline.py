@@ -219,7 +219,11 @@ def resize_square(images: np.ndarray, side: int) -> np.ndarray:
     return images
   rows = resize_weights(images.shape[-3], side)
   cols = resize_weights(images.shape[-2], side)
-  return np.einsum("ij,...jkc,lk->...ilc", rows, images, cols)
+  # Two tensordots, one axis each (BLAS): one einsum over both loops over
+  # all four pixel indices at once, ~2000x slower at 112 -> 84.
+  x = np.tensordot(images, rows, axes=([-3], [1]))  # [..., W, C, side]
+  x = np.tensordot(x, cols, axes=([-3], [1]))  # [..., C, side, side]
+  return np.ascontiguousarray(np.moveaxis(x, -3, -1))
 
 
 def turned_crop(image: np.ndarray, k, turn, crop: int) -> np.ndarray:
