@@ -119,6 +119,13 @@ def test_run_curves_draw_every_logged_part(tmp_path):
   (work / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
   assert figures.main(["run_curves", str(work), "--out",
                        str(tmp_path / "cli.png")]) == 0
+  # The format follows the name: a .jpg is a JPEG, not a PNG misnamed.
+  assert figures.main(["run_curves", str(work), "--out",
+                       str(tmp_path / "cli.jpg")]) == 0
+  assert Image.open(tmp_path / "cli.jpg").format == "JPEG"
+  with pytest.raises(figures.FigureError, match="cli.gif.*format"):
+    figures.run_curves_figure(tmp_path / "cli.gif", rows)
+  assert not list(tmp_path.glob("cli.gif*"))
 
 
 def test_photo_grid_shows_each_source_as_a_row(tmp_path):

@@ -1,4 +1,4 @@
-"""Result figures as PNG: scene maps, error CDFs, training curves.
+"""Result figures (PNG, or as the name says): scene maps, error CDFs, training curves.
 
     python -m posejax.eval.figures map --workdir runs/x [--split testA] \
         --out map.png
@@ -35,12 +35,24 @@ class FigureError(ValueError):
   """An input a figure cannot be drawn from."""
 
 
+# The image format follows the name, so a curves.jpg is a JPEG (docs
+# commit curves as JPEG, a third of the PNG's bytes).
+FORMATS = {".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg", ".svg": "svg",
+           ".pdf": "pdf"}
+
+
 def save(fig, out) -> pathlib.Path:
-  """fig as a PNG at out, written to a temporary name and renamed; closed."""
+  """fig at out in the format its suffix names (FORMATS), written to a
+  temporary name and renamed; closed."""
   out = pathlib.Path(out)
   try:
+    fmt = FORMATS.get(out.suffix.lower())
+    if fmt is None:
+      raise FigureError(f"{out}: cannot tell the image format from "
+                        f"{out.suffix or 'no suffix'!r}; name it "
+                        f"{', '.join(FORMATS)}")
     with atomic.writing(out) as f:
-      fig.savefig(f, format="png", dpi=110, bbox_inches="tight")
+      fig.savefig(f, format=fmt, dpi=110, bbox_inches="tight")
   finally:
     plt.close(fig)
   return out
