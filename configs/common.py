@@ -73,7 +73,10 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                 rotate_deg=(0.0, 0.0, 0.0),
                 # > 0: the crop is resized to this side before the net (its
                 # field of view kept, its pixels per degree scaled); 0 = the
-                # crop as it is. An A/B of the input's angular resolution.
+                # crop as it is. An A/B of the input's angular resolution:
+                # 84 and 160 px left GoogLePose†'s testA rotation at
+                # 1.63 / 1.66 deg against 1.60 at the crop's 112 (3 seeds,
+                # docs/training.md "Input resolution"), so 0 stays.
                 input_size=0,
                 num_threads=8 if preset == "gpu" else 2)
   c.batch_size = {"tiny": 8, "demo": 32, "gpu": 64, "paper": 90}[preset]
