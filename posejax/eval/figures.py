@@ -1,4 +1,5 @@
-"""Result figures (PNG, or as the name says): scene maps, error CDFs, training curves.
+"""Result figures, PNG or as the name says: scene maps, error CDFs,
+training curves.
 
     python -m posejax.eval.figures map --workdir runs/x [--split testA] \
         --out map.png

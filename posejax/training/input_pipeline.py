@@ -23,6 +23,7 @@ label noise (a shifted crop would be a pan whose label did not move).
 
 from __future__ import annotations
 
+import functools
 import json
 import pathlib
 
@@ -197,17 +198,21 @@ def net_side(config) -> int:
   return size or int(config.data.crop)
 
 
+@functools.lru_cache(maxsize=8)
 def resize_weights(src: int, dst: int) -> np.ndarray:
   """[dst, src] rows of a linear (triangle) resample from src to dst pixels,
   its support widened by the scale when shrinking (PIL's antialiased
   BILINEAR), so a smaller side averages what it drops instead of aliasing.
-  Each row sums to 1."""
+  Each row sums to 1. Cached (read-only): every train image asks for the
+  same two."""
   scale = src / dst
   support = max(scale, 1.0)
   centres = (np.arange(dst) + 0.5) * scale
   taps = np.arange(src) + 0.5
   w = np.maximum(0.0, 1.0 - np.abs(taps[None, :] - centres[:, None]) / support)
-  return (w / w.sum(axis=1, keepdims=True)).astype(np.float32)
+  w = (w / w.sum(axis=1, keepdims=True)).astype(np.float32)
+  w.setflags(write=False)
+  return w
 
 
 def resize_square(images: np.ndarray, side: int) -> np.ndarray:
