@@ -8,27 +8,27 @@ Command:
   python -m posejax.train --config configs/googlepose.py:preset=demo,scene_dir=data/x \
       --workdir runs/googlepose
 Result (demo preset: GroupNorm, CoordConv, standardized residuals with
-yaw as (sin, cos) and roll's w = 3, position as 64 anchors plus an offset
-and the heading as 16, warm-up to 3e-3 + cosine, 1000 steps, photos
-within +-15 deg of the capture's headings with its pitch and roll, spread
-over their grid cells), over 3 seeds on c8d128c's `make demo` scene
-(docs/training.md, "Roll's weight adopted"): GoogLePose-dagger testA
-median 0.421 m (0.315-0.455) / 1.28 deg (0.92-1.77), testB 1.33 m /
-3.47 deg, against PoseNet* 0.977 m / 1.46 deg; with w = 1 0.635 m /
-1.55 deg. Before roll's weight, Table 2 over 3 seeds on e0f27da's `make demo` scene
-(experiments/results/table2.md): GoogLePose-dagger testA median 0.47 m
-(0.34-0.55) / 1.75 deg (1.66-1.79), testB 1.43 m / 3.55 deg, against
-PoseNet* 0.85 m / 1.40 deg. At a peak of 1e-3 and the old testB, on
-d0a0954's scene (table2_2026-12-22_heading_anchors.md): 0.59 m / 1.74
-deg, testB 1.69 m / 5.33 deg. On photos rendered from the true place
-(synth_name=demo_oracle, posejax.synth.oracle): 0.63 m / 1.93 deg over
-3 seeds (docs/training.md, "Oracle photos"). Without the heading
-anchors, on 357da76's
-scene (table2_2026-12-22_position_anchors.md): 0.41 m / 2.02 deg; on the
-courtyard they took rotation from 5.82 to 3.16 deg (docs/training.md,
-"Heading anchors"). GoogLePose (synthesized only, seed 0, position
-anchors only) 0.78 m / 3.28 deg and 1.46 m / 6.24 deg. Before the
-anchors and the cells, Table 2 (table2_2026-12-21_planar.md):
+yaw as (sin, cos) and roll's w = 3, position as 64 anchors plus an
+offset and the heading as 16, warm-up to 3e-3 + cosine, 1000 steps,
+photos within +-15 deg of the capture's headings with its pitch and
+roll, spread over their grid cells), over 3 seeds on c8d128c's `make
+demo` scene (docs/training.md, "Roll's weight adopted"):
+GoogLePose-dagger testA median 0.421 m (0.315-0.455) / 1.28 deg
+(0.92-1.77), testB 1.33 m / 3.47 deg, against PoseNet* 0.977 m / 1.46
+deg; with w = 1 0.635 m / 1.55 deg. Before roll's weight, Table 2 over 3
+seeds on e0f27da's `make demo` scene (experiments/results/table2.md):
+GoogLePose-dagger testA median 0.47 m (0.34-0.55) / 1.75 deg
+(1.66-1.79), testB 1.43 m / 3.55 deg, against PoseNet* 0.85 m / 1.40
+deg. At a peak of 1e-3 and the old testB, on d0a0954's scene
+(table2_2026-12-22_heading_anchors.md): 0.59 m / 1.74 deg, testB 1.69 m
+/ 5.33 deg. On photos rendered from the true place
+(synth_name=demo_oracle, posejax.synth.oracle): 0.63 m / 1.93 deg over 3
+seeds (docs/training.md, "Oracle photos"). Without the heading anchors,
+on 357da76's scene (table2_2026-12-22_position_anchors.md): 0.41 m /
+2.02 deg; on the courtyard they took rotation from 5.82 to 3.16 deg
+(docs/training.md, "Heading anchors"). GoogLePose (synthesized only,
+seed 0, position anchors only) 0.78 m / 3.28 deg and 1.46 m / 6.24 deg.
+Before the anchors and the cells, Table 2 (table2_2026-12-21_planar.md):
 0.95 m / 1.61 deg.
 The paper's form: --config.model.norm=none --config.loss.units=raw
 --config.loss.rotation=euler --config.optim.decay=step
