@@ -106,18 +106,14 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
     # a warm-up and a cosine decay. The paper's form stays selectable:
     # --config.model.norm=none --config.loss.units=raw
     # --config.loss.rotation=euler --config.optim.decay=step
-    # --config.model.rotation_anchors=0 --config.loss.w=1,1,1,1,1,1.
+    # --config.model.rotation_anchors=0.
     c.model.norm = "group"
     c.loss.units, c.loss.rotation = "standardized", "yaw_sincos"
-    # Roll's residual times 3: standardized, pitch and roll share one scale
-    # (their RMS spread, 5.8 deg on the stadium, where roll's own is
-    # 1.1 deg), so with w = 1 roll barely entered the loss and stayed at
-    # the mean. Over 3 seeds on two stadium preparations GoogLePose-dagger's
-    # testA rotation went from 1.60 to 1.48 deg and from 1.55 to 1.28 deg,
-    # roll from 0.71 to 0.41 and from 0.63 to 0.46 deg (ranges apart); at 5
-    # yaw and pitch gave it back (docs/training.md, "A roll weight").
-    # PoseNet's loss has no w.
-    c.loss.w = (1.0, 1.0, 1.0, 1.0, 1.0, 3.0)
+    # Roll's w stays 1. Weighted 3x (--config.loss.w=1,1,1,1,1,3), over 3
+    # seeds GoogLePose-dagger's testA rotation went from 1.60 to 1.48 deg
+    # and from 1.55 to 1.28 deg on two stadium preparations, but from 2.45
+    # to 3.08 deg on the courtyard, whose walk looks around the whole
+    # circle: yaw paid for roll there (docs/training.md, "Roll's weight").
     c.optim.decay, c.optim.warmup_steps = "cosine", {"tiny": 3, "demo": 30,
                                                       "gpu": 100}[preset]
     c.eval_every_steps = {"tiny": 20, "demo": 100, "gpu": 500}[preset]

@@ -8,15 +8,15 @@ Command:
   python -m posejax.train --config configs/googlepose.py:preset=demo,scene_dir=data/x \
       --workdir runs/googlepose
 Result (demo preset: GroupNorm, CoordConv, standardized residuals with
-yaw as (sin, cos) and roll's w = 3, position as 64 anchors plus an
-offset and the heading as 16, warm-up to 3e-3 + cosine, 1000 steps,
-photos within +-15 deg of the capture's headings with its pitch and
-roll, spread over their grid cells), over 3 seeds on c8d128c's `make
-demo` scene (docs/training.md, "Roll's weight adopted"):
-GoogLePose-dagger testA median 0.421 m (0.315-0.455) / 1.28 deg
-(0.92-1.77), testB 1.33 m / 3.47 deg, against PoseNet* 0.977 m / 1.46
-deg; with w = 1 0.635 m / 1.55 deg. Before roll's weight, Table 2 over 3
-seeds on e0f27da's `make demo` scene (experiments/results/table2.md):
+yaw as (sin, cos), position as 64 anchors plus an offset and the heading
+as 16, warm-up to 3e-3 + cosine, 1000 steps, photos within +-15 deg of
+the capture's headings with its pitch and roll, spread over their grid
+cells), over 3 seeds on c8d128c's `make demo` scene (docs/training.md,
+"Roll's weight"): GoogLePose-dagger testA median 0.635 m (0.445-0.902) /
+1.55 deg (1.31-1.57), testB 1.47 m / 3.33 deg, against PoseNet* 0.977 m
+/ 1.46 deg; with roll's w = 3 (--config.loss.w=1,1,1,1,1,3) 0.421 m /
+1.28 deg there, but on the courtyard 3.08 deg against 2.45. Table 2 over
+3 seeds on e0f27da's `make demo` scene (experiments/results/table2.md):
 GoogLePose-dagger testA median 0.47 m (0.34-0.55) / 1.75 deg
 (1.66-1.79), testB 1.43 m / 3.55 deg, against PoseNet* 0.85 m / 1.40
 deg. At a peak of 1e-3 and the old testB, on d0a0954's scene
@@ -32,7 +32,7 @@ Before the anchors and the cells, Table 2 (table2_2026-12-21_planar.md):
 0.95 m / 1.61 deg.
 The paper's form: --config.model.norm=none --config.loss.units=raw
 --config.loss.rotation=euler --config.optim.decay=step
---config.model.rotation_anchors=0 --config.loss.w=1,1,1,1,1,1. The paper's loss
+--config.model.rotation_anchors=0. The paper's loss
 alone (--config.loss.units=raw --config.loss.rotation=euler
 --config.model.rotation_anchors=0 --config.loss.w=1,1,1,w,w,w, the demo's
 recipe otherwise) is swept over w in experiments/results/w_ablation.md:
