@@ -29,10 +29,9 @@ NAME = "w_ablation"
 DEFAULTS = {"seeds": "0,1,2", "w": "0.1,0.3,1,3,10,30",
             "beta": "50,150,500,1500,5000,15000",
             "arms": "euler,learned,posenet", "model": "googlepose_dagger"}
-# The paper's loss, which has no unitless rotation part to anchor, with
-# w = 1 set here, whatever the recipe's w (configs/common.py).
+# The paper's loss, which has no unitless rotation part to anchor.
 EULER = {"loss.units": "raw", "loss.rotation": "euler",
-         "model.rotation_anchors": 0, "loss.w": (1.0,) * 6}
+         "model.rotation_anchors": 0}
 
 
 def _opt(ctx, key):
