@@ -333,6 +333,22 @@ def slerp(q0, q1, t):
   return canonical_quat(w0 * q0 + w1 * q1)
 
 
+def mean_rotation(r, axis: int = 0):
+  """Chordal L2 mean of [..., 3, 3] rotations along `axis`: the rotation
+  nearest (Frobenius) to their elementwise mean, by SVD.
+
+  It needs no quaternion signs (q and -q are one rotation, so averaging
+  quaternions depends on which sign each has), and for rotations a few
+  degrees apart it is the geodesic mean to second order.
+  """
+  xp = _xp(r)
+  m = xp.mean(xp.asarray(r), axis=axis)
+  u, _, vt = xp.linalg.svd(m)
+  d = xp.sign(xp.linalg.det(u @ vt))
+  fix = xp.stack([xp.ones_like(d), xp.ones_like(d), d], -1)[..., None, :]
+  return (u * fix) @ vt
+
+
 def random_quats(n, rng: np.random.Generator):
   """n uniformly distributed rotations as wxyz quaternions (Shoemake 1992)."""
   u1, u2, u3 = rng.random((3, n))

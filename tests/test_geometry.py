@@ -178,6 +178,30 @@ def test_slerp_ends_and_midpoint():
   np.testing.assert_allclose(2 * e0, geometry.quat_error_deg(q0, q1), atol=1e-9)
 
 
+def test_mean_rotation_is_the_centre_of_a_symmetric_spread():
+  # Turns of +-a about one axis average to the centre; scipy's mean of the
+  # same rotations (its quaternion-eigenvector mean) agrees for spreads of a
+  # few degrees, whatever the quaternions' signs.
+  rng = np.random.default_rng(8)
+  centre = geometry.random_rotations(1, rng)[0]
+  axis = rng.normal(size=3)
+  axis /= np.linalg.norm(axis)
+  turns = Rotation.from_rotvec(np.outer([-3.0, 3.0], axis), degrees=True)
+  r = centre @ turns.as_matrix()
+  np.testing.assert_allclose(geometry.mean_rotation(r), centre, atol=1e-12)
+  spread = centre @ Rotation.from_rotvec(
+      rng.normal(scale=2.0, size=(5, 3)), degrees=True).as_matrix()
+  want = Rotation.from_matrix(spread).mean().as_matrix()
+  got = geometry.mean_rotation(spread)
+  assert geometry.rotation_error_deg(got, want) < 1e-3
+  np.testing.assert_allclose(got @ got.T, np.eye(3), atol=1e-12)
+  assert np.linalg.det(got) == pytest.approx(1.0)
+  # Along another axis, batched: [frames, members, 3, 3] -> [frames, 3, 3].
+  both = np.stack([r, spread[:2]])
+  np.testing.assert_allclose(geometry.mean_rotation(both, axis=1)[0], centre,
+                             atol=1e-12)
+
+
 def test_random_rotations_are_uniform():
   r = geometry.random_rotations(20_000, np.random.default_rng(7))
   # For Haar-uniform rotations E[R] = 0 and the angle has density
