@@ -1,5 +1,4 @@
-"""Scores the average of several runs' predictions: how much of an error is
-one run's noise.
+"""Scores the frame-by-frame average of several evaluated runs.
 
     python -m posejax.eval.ensemble --out runs/ens [--split testA]... W1 W2 W3
 
@@ -9,8 +8,9 @@ their mean, rotations by their chordal mean, `geometry.mean_rotation`)
 and scores the result as `evaluate` scores one run: `out/eval/<split>.json`
 (the summary and the members) and `out/eval/<split>.csv`. Members must
 have scored the same frames against the same labels. Seeds of one recipe
-make a seed ensemble: where it beats every seed, the seeds disagree
-frame by frame, and that part of their error is noise, not bias.
+make a seed ensemble, which tells how much of an error is one run's
+noise: where it beats every seed, the seeds disagree frame by frame, and
+that part of their error is noise, not bias.
 """
 
 from __future__ import annotations
