@@ -10,7 +10,10 @@ without synthesized photos, like PoseNet*, is scored on the preset's
 synthesis), `train` the real train frames, and `DIR:SPLIT` any shard
 directory (relative paths are tried against the scene dir too, so
 `synth/dusk:testA` works). Writes `W/eval/<name>.json` (summary, timing,
-model size) and `W/eval/<name>.csv` (one row per frame). With --retrieval
+model size) and `W/eval/<name>.csv` (one row per frame); with --step N they
+go to `W/eval/step_N/` instead, so the final scores, which sweeps, the
+demo report and the figures read from `W/eval/`, stay the final step's.
+With --retrieval
 the method is the nearest-neighbour baseline (posejax.eval.retrieval)
 against the real train frames or the synthesized train photos; W then only
 receives its config.json and eval/.
@@ -149,13 +152,21 @@ def read_frames_csv(path) -> dict[str, np.ndarray]:
           "true": body[:, 12:22]}
 
 
+def eval_dir(workdir, step: int | None = None) -> pathlib.Path:
+  """Where a run's scores go: `W/eval/`, or `W/eval/step_N/` for an
+  explicitly chosen checkpoint, which must not pass for the final one."""
+  out = pathlib.Path(workdir) / "eval"
+  return out if step is None else out / f"step_{step}"
+
+
 def evaluate(predictor, workdir, spec: str = "testA",
              batch_size: int | None = None, latency_runs: int = 0,
-             progress: bool = True, verify: bool = False) -> dict:
+             progress: bool = True, verify: bool = False,
+             out_dir=None) -> dict:
   """Scores `predictor` on split `spec`; writes and returns the summary.
 
   batch_size defaults to the predictor's own (it pads every call to it, so a
-  smaller one only wastes work).
+  smaller one only wastes work). out_dir defaults to `eval_dir(workdir)`.
   """
   workdir = pathlib.Path(workdir)
   batch_size = batch_size or int(getattr(predictor, "batch_size", 32))
@@ -176,7 +187,7 @@ def evaluate(predictor, workdir, spec: str = "testA",
   }
   if latency_runs:
     summary.update(latency_ms(predictor, data[0]["image"], latency_runs))
-  out_dir = workdir / "eval"
+  out_dir = pathlib.Path(out_dir) if out_dir else eval_dir(workdir)
   out_dir.mkdir(parents=True, exist_ok=True)
   write_frames_csv(out_dir / f"{name}.csv", data.all_names(), pred, true,
                    pos_err, rot_err)
@@ -216,7 +227,8 @@ def main(argv=None) -> int:
                       help="testA, testB, train or DIR:SPLIT (repeatable; "
                       "default testA)")
   parser.add_argument("--step", type=int, default=None,
-                      help="checkpoint step (default: the latest)")
+                      help="checkpoint step (default: the latest); its "
+                      "scores go to W/eval/step_N/")
   parser.add_argument("--batch_size", type=int, default=None,
                       help="default: the run's eval batch size")
   parser.add_argument("--latency_runs", type=int, default=0,
@@ -247,7 +259,8 @@ def main(argv=None) -> int:
   for spec in args.split or ["testA"]:
     try:
       summary = evaluate(predictor, workdir, spec, args.batch_size,
-                         args.latency_runs, verify=args.verify)
+                         args.latency_runs, verify=args.verify,
+                         out_dir=eval_dir(workdir, args.step))
     except (EvalError, shards.ShardError, ValueError) as e:
       print(f"error: {workdir}: split {spec}: {e}", file=sys.stderr)
       return 2

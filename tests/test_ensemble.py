@@ -39,6 +39,11 @@ def test_opposite_errors_cancel_and_the_summary_names_its_members(tmp_path):
     w = tmp_path / f"seed{len(members)}"
     _write_member(w, names, pred, true)
     members.append(w)
+  # A member may be an eval folder, as `evaluate --step N` writes.
+  step_dir = members[1] / "eval" / "step_800"
+  step_dir.mkdir()
+  (members[1] / "eval" / "testA.csv").rename(step_dir / "testA.csv")
+  members[1] = step_dir
   out = tmp_path / "ens"
   assert ensemble.main([str(m) for m in members] + ["--out", str(out)]) == 0
   s = json.loads((out / "eval" / "testA.json").read_text())
@@ -46,7 +51,8 @@ def test_opposite_errors_cancel_and_the_summary_names_its_members(tmp_path):
   assert s["median_position_m"] < 1e-6
   assert s["median_rotation_deg"] < 1e-4
   assert s["member_median_rotation_deg"] == pytest.approx([2.0, 2.0], rel=1e-4)
-  assert s["members"] == [str(m / "eval" / "testA.csv") for m in members]
+  assert s["members"] == [str(members[0] / "eval" / "testA.csv"),
+                          str(step_dir / "testA.csv")]
   frames = evaluate.read_frames_csv(out / "eval" / "testA.csv")
   assert frames["names"] == names
   np.testing.assert_allclose(frames["true"], true, atol=1e-6)

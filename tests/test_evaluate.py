@@ -94,6 +94,22 @@ def test_evaluate_writes_known_summary_and_frames(tmp_path):
   np.testing.assert_allclose(frames["true"], rows, atol=1e-6)
 
 
+def test_an_explicit_step_is_scored_beside_the_final_scores(tmp_path):
+  # `evaluate --step N` must not replace W/eval/, which sweeps, the demo
+  # report and the figures read as the run's final scores.
+  scene, rows = _scene(tmp_path)
+  pred = IndexPredictor(scene, rows)
+  work = tmp_path / "run"
+  assert evaluate.eval_dir(work) == work / "eval"
+  evaluate.evaluate(pred, work, "testA", progress=False)
+  final = (work / "eval" / "testA.json").read_bytes()
+  step_dir = evaluate.eval_dir(work, 800)
+  assert step_dir == work / "eval" / "step_800"
+  evaluate.evaluate(pred, work, "testA", progress=False, out_dir=step_dir)
+  assert (step_dir / "testA.json").exists() and (step_dir / "testA.csv").exists()
+  assert (work / "eval" / "testA.json").read_bytes() == final
+
+
 def test_split_specs_resolve_to_the_scene_layout(tmp_path):
   scene, rows = _scene(tmp_path)
   pred = IndexPredictor(scene, rows)

@@ -3,7 +3,8 @@
     python -m posejax.eval.ensemble --out runs/ens [--split testA]... W1 W2 W3
 
 Reads each member's `W/eval/<split>.csv` (the per-frame predictions
-`posejax.evaluate` wrote), averages them frame by frame (positions by
+`posejax.evaluate` wrote; a member may also be an eval folder such as
+`W/eval/step_800`, what `evaluate --step 800` writes), averages them frame by frame (positions by
 their mean, rotations by their chordal mean, `geometry.mean_rotation`)
 and scores the result as `evaluate` scores one run: `out/eval/<split>.json`
 (the summary and the members) and `out/eval/<split>.csv`. Members must
@@ -27,13 +28,17 @@ from posejax import shards
 from posejax.eval import metrics
 
 
-def read_member(workdir, spec: str) -> dict:
-  path = pathlib.Path(workdir) / "eval" / f"{evaluate.eval_name(spec)}.csv"
-  if not path.is_file():
-    raise evaluate.EvalError(
-        f"{path}: no per-frame predictions; run python -m posejax.evaluate "
-        f"--workdir {workdir} --split {spec} first")
-  return {"path": path, **evaluate.read_frames_csv(path)}
+def read_member(member, spec: str) -> dict:
+  """A member's per-frame predictions on `spec`: a workdir's `eval/`, or an
+  eval folder itself (`W/eval/step_N/`, `evaluate --step N`)."""
+  member = pathlib.Path(member)
+  name = f"{evaluate.eval_name(spec)}.csv"
+  for path in (member / "eval" / name, member / name):
+    if path.is_file():
+      return {"path": path, **evaluate.read_frames_csv(path)}
+  raise evaluate.EvalError(
+      f"{member / 'eval' / name}: no per-frame predictions; run python -m "
+      f"posejax.evaluate --workdir {member} --split {spec} first")
 
 
 def average(members: list[dict]) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +92,8 @@ def main(argv=None) -> int:
   parser = argparse.ArgumentParser(
       prog="python -m posejax.eval.ensemble",
       description=__doc__.split("\n")[0])
-  parser.add_argument("workdirs", nargs="+", help="the members' workdirs")
+  parser.add_argument("workdirs", nargs="+",
+                      help="the members: workdirs, or eval folders")
   parser.add_argument("--out", required=True,
                       help="the ensemble's directory (out/eval/ is written)")
   parser.add_argument("--split", action="append", default=None,
