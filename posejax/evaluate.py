@@ -13,10 +13,9 @@ directory (relative paths are tried against the scene dir too, so
 model size) and `W/eval/<name>.csv` (one row per frame); with --step N they
 go to `W/eval/step_N/` instead, so the final scores, which sweeps, the
 demo report and the figures read from `W/eval/`, stay the final step's.
-With --retrieval
-the method is the nearest-neighbour baseline (posejax.eval.retrieval)
-against the real train frames or the synthesized train photos; W then only
-receives its config.json and eval/.
+With --retrieval the method is the nearest-neighbour baseline
+(posejax.eval.retrieval) against the real train frames or the synthesized
+train photos; W then only receives its config.json and eval/.
 """
 
 from __future__ import annotations

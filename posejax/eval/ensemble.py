@@ -4,10 +4,11 @@
 
 Reads each member's `W/eval/<split>.csv` (the per-frame predictions
 `posejax.evaluate` wrote; a member may also be an eval folder such as
-`W/eval/step_800`, what `evaluate --step 800` writes), averages them frame by frame (positions by
-their mean, rotations by their chordal mean, `geometry.mean_rotation`)
-and scores the result as `evaluate` scores one run: `out/eval/<split>.json`
-(the summary and the members) and `out/eval/<split>.csv`. Members must
+`W/eval/step_800`, what `evaluate --step 800` writes), averages them
+frame by frame (positions by their mean, rotations by their chordal mean,
+`geometry.mean_rotation`) and scores the result as `evaluate` scores one
+run: `out/eval/<split>.json` (the summary and the members) and
+`out/eval/<split>.csv`. Members must
 have scored the same frames against the same labels. Seeds of one recipe
 make a seed ensemble, which tells how much of an error is one run's
 noise: where it beats every seed, the seeds disagree frame by frame, and
@@ -68,7 +69,7 @@ def score(workdirs, out, spec: str = "testA") -> dict:
   """Averages the members' predictions on `spec`; writes and returns the
   summary."""
   if len(workdirs) < 2:
-    raise evaluate.EvalError("an ensemble needs at least two workdirs")
+    raise evaluate.EvalError("an ensemble needs at least two members")
   members = [read_member(w, spec) for w in workdirs]
   pred, true = average(members)
   pos_err, rot_err = metrics.errors(pred, true)
