@@ -8,11 +8,10 @@ Reads each member's `W/eval/<split>.csv` (the per-frame predictions
 frame by frame (positions by their mean, rotations by their chordal mean,
 `geometry.mean_rotation`) and scores the result as `evaluate` scores one
 run: `out/eval/<split>.json` (the summary and the members) and
-`out/eval/<split>.csv`. Members must
-have scored the same frames against the same labels. Seeds of one recipe
-make a seed ensemble, which tells how much of an error is one run's
-noise: where it beats every seed, the seeds disagree frame by frame, and
-that part of their error is noise, not bias.
+`out/eval/<split>.csv`. Members must have scored the same frames against
+the same labels. Seeds of one recipe make a seed ensemble, which tells how
+much of an error is one run's noise: where it beats every seed, the seeds
+disagree frame by frame, and that part of their error is noise, not bias.
 """
 
 from __future__ import annotations
@@ -80,7 +79,7 @@ def score(workdirs, out, spec: str = "testA") -> dict:
                  float(np.median(m["position_error_m"])) for m in members],
              "member_median_rotation_deg": [
                  float(np.median(m["rotation_error_deg"])) for m in members]}
-  out_dir = pathlib.Path(out) / "eval"
+  out_dir = evaluate.eval_dir(out)
   out_dir.mkdir(parents=True, exist_ok=True)
   name = evaluate.eval_name(spec)
   evaluate.write_frames_csv(out_dir / f"{name}.csv", members[0]["names"],
