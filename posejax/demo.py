@@ -234,6 +234,11 @@ def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models,
   from posejax.eval import figures  # pylint: disable=g-import-not-at-top
   figs = {"synthesized photos beside real frames":
           photo_grid(out, scene_dir, synth_name)}
+  for split in ("testA", "train"):  # posejax.synth.fidelity.gate's grids
+    grid = scene_dir / "fidelity" / f"gate_{split}.png"
+    if grid.exists():
+      figs[f"real | dense render at {split} poses"
+           + (" (frame left out)" if split == "train" else "")] = grid
   ply = scene_dir / "points.ply"
   pts, cols = figures.read_points(ply) if ply.exists() else (None, None)
   for split in ("testA", "testB"):
@@ -321,16 +326,20 @@ def write_report(out, scene_dir, results, records, demo, figs, args,
     prepared = sd.SceneDir(scene_dir)
     scene, metric = prepared.meta, prepared.metric
   units = "m" if metric else "SfM units"
+  from posejax.synth import fidelity  # pylint: disable=g-import-not-at-top
+  looks = fidelity.report_lines(scene_dir)
+  # Photos that do not look like the place void every learned row: first.
+  first = looks if looks[:1] and looks[0].startswith("**") else []
   lines = [
       f"# posejax demo: {scene.get('name', args.scene)}, preset {args.preset}",
       "",
       f"Command: `{args.command}` on {report.machine_description()}, "
-      f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
-      "", f"## Table 2 (median errors, positions in {units})", "",
+      f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
+      *first, *([""] if first else []), f"## Table 2 (median errors, positions in {units})", "",
       report.table2_markdown(results, units=units), "", claim, "",
       "## Data", "", *capture_lines(scene, scene_dir, out), "",
       coverage_lines(scene_dir, sd.synth_name(args.synth_name, args.preset)),
-      "",
+      "", *([] if first else looks), "",
       "## Wall time per stage", "", "| stage | seconds | status |",
       "|---|---|---|"]
   for stage, t in sorted(demo.timings.items(), key=stage_order):

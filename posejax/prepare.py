@@ -59,9 +59,11 @@ def parse_args(argv=None):
   p.add_argument("--level", default="auto", choices=["auto", "off"],
                  help="with --poses: turn an imported frame whose z is not "
                  "up to gravity-up (auto, the default) or keep it (off)")
-  p.add_argument("--path", default="walk", choices=["walk", "orbit"],
-                 help="--scene capture: a walk round the place, or an orbit "
-                 "looking down 30-60 deg at its centrepiece")
+  p.add_argument("--path", default="walk",
+                 choices=["walk", "orbit", "orbit_rolling"],
+                 help="--scene capture: a walk round the place, an orbit "
+                 "looking down 30-60 deg at its centrepiece, or that orbit "
+                 "rolled freely by +-60 deg")
   p.add_argument("--camera_height", type=float, default=None,
                  help="metres of the camera above the ground (sets scale)")
   p.add_argument("--scale", type=float, default=None,

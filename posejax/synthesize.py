@@ -206,6 +206,12 @@ def run(scene_dir, preset: str, name: str | None = None, variants=None,
   out = scene.root / "synth" / name
   config, poses = plan(scene, preset, name, variants, seed, shard_images,
                        sampler_overrides)
+  fidelity = None
+  if shard == 0:  # one process of a split run measures the model's look
+    from posejax.synth import fidelity as fid  # pylint: disable=g-import-not-at-top
+    fidelity = fid.gate(scene.root, preset, progress)
+    for line in fid.warning_lines(fidelity):
+      print(line, file=sys.stderr)
   scfg = sampler.SamplerConfig(**{
       k: tuple(v) if isinstance(v, list) else v
       for k, v in config["sampler"].items()})
@@ -271,7 +277,8 @@ def run(scene_dir, preset: str, name: str | None = None, variants=None,
   return {"out": str(out), "rendered": total, "seconds": elapsed,
           "images_per_s": total / elapsed if total and elapsed else None,
           "skipped_shards": len(mine) - len(todo),
-          "shards_left": len(missing), "manifest": manifest is not None}
+          "shards_left": len(missing), "manifest": manifest is not None,
+          "fidelity": fidelity}
 
 
 def render_poses(scene_dir, csv_path, out_dir, preset: str,

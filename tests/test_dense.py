@@ -102,13 +102,24 @@ def make_room_dir(root: pathlib.Path) -> pathlib.Path:
   return root
 
 
-def room_with_dense(tmp_path_factory) -> pathlib.Path:
-  """One room scene with its tiny dense model per test session."""
-  root = tmp_path_factory.getbasetemp() / "room_scene"
+def room_with_dense(tmp_path_factory, surface: str | None = None
+                    ) -> pathlib.Path:
+  """One room scene with its tiny dense model per test session (the
+  preset's surface, or `surface`'s in a copy of the scene)."""
+  base = tmp_path_factory.getbasetemp()
+  root = base / "room_scene"
+  if not root.exists():
+    make_room_dir(root)
+  cfg = dense.PRESETS["tiny"]
+  if surface is not None and surface != cfg.surface:
+    cfg = dense.override(cfg, [f"surface={surface}"])
+    other = base / f"room_scene_{surface}"
+    if not other.exists():
+      shutil.copytree(root, other, ignore=shutil.ignore_patterns(
+          "dense", "dense.lock", "synth", "fidelity"))
+    root = other
   if not dense.is_built(root):
-    if not root.exists():
-      make_room_dir(root)
-    dense.build(root, dense.PRESETS["tiny"], progress=False)
+    dense.build(root, cfg, progress=False)
   return root
 
 
@@ -166,9 +177,13 @@ def test_consistency_confirms_true_depth_and_rejects_wrong():
   assert bad.max() == 0
 
 
-def test_dense_model_renders_like_the_scene_at_held_out_poses(room):
+@pytest.mark.parametrize("surface", ["fused", "views"])
+def test_dense_model_renders_like_the_scene_at_held_out_poses(
+    surface, tmp_path_factory):
   """Most pixels drawn, in the right colours, at poses between the frames."""
+  room = room_with_dense(tmp_path_factory, surface)
   model = dense.load(room)
+  assert model.meta["config"]["surface"] == surface
   assert model.num_faces <= dense.PRESETS["tiny"].max_faces
   meta = json.loads((room / "scene.json").read_text())
   cam = Pinhole.from_dict(meta["shard_camera"])
@@ -181,7 +196,10 @@ def test_dense_model_renders_like_the_scene_at_held_out_poses(room):
       dense.cull(gl, cam, r_wc, p)
       rgb, depth = r.render(gl, r_wc, p, flat=True)
       covered = depth > 0
-      assert covered.mean() > 0.85  # tiny: 64 px depth maps, 16 frames
+      # tiny: 64 px depth maps, 16 frames. The fused surface loses a voxel
+      # or two at the frusta's edges (the walls' tops, seen by the frames'
+      # top rows only): 0.84-0.86 against the per-view meshes' 0.88-0.92.
+      assert covered.mean() > (0.8 if surface == "fused" else 0.85)
       err = np.abs(rgb.astype(float) - item["image"])[covered].mean()
       assert err < 30, f"mean abs colour error {err:.1f} at {item['name']}"
 
@@ -307,13 +325,16 @@ def test_dense_cli_overrides_name_the_bad_setting(tmp_path, capsys):
   assert not (tmp_path / "dense").exists()
 
 
-def test_dedupe_against_drawn_meshes_covers_at_least_as_much(tmp_path, room):
+def test_dedupe_against_drawn_meshes_covers_at_least_as_much(
+    tmp_path, tmp_path_factory):
   """dedupe_drawn keeps a surface wherever the earlier meshes leave it
   undrawn, so held-out views are covered at least as well."""
+  room = room_with_dense(tmp_path_factory, "views")
   shutil.copytree(room, tmp_path / "room", ignore=shutil.ignore_patterns(
-      "dense", "dense.lock", "synth"))
+      "dense", "dense.lock", "synth", "fidelity"))
   drawn = dense.build(tmp_path / "room", dense.override(
-      dense.PRESETS["tiny"], ["dedupe_drawn=true"]), progress=False)
+      dense.PRESETS["tiny"], ["surface=views", "dedupe_drawn=true"]),
+                      progress=False)
   assert drawn.meta["config"]["dedupe_drawn"] is True
   assert drawn.num_faces <= dense.PRESETS["tiny"].max_faces
   meta = json.loads((room / "scene.json").read_text())

@@ -151,6 +151,38 @@ def test_rotation_between_is_the_smallest_turn():
     assert abs(turn - geometry.angle_between_deg(a, b)) < 1e-5
 
 
+def test_freely_rolling_cameras_take_up_from_the_floor():
+  """Half an orbit looking down 30-60 deg at a floor, the phone rolled by
+  up to +-65 deg: the image-right axes no longer share a plane and their
+  'up' is tens of degrees off, so the floor under the cameras decides; a
+  wall beside them, with more points than the floor, does not."""
+  rng = np.random.default_rng(3)
+  n = 40
+  phi = np.deg2rad(np.linspace(0, 180, n, endpoint=False))
+  p = np.stack([3 * np.cos(phi), 3 * np.sin(phi), rng.uniform(1, 1.6, n)], -1)
+  yaw = np.rad2deg(np.arctan2(np.cos(phi), -np.sin(phi)))
+  pyr = np.stack([rng.uniform(-70, -40, n), yaw, rng.uniform(-65, 65, n)], -1)
+  r_wc = geometry.matrix_from_euler(pyr)
+  floor = np.concatenate([rng.uniform(-4, 4, (800, 2)),
+                          rng.normal(0, 0.003, (800, 1))], 1)
+  wall = np.stack([rng.uniform(-4, 4, 1000), np.full(1000, -4.0)
+                   + rng.normal(0, 0.003, 1000), rng.uniform(0, 3, 1000)], -1)
+  pts = np.concatenate([floor, wall])
+  cam_up, info = geometry.gravity_from_cameras(r_wc)
+  sv = info["singular_values"]
+  assert sv[2] > align.ROLLING_RATIO * sv[0]
+  assert geometry.angle_between_deg(cam_up, [0, 0, 1]) > 5.0
+  r_s, p_s, pts_s = _to_sfm(r_wc, p, pts)
+  up, info = align.estimate_up(r_s, p_s, pts_s)
+  assert info["source"] == "ground_plane_rolling_cameras"
+  # _to_sfm's rotation (its rng's first draw) takes world up to SfM's.
+  rot = geometry.random_rotations(1, np.random.default_rng(1))[0]
+  assert geometry.angle_between_deg(rot.T @ up, [0, 0, 1]) < 1.0
+  # A level hand-held capture keeps the cameras' (and ground's) answer.
+  r_l, p_l, pts_l = _orbit()
+  assert align.estimate_up(r_l, p_l, pts_l)[1]["source"] == "ground_plane"
+
+
 def test_level_turns_an_imported_frame_to_gravity_up():
   """The orbit's poses imported in a frame turned 90 deg about x (y up, as
   NeRF tools write it): `level` finds the ground plane below the cameras,
@@ -504,6 +536,41 @@ def test_orbit_imported_turned_90_about_x_comes_out_z_up(tmp_path):
   # The *_gt labels are the true poses turned into the scene's frame too.
   acc = scene.meta["label_accuracy"]["testA"]
   assert acc["median_rotation_deg"] < 1.0, acc
+
+
+@pytest.mark.slow
+def test_freely_rolled_orbit_imported_turned_90_about_x_comes_out_z_up(
+    tmp_path):
+  """The orbit rolled freely by +-60 deg (a phone turned in the hand while
+  looking down), imported turned 90 deg about x: still z-up within 2 deg."""
+  procedural = pytest.importorskip("posejax.scene.procedural")
+  from posejax.scene import formats  # pylint: disable=g-import-not-at-top
+  cap = tmp_path / "capture"
+  procedural.make_capture("courtyard", "tiny", cap, path="orbit_rolling",
+                          progress=False)
+  names, rows = labels.read(cap / "poses_gt.csv")
+  r_wc, p = geometry.pose_from_label(rows)
+  assert np.ptp(rows[:, 9]) > 90.0  # the rolls span most of +-60 deg
+  turn = geometry.rotation_between([0, 0, 1], [0, -1, 0])  # 90 about x
+  r_imp, p_imp = geometry.apply_sim3(1.0, turn, np.zeros(3), r_wc, p)
+  cam = json.loads((cap / "camera.json").read_text())
+  formats.write_transforms(tmp_path / "transforms.json", formats.Poses(
+      names, r_imp, p_imp, {"model": "PINHOLE", "width": cam["width"],
+                            "height": cam["height"], "params": [
+                                cam["fx"], cam["fy"], cam["cx"], cam["cy"]]}))
+  out = tmp_path / "scene"
+  res = _prepare("--video", str(cap / "video.mp4"), "--poses",
+                 str(tmp_path / "transforms.json"), "--preset", "tiny",
+                 "--fps", "6", "--out", str(out))
+  assert res.returncode == 0, res.stderr[-3000:]
+  scene = _check_scene(out)
+  l_names, l_rows = scene.labels("train")
+  r_got, _ = geometry.pose_from_label(l_rows)
+  r_true = r_wc[[names.index(n) for n in l_names]]
+  u, _, vt = np.linalg.svd((r_got @ np.swapaxes(r_true, -1, -2)).sum(0))
+  frame = u @ vt
+  assert geometry.angle_between_deg(frame @ [0, 0, 1], [0, 0, 1]) < 2.0, (
+      scene.meta["alignment"]["level"])
 
 
 @pytest.mark.slow

@@ -206,6 +206,64 @@ def ground_plane(points, up, centres, max_tilt_deg: float = 15.0,
           "fraction": support / len(below)}
 
 
+# Third singular value of the cameras' right axes over the first above
+# which they are taken to roll freely: a level hand-held capture sways a
+# few degrees (about sin(roll), under 0.1); the looking-down toy capture
+# with rolls of -66 to +72 deg had 2.2 / 8.9.
+ROLLING_RATIO = 0.15
+
+
+def free_ground_plane(points, centres, r_wc, min_fraction: float = 0.2,
+                      max_from_image_up_deg: float = 75.0,
+                      iterations: int = 600, seed: int = 0):
+  """The ground when the cameras cannot say where up is: the plane of the
+  cloud with the most support that has every camera on one side and whose
+  normal (turned toward the cameras) lies within max_from_image_up_deg of
+  the cameras' mean image-up. The last rule keeps a wall from winning: a
+  camera looks along a wall it sees, never with image-up through it, while
+  the mean image-up of cameras looking down at a floor leans at most their
+  pitch from its normal. None without a plane holding min_fraction of the
+  points.
+  """
+  points = np.asarray(points, np.float64).reshape(-1, 3)
+  centres = np.asarray(centres, np.float64).reshape(-1, 3)
+  if len(points) < 30:
+    return None
+  mean_up = -np.asarray(r_wc, np.float64).reshape(-1, 3, 3)[:, :, 1].mean(0)
+  mean_up /= max(np.linalg.norm(mean_up), 1e-12)
+  cos_min = np.cos(np.deg2rad(max_from_image_up_deg))
+  thr = 0.01 * _spread(points)
+  rng = np.random.default_rng(seed)
+  best, best_count = None, 0
+  for _ in range(iterations):
+    a, b, c = points[rng.choice(len(points), 3, replace=False)]
+    n = np.cross(b - a, c - a)
+    if np.linalg.norm(n) < 1e-12:
+      continue
+    n /= np.linalg.norm(n)
+    side = centres @ n - n @ a
+    if not ((side > thr).all() or (side < -thr).all()):
+      continue
+    n = n if side[0] > 0 else -n
+    if n @ mean_up < cos_min:
+      continue
+    count = int((np.abs(points @ n - n @ a) < thr).sum())
+    if count > best_count:
+      best, best_count = (n, float(n @ a)), count
+  if best is None or best_count < max(30, min_fraction * len(points)):
+    return None
+  n, d = best
+  for _ in range(2):  # refit to the support, as ground_plane does
+    inliers = points[np.abs(points @ n - d) < thr]
+    centre = inliers.mean(0)
+    n_new = plane_normal(inliers)
+    n = n_new * (np.sign(n_new @ n) or 1.0)
+    d = float(n @ centre)
+  support = int((np.abs(points @ n - d) < thr).sum())
+  return {"normal": n, "offset": d, "support": support,
+          "fraction": support / len(points)}
+
+
 def estimate_up(r_wc, centres, points, agree_deg: float = 3.0,
                 seed: int = 0):
   """Gravity, from the cameras and the ground checked against each other.
@@ -214,13 +272,30 @@ def estimate_up(r_wc, centres, points, agree_deg: float = 3.0,
   capture; the ground plane is the sharper measurement when there is one
   (thousands of points, no hand shake), so it is used when the two agree
   within agree_deg, and the cameras' up otherwise (a sloped street, a
-  table top that is not level). Returns (up [3], info for scene.json).
+  table top that is not level). When the cameras roll freely their up
+  means nothing, and the dominant plane under them decides
+  (free_ground_plane). Returns (up [3], info for scene.json).
   """
   try:
     cam_up, info = geometry.gravity_from_cameras(r_wc)
   except ValueError as e:
     raise AlignError(f"cannot find gravity: {e}") from None
   info = {"cameras": info, "camera_up": cam_up.tolist()}
+  sv = info["cameras"]["singular_values"]
+  if sv[2] > ROLLING_RATIO * sv[0]:
+    # The right axes do not share one plane: the camera rolled freely, so
+    # their least singular vector is no up at all (a looking-down capture
+    # came out 68 deg off its floor). The geometry decides instead.
+    plane = free_ground_plane(points, centres, r_wc, seed=seed)
+    if plane is not None:
+      info["ground"] = {"normal": plane["normal"].tolist(),
+                        "support": plane["support"],
+                        "fraction": round(plane["fraction"], 4),
+                        "angle_to_camera_up_deg": float(
+                            geometry.angle_between_deg(plane["normal"],
+                                                       cam_up))}
+      info["source"] = "ground_plane_rolling_cameras"
+      return plane["normal"], info
   plane = ground_plane(points, cam_up, centres, seed=seed)
   up, source = cam_up, "cameras"
   if plane is not None:

@@ -45,10 +45,11 @@ from PIL import Image
 from posejax import atomic, configlib, ply
 from posejax.geometry import Pinhole
 from posejax.scene import labels
-from posejax.synth import stereo
+from posejax.synth import fusion, stereo
 from posejax.synth.stereo import DenseConfig, DenseError, Views
 
 FORMAT = "posejax-dense/1"
+SURFACES = ("views", "fused")  # DenseConfig.surface
 
 
 PRESETS = {
@@ -221,6 +222,15 @@ def read_points(path) -> tuple[np.ndarray, np.ndarray]:
   return xyz.astype(np.float64), rgb
 
 
+def pack(meshes) -> dict:
+  """Per-view (vertices, uv, faces) concatenated as DenseModel stores them."""
+  return {"vertices": np.concatenate([m[0] for m in meshes]),
+          "uv": np.concatenate([m[1] for m in meshes]),
+          "faces": np.concatenate([m[2] for m in meshes]),
+          "vert_start": np.cumsum([0] + [len(m[0]) for m in meshes]),
+          "face_start": np.cumsum([0] + [len(m[2]) for m in meshes])}
+
+
 @dataclasses.dataclass
 class DenseModel:
   """The fused model: textured per-view meshes and a coloured cloud."""
@@ -234,10 +244,42 @@ class DenseModel:
   points: np.ndarray     # [P, 3] fused cloud
   colors: np.ndarray     # [P, 3] uint8
   meta: dict
+  # The fused surface (surface "fused"): its vertices, faces, per-face
+  # ranking of texturing views, and the views' poses; empty otherwise.
+  surface: dict = dataclasses.field(default_factory=dict)
 
   @property
   def num_faces(self) -> int:
     return int(self.face_start[-1])
+
+  def leave_out(self, name: str) -> "DenseModel":
+    """The model without frame `name`'s texture, for a leave-one-out
+    fidelity check at that frame's own pose.
+
+    A fused surface is re-textured by each face's next-ranked view; per-view
+    meshes lose the frame's whole mesh (its geometry came from it too).
+    """
+    if name not in self.names:
+      raise DenseError(f"{self.root}: no train frame {name!r} in the model")
+    k = self.names.index(name)
+    if self.surface:
+      cam = Pinhole(**self.meta["working_camera"])
+      owner = fusion.owners(self.surface["surface_views"], leave_out=k)
+      meshes = fusion.per_view_meshes(
+          self.surface["surface_vertices"],
+          self.surface["surface_faces"].astype(np.int64), owner, cam,
+          self.surface["view_r_wc"], self.surface["view_p"])
+      packed = pack(meshes)
+    else:
+      keep = np.ones(self.num_faces, bool)
+      keep[self.face_start[k]:self.face_start[k + 1]] = False
+      counts = np.diff(self.face_start)
+      counts[k] = 0
+      packed = {"vertices": self.vertices, "uv": self.uv,
+                "faces": self.faces[keep],
+                "vert_start": self.vert_start,
+                "face_start": np.cumsum(np.r_[0, counts])}
+    return dataclasses.replace(self, **packed)
 
   def texture(self, i: int) -> np.ndarray:
     return np.asarray(Image.open(self.root / "textures" /
@@ -380,30 +422,19 @@ def load(scene_dir) -> DenseModel:
   with np.load(root / "model.npz") as z:
     arrays = {k: z[k] for k in z.files}
   xyz, rgb = read_points(root / "points.ply")
+  surface = {k: arrays[k] for k in ("surface_vertices", "surface_faces",
+                                     "surface_views", "view_r_wc", "view_p")
+             if k in arrays}
+  if "surface_views" not in surface:
+    surface = {}
   return DenseModel(root, [str(n) for n in arrays["names"]],
                     arrays["vertices"], arrays["uv"], arrays["faces"],
-                    arrays["vert_start"], arrays["face_start"], xyz, rgb, meta)
+                    arrays["vert_start"], arrays["face_start"], xyz, rgb, meta,
+                    surface)
 
 
-def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
-  """Builds <scene_dir>/dense/ from the train frames; returns the model.
-
-  Written into a folder of this process (dense.tmp-<pid>-...) and renamed,
-  so an interrupted build leaves nothing that looks complete.
-  """
-  scene_dir = pathlib.Path(scene_dir)
-  t0 = time.perf_counter()
-  views = stereo.load_views(scene_dir, cfg.long_side)
-  points = None
-  if (scene_dir / "points.ply").exists():
-    points = read_points(scene_dir / "points.ply")[0]
-  t_load = time.perf_counter()
-  raw, filtered = stereo.stereo_depths(views, cfg, points, progress)
-  t_stereo = time.perf_counter()
-  filled = np.stack([stereo.fill_holes(stereo.median3(d), cfg.fill_px)
-                     for d in filtered])
-  depths = np.stack([stereo.fill_planar(d, cfg.plane_fill_tol,
-                                        cfg.plane_fill_max) for d in filled])
+def _view_meshes(views: Views, depths, cfg: DenseConfig, progress):
+  """(keep, per-view meshes, stride) of the "views" surface."""
   # With dedupe_drawn the dedupe depends on the stride and the stride on
   # the dedupe: the pixel-level pass finds a stride; dedupe against what
   # meshes at it draw keeps more pixels, which may need a coarser one
@@ -418,6 +449,37 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
         break
       stride = coarser
   meshes, stride = mesh_views(views, depths, keep, cfg, least=stride)
+  return keep, meshes, stride
+
+
+def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
+  """Builds <scene_dir>/dense/ from the train frames; returns the model.
+
+  Written into a folder of this process (dense.tmp-<pid>-...) and renamed,
+  so an interrupted build leaves nothing that looks complete.
+  """
+  scene_dir = pathlib.Path(scene_dir)
+  if cfg.surface not in SURFACES:
+    raise DenseError(f"surface {cfg.surface!r}: use one of {SURFACES}")
+  t0 = time.perf_counter()
+  views = stereo.load_views(scene_dir, cfg.long_side)
+  points = None
+  if (scene_dir / "points.ply").exists():
+    points = read_points(scene_dir / "points.ply")[0]
+  t_load = time.perf_counter()
+  raw, filtered = stereo.stereo_depths(views, cfg, points, progress)
+  t_stereo = time.perf_counter()
+  filled = np.stack([stereo.fill_holes(stereo.median3(d), cfg.fill_px)
+                     for d in filtered])
+  depths = np.stack([stereo.fill_planar(d, cfg.plane_fill_tol,
+                                        cfg.plane_fill_max) for d in filled])
+  fused, surface = None, {}
+  if cfg.surface == "fused":
+    # One surface for all views: nothing to dedupe, no grid stride.
+    meshes, surface, fused = fusion.fused_meshes(views, depths, cfg, progress)
+    keep, stride = np.zeros(depths.shape, bool), 0
+  else:
+    keep, meshes, stride = _view_meshes(views, depths, cfg, progress)
   t_mesh = time.perf_counter()
 
   tmp = atomic.tmp_path(scene_dir / "dense")
@@ -429,14 +491,10 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
       im = im.resize((round(im.width * s), round(im.height * s)),
                      Image.Resampling.LANCZOS)
     im.save(tmp / "textures" / f"{name}.jpg", quality=92)
-  vert_start = np.cumsum([0] + [len(m[0]) for m in meshes])
-  face_start = np.cumsum([0] + [len(m[2]) for m in meshes])
-  np.savez(tmp / "model.npz",
-           names=np.asarray(views.names, str),
-           vertices=np.concatenate([m[0] for m in meshes]),
-           uv=np.concatenate([m[1] for m in meshes]),
-           faces=np.concatenate([m[2] for m in meshes]),
-           vert_start=vert_start, face_start=face_start)
+  packed = pack(meshes)
+  vert_start, face_start = packed["vert_start"], packed["face_start"]
+  np.savez(tmp / "model.npz", names=np.asarray(views.names, str),
+           view_r_wc=views.r_wc, view_p=views.p, **packed, **surface)
   # The fused cloud: every consistent pixel, coloured by its frame.
   cam = views.cam
   xyz, rgb = [], []
@@ -469,6 +527,7 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
                          "filled": float((filled > 0).sum() / n_px),
                          "plane_filled": float((depths > 0).sum() / n_px),
                          "meshed": float(keep.sum() / n_px)},
+      "fused": fused,
       "sparse_points_used": points is not None,
       "timings_s": {"load": t_load - t0, "stereo": t_stereo - t_load,
                     "mesh": t_mesh - t_stereo, "write": t_end - t_mesh},

@@ -22,6 +22,8 @@ variant beside the nearest real frame).
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import pathlib
 import sys
 
@@ -50,6 +52,39 @@ def ssim_map(a, b) -> np.ndarray:
       x * y) - mx * my
   return ((2 * mx * my + c1) * (2 * sxy + c2)) / (
       (mx ** 2 + my ** 2 + c1) * (sxx + syy + c2))
+
+
+def gradient_ncc(a, b, mask, max_shift: int = 2) -> float:
+  """Normalized cross-correlation of the two images' grey gradients (Sobel
+  x and y together) over `mask`, the best over integer shifts of b by up
+  to max_shift pixels.
+
+  Unlike PSNR it ignores exposure and white balance, which the synthesized
+  photos do not try to match, and scores what a localizer sees: edges in
+  the right places. The shift forgives the label's sub-pixel error
+  (testA labels are registered, not true) so that only structure counts.
+  """
+  def grad(img):
+    g = _grey(img)
+    return np.stack([ndimage.sobel(g, 1), ndimage.sobel(g, 0)], -1)
+  ga, gb = grad(a), grad(b)
+  h, w = mask.shape
+  s = max_shift
+  inner = np.zeros_like(mask)
+  inner[s:h - s, s:w - s] = mask[s:h - s, s:w - s]
+  if inner.sum() < 16:
+    return float("nan")
+  x = ga[inner]
+  x = x - x.mean(0)
+  best = -1.0
+  for dy in range(-s, s + 1):
+    for dx in range(-s, s + 1):
+      y = np.roll(gb, (dy, dx), (0, 1))[inner]
+      y = y - y.mean(0)
+      den = np.sqrt((x * x).sum() * (y * y).sum())
+      if den > 0:
+        best = max(best, float((x * y).sum() / den))
+  return best
 
 
 def psnr(a, b, mask=None) -> float:
@@ -91,7 +126,7 @@ def geometry_masks(scene: synthesize.Scene, split: str, names, cam):
 
 def evaluate(scene_dir, split: str = "testA", preset: str = "demo",
              models=("sparse", "dense"), point_size: float = 2.0,
-             progress: bool = True):
+             progress: bool = True, max_train_frames: int = 12):
   """(summary dict, per-model renders {model: {name: rgb}}, real images)."""
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
   scene = synthesize.load_scene(scene_dir)
@@ -104,10 +139,16 @@ def evaluate(scene_dir, split: str = "testA", preset: str = "demo",
   if not names:
     raise synthesize.SynthError(f"{scene.root}: no {split} frame is in both "
                                 f"labels/{split}.csv and shards/{split}")
+  if split == "train" and len(names) > max_train_frames:
+    # Leave-one-out re-textures the model per frame: a spread sample.
+    pick = np.linspace(0, len(names) - 1, max_train_frames).round()
+    names = [names[int(k)] for k in pick]
+    rows = rows[pick.astype(int)]
   masks, mask_kind = geometry_masks(scene, split, names, cam)
   summary = {"scene": scene.meta.get("name"), "split": split,
              "size": cam.width, "frames": len(names),
-             "geometry_pixels": mask_kind, "models": {}}
+             "geometry_pixels": mask_kind,
+             "leave_one_out": split == "train", "models": {}}
   renders = {}
   for model in models:
     if model == "sparse" and not (scene.root / "points.ply").exists():
@@ -115,11 +156,16 @@ def evaluate(scene_dir, split: str = "testA", preset: str = "demo",
     gl_scene = synthesize.model_scene(scene, model, preset)
     renderer = synthesize.single_sample_renderer(
         cam, scene.unit, point_size if model == "sparse" else 1.0)
+    whole = dense.load(scene.root) if model == "dense" else None
     per, renders[model] = {}, {}
     try:
       for name, row in tqdm(list(zip(names, rows)), desc=f"{model} {split}",
                             disable=not progress, mininterval=2):
         img = real[real_by_name[name]]["image"]
+        if split == "train" and model == "dense":
+          # At a train pose the frame itself would texture what it sees:
+          # score the model without it, as a new view would see it.
+          gl_scene = whole.leave_out(name).pyrender_scene()
         r_wc, p = geometry.pose_from_label(row)
         dense.cull(gl_scene, cam, r_wc, p)
         rgb, depth = renderer.render(gl_scene, r_wc, p, flat=True)
@@ -132,11 +178,13 @@ def evaluate(scene_dir, split: str = "testA", preset: str = "demo",
             "psnr_covered_db": psnr(rgb, img, drawn),
             "ssim_covered": (float(ssim_map(rgb, img)[drawn].mean())
                              if drawn.any() else float("nan")),
-            "psnr_filled_db": psnr(filled, img)}
+            "psnr_filled_db": psnr(filled, img),
+            "gradient_ncc": gradient_ncc(filled, img, geo)}
         renders[model][name] = rgb
     finally:
       renderer.close()
-    keys = ("coverage", "psnr_covered_db", "ssim_covered", "psnr_filled_db")
+    keys = ("coverage", "psnr_covered_db", "ssim_covered", "psnr_filled_db",
+            "gradient_ncc")
     summary["models"][model] = {
         **{f"mean_{k}": float(np.nanmean([v[k] for v in per.values()]))
            for k in keys},
@@ -206,6 +254,102 @@ def _save(img, path) -> None:
     Image.fromarray(img).save(f, format="PNG")
 
 
+# Below either floor the synthesized photos did not look like the place in
+# any capture measured: fox's per-view meshes (fins) scored gradient NCC
+# 0.25 / 15.0 dB at its testA poses, while every model that looked right
+# scored 0.60+ / 18.8+ dB (docs/synthesis.md, "Fidelity as the gate").
+FLOOR = {"gradient_ncc": 0.4, "psnr_filled_db": 17.0}
+GATE_KEYS = ("coverage", "psnr_covered_db", "ssim_covered", "psnr_filled_db",
+             "gradient_ncc")
+GATE_TRAIN_FRAMES = 6  # leave-one-out re-textures the model per frame
+
+
+def _dense_stamp(scene_dir) -> str:
+  path = dense.dense_dir(scene_dir) / "dense.json"
+  return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def gate(scene_dir, preset: str = "demo", progress: bool = True) -> dict:
+  """The dense model's fidelity at the testA poses and, leaving each frame
+  out, at train poses, against FLOOR; with a real | render grid per split.
+
+  Written to <scene_dir>/fidelity/gate.json (and gate_<split>.png) and
+  reused while the dense model it measured is the scene's.
+  """
+  scene_dir = pathlib.Path(scene_dir)
+  out = scene_dir / "fidelity"
+  path = out / "gate.json"
+  stamp = _dense_stamp(scene_dir)
+  if path.exists():
+    try:
+      cached = json.loads(path.read_text())
+      if cached.get("dense") == stamp:
+        return cached
+    except (OSError, ValueError):
+      pass  # torn or unreadable: measured again below
+  result = {"dense": stamp, "floor": FLOOR, "splits": {}, "below_floor": []}
+  out.mkdir(parents=True, exist_ok=True)
+  for split in ("testA", "train"):
+    try:
+      summary, renders, reals = evaluate(
+          scene_dir, split, preset, models=("dense",), progress=progress,
+          max_train_frames=GATE_TRAIN_FRAMES)
+    except (synthesize.SynthError, labels.LabelsError, shards.ShardError) as e:
+      result["splits"][split] = {"not_measured": str(e)}
+      continue
+    m = summary["models"]["dense"]
+    result["splits"][split] = {"frames": summary["frames"],
+                               "leave_one_out": summary["leave_one_out"],
+                               **{k: m[f"mean_{k}"] for k in GATE_KEYS}}
+    for key, floor in FLOOR.items():
+      if not m[f"mean_{key}"] >= floor:  # NaN is below too
+        result["below_floor"].append(
+            f"{split}: {key} {m[f'mean_{key}']:.3f} < {floor}")
+    comparison_figure(renders, reals, out / f"gate_{split}.png")
+  shards.write_json_atomic(path, result)
+  return result
+
+
+def warning_lines(result: dict) -> list[str]:
+  """A loud message when the gate failed, else nothing."""
+  if not result["below_floor"]:
+    return []
+  return ["", "!" * 72,
+          "WARNING: the synthesized photos do not look like the place.",
+          "Rendered at real frames' poses, the dense model is below the "
+          "fidelity floor:", *[f"  {b}" for b in result["below_floor"]],
+          "A model trained on them learns little of the place; see the real "
+          "| render grids in <scene_dir>/fidelity/ and docs/synthesis.md.",
+          "!" * 72, ""]
+
+
+def report_lines(scene_dir) -> list[str]:
+  """Markdown: the gate's table (from gate.json), or [] when not measured."""
+  path = pathlib.Path(scene_dir) / "fidelity" / "gate.json"
+  if not path.exists():
+    return []
+  result = json.loads(path.read_text())
+  lines = ["Fidelity of the dense model at real frames' poses (`python -m "
+           f"posejax.synth.fidelity --scene_dir {scene_dir}`; floor: "
+           f"gradient NCC {FLOOR['gradient_ncc']}, PSNR "
+           f"{FLOOR['psnr_filled_db']} dB):", "",
+           "| poses | frames | coverage | PSNR covered | SSIM covered | "
+           "PSNR filled | gradient NCC |", "|---|---|---|---|---|---|---|"]
+  for split, m in result["splits"].items():
+    name = "train, leave-one-out" if split == "train" else split
+    if "not_measured" in m:
+      lines.append(f"| {name} | not measured: {m['not_measured']} |||||")
+      continue
+    lines.append(f"| {name} | {m['frames']} | {m['coverage']:.3f} | "
+                 f"{m['psnr_covered_db']:.2f} dB | {m['ssim_covered']:.3f} | "
+                 f"{m['psnr_filled_db']:.2f} dB | {m['gradient_ncc']:.3f} |")
+  if result["below_floor"]:
+    lines = ["**The synthesized photos do not look like the place** (below "
+             "the fidelity floor: " + "; ".join(result["below_floor"]) +
+             "): the learned rows below learn little of it.", ""] + lines
+  return lines
+
+
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(prog="python -m posejax.synth.fidelity",
                                    description=__doc__.splitlines()[0])
@@ -234,7 +378,8 @@ def main(argv=None) -> int:
     print(f"{model:6s} coverage {m['mean_coverage']:.3f} (min "
           f"{m['min_coverage']:.3f})  PSNR covered {m['mean_psnr_covered_db']:.2f}"
           f" dB  SSIM covered {m['mean_ssim_covered']:.3f}  PSNR filled "
-          f"{m['mean_psnr_filled_db']:.2f} dB")
+          f"{m['mean_psnr_filled_db']:.2f} dB  gradient NCC "
+          f"{m['mean_gradient_ncc']:.3f}")
   print(f"wrote {out}/fidelity.json, fidelity.png, variants.png")
   return 0
 

@@ -51,6 +51,17 @@ class DenseConfig:
   dedupe_drawn: bool = False  # dedupe against what meshes draw at the stride
   max_faces: int = 120_000    # mesh budget (the stride grows to fit)
   texture_short: int = 512    # texture short side (pixels)
+  # The surface: "fused" fuses every depth map into one TSDF surface
+  # textured by the frame that sees each triangle best (posejax.synth.fusion);
+  # "views" meshes each frame's own depth grid, which on real captures
+  # overlap in fins (fox testA: 15.0 against 20.0 dB; docs/synthesis.md).
+  surface: str = "fused"
+  max_voxels: int = 16_000_000  # fused: TSDF grid budget
+  tsdf_band: float = 0.03     # fused: truncation band, relative to depth
+  tsdf_min_weight: float = 2.0  # fused: views a sample needs to be surface
+  texture_min_cos: float = 0.05  # fused: a texturing view faces the triangle
+                                 # (0.2 left the stadium's far ground bare)
+  occlusion_tol: float = 0.03   # fused: relative depth slack of visibility
   max_points: int = 400_000   # fused cloud cap
 
 

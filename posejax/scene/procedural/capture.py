@@ -98,27 +98,30 @@ def _view(scene: str, seed: int, lighting: str, cam: geometry.Pinhole):
   return _SCENES[key], _RENDERER[0]
 
 
-PATHS = ("walk", "orbit")
+PATHS = ("walk", "orbit", "orbit_rolling")
+FREE_ROLL_DEG = 60.0  # "orbit_rolling": the orbit, rolled freely by +- this
 
 
 def walk_poses(scene: str, preset: str, seed: int = 0, path: str = "walk"):
   """True poses of the preset's capture: (R_WC [N, 3, 3], p [N, 3]).
 
   path "walk" goes round the place's loop; "orbit" circles its centrepiece
-  looking down (the scene module's ORBITS).
+  looking down (the scene module's ORBITS); "orbit_rolling" is that orbit
+  with the camera rolled freely by +- FREE_ROLL_DEG.
   """
   _check(scene, preset)
   n = PRESETS[preset]["num_frames"]
   if path == "walk":
     return walkpath.walk(_MODULES[scene].LOOPS[preset], n, FPS, seed)
-  if path != "orbit":
+  if path not in ("orbit", "orbit_rolling"):
     raise ValueError(f"unknown path {path!r}; choose from {PATHS}")
   orbits = getattr(_MODULES[scene], "ORBITS", None)
   if not orbits:
     scenes = sorted(k for k, m in _MODULES.items() if getattr(m, "ORBITS", 0))
     raise ValueError(f"{scene} has no orbit capture; scenes with one: "
                      f"{scenes}")
-  return walkpath.orbit(orbits[preset], n, FPS, seed)
+  return walkpath.orbit(orbits[preset], n, FPS, seed,
+                        FREE_ROLL_DEG if path == "orbit_rolling" else 0.0)
 
 
 def render_views(scene: str, seed: int, lighting: str, cam: geometry.Pinhole,

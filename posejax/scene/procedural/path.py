@@ -101,13 +101,18 @@ def walk(loop: pl.Loop, num_frames: int, fps: float, seed: int):
   return r_wc, p
 
 
-def orbit(spec: pl.Orbit, num_frames: int, fps: float, seed: int):
+def orbit(spec: pl.Orbit, num_frames: int, fps: float, seed: int,
+          free_roll_deg: float = 0.0):
   """Camera poses circling spec.center, looking down at it -> (R_WC, p).
 
   The camera is raised and lowered twice per lap between spec.heights and
   pitches down over spec.pitch_deg, out of phase with the height (so the
   capture covers heights and pitches independently); its heading points at
   the centre with a small pan, and it rolls and shakes like the walk's.
+  With free_roll_deg the hand also turns the phone about its viewing axis,
+  over +- that many degrees several times per lap, as a handheld capture
+  looking down at a floor does (whose image-right axes then say nothing
+  about gravity).
   """
   rng = np.random.default_rng([seed, 7178])
   duration = num_frames / fps
@@ -132,5 +137,7 @@ def orbit(spec: pl.Orbit, num_frames: int, fps: float, seed: int):
   yaw += wave(_cycles(duration, 1 / 7.0), 6.0, rng.uniform(0, 6))
   roll = wave(_cycles(duration, 1 / 5.0), 1.5, rng.uniform(0, 6))
   roll += wave(_cycles(duration, 1 / 1.1), 0.5, rng.uniform(0, 6))
+  if free_roll_deg:
+    roll += wave(2.5 * spec.laps, free_roll_deg, rng.uniform(0, 6))
   pyr = np.stack([pitch, geometry.wrap_deg(yaw), roll], -1)
   return geometry.matrix_from_euler(pyr), np.concatenate([xy, z[:, None]], -1)

@@ -1,0 +1,352 @@
+"""One fused surface from every view's depth map, textured by the frames.
+
+The per-view meshes of posejax.synth.dense keep each frame's own noisy depth
+grid; where a real capture's depth is noisy (fur, wallpaper, a floor seen
+from above) the grids of neighbouring frames overlap and cut through one
+another, and the renders show spiky fins (docs/synthesis.md, "A fused
+surface"). Here the filtered depth maps are fused into one truncated signed
+distance volume (Curless & Levoy 1996; KinectFusion's projective form), in
+JAX, so free space seen by one view carves the wrong depth of another; one
+surface is extracted with marching cubes (scikit-image) and every triangle
+is textured by the frame that sees it best (most frontal, unoccluded,
+inside the image: Waechter et al. 2014 without the seam levelling).
+
+The result is written in DenseModel's per-view layout (each view's
+triangles carry UVs into that view's texture), so the renderer, the atlas
+and the sampler are unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from posejax.geometry import Pinhole
+from posejax.synth.stereo import DenseConfig, DenseError, Views
+
+
+@dataclasses.dataclass
+class Volume:
+  """A TSDF on a regular grid: sample k sits at origin + (k + 0.5) voxel."""
+  tsdf: np.ndarray     # [X, Y, Z] float32 in [-1, 1]
+  weight: np.ndarray   # [X, Y, Z] float32, views that updated the sample
+  origin: np.ndarray   # [3]
+  voxel: float
+
+
+def surface_bounds(views: Views, depths: np.ndarray) -> np.ndarray:
+  """[2, 3] world box of the depth maps' points (0.5th-99.5th percentile,
+  so a few stray depths do not stretch the grid)."""
+  pts = [back_project(views.cam, views.r_wc[i], views.p[i], depths[i])
+         for i in range(len(depths))]
+  pts = np.concatenate(pts)
+  if len(pts) < 10:
+    raise DenseError("too few depth pixels to fuse a surface")
+  stride = max(1, len(pts) // 2_000_000)
+  return np.percentile(pts[::stride], [0.5, 99.5], axis=0)
+
+
+def back_project(cam: Pinhole, r_wc, p, depth) -> np.ndarray:
+  v, u = np.nonzero(depth > 0)
+  ray = np.stack([(u + 0.5 - cam.cx) / cam.fx, (v + 0.5 - cam.cy) / cam.fy,
+                  np.ones(len(u))], -1) * depth[v, u][:, None]
+  return ray @ r_wc.T + p
+
+
+def grid_for(bounds: np.ndarray, voxel: float, pad: int = 3):
+  """(origin, shape) of a grid of `voxel` covering bounds with pad voxels."""
+  origin = bounds[0] - pad * voxel
+  shape = np.ceil((bounds[1] - bounds[0]) / voxel).astype(int) + 2 * pad
+  return origin, tuple(int(s) for s in np.maximum(shape, 2))
+
+
+def _integrate_one(tsdf, weight, centres, depth, r_wc, p, intr, rel_band,
+                   min_band):
+  fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+  h, w = depth.shape
+  # Written out: XLA:CPU runs a [..., 3] x [3, 3] matmul far slower than
+  # the nine multiply-adds.
+  d0, d1, d2 = (centres[..., k] - p[k] for k in range(3))
+  xc, yc, z = (d0 * r_wc[0, k] + d1 * r_wc[1, k] + d2 * r_wc[2, k]
+               for k in range(3))
+  inv = 1.0 / jnp.where(z > 1e-6, z, 1.0)
+  u = jnp.floor(xc * inv * fx + cx).astype(jnp.int32)
+  v = jnp.floor(yc * inv * fy + cy).astype(jnp.int32)
+  inside = (z > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+  d = depth[jnp.clip(v, 0, h - 1), jnp.clip(u, 0, w - 1)]
+  # Projective distance along the ray's depth; the band scales with depth
+  # because a pixel's depth error does (stereo: relative, not absolute),
+  # and spans a few voxels at least so the zero crossing is sampled.
+  band = jnp.maximum(rel_band * d, min_band)
+  sdf = d - z
+  upd = inside & (d > 0) & (sdf > -band)
+  t = jnp.clip(sdf / jnp.maximum(band, 1e-9), -1.0, 1.0)
+  new_w = weight + upd
+  tsdf = jnp.where(upd, (tsdf * weight + t) / jnp.maximum(new_w, 1.0), tsdf)
+  return tsdf, new_w
+
+
+@jax.jit
+def _integrate_slab(centres, depths, r_wc, p, intr, rel_band, min_band):
+  def body(i, carry):
+    return _integrate_one(*carry, centres, depths[i], r_wc[i], p[i], intr,
+                          rel_band, min_band)
+  init = (jnp.ones(centres.shape[:3], jnp.float32),
+          jnp.zeros(centres.shape[:3], jnp.float32))
+  return jax.lax.fori_loop(0, depths.shape[0], body, init)
+
+
+def view_boxes(views: Views, depths: np.ndarray, band: float) -> np.ndarray:
+  """[N, 2, 3] per view, the box its integration can touch: its camera
+  centre (free space is carved from there) and its depths plus the band."""
+  out = np.zeros((len(depths), 2, 3))
+  for i in range(len(depths)):
+    pts = back_project(views.cam, views.r_wc[i], views.p[i], depths[i])
+    pts = np.concatenate([pts, views.p[i][None]])
+    reach = band * max(float(depths[i].max()), 0.0)
+    out[i] = pts.min(0) - reach, pts.max(0) + reach
+  return out
+
+
+def integrate(views: Views, depths: np.ndarray, origin, shape, voxel: float,
+              rel_band: float, slab_voxels: int = 2_000_000) -> Volume:
+  """Fuses every view's depth map into a TSDF over the grid.
+
+  Processed in slabs of x so that the [X, Y, Z, 3] sample centres never sit
+  in memory at once (a 16M-voxel grid would need 190 MB for them alone);
+  each slab takes only the views whose reach (view_boxes) overlaps it, so a
+  walk through a large place costs what each view sees, not views x grid.
+  """
+  cam = views.cam
+  n = len(depths)
+  intr = jnp.asarray([cam.fx, cam.fy, cam.cx, cam.cy], jnp.float32)
+  tsdf = np.ones(shape, np.float32)
+  weight = np.zeros(shape, np.float32)
+  ys = origin[1] + (np.arange(shape[1]) + 0.5) * voxel
+  zs = origin[2] + (np.arange(shape[2]) + 0.5) * voxel
+  # View n is a blank one: the padding of a slab's view list.
+  dj = jnp.asarray(np.concatenate([depths, np.zeros_like(depths[:1])]),
+                   jnp.float32)
+  rj = jnp.asarray(np.concatenate([views.r_wc, np.eye(3)[None]]), jnp.float32)
+  pj = jnp.asarray(np.concatenate([views.p, np.zeros((1, 3))]), jnp.float32)
+  boxes = view_boxes(views, depths, rel_band)
+  min_band = 3 * voxel
+  slab = int(np.clip(slab_voxels // (shape[1] * shape[2]), 1, shape[0]))
+  for x0 in range(0, shape[0], slab):
+    x1 = min(x0 + slab, shape[0])
+    lo_x = origin[0] + x0 * voxel - min_band
+    hi_x = origin[0] + x1 * voxel + min_band
+    near = np.nonzero((boxes[:, 0, 0] <= hi_x) & (boxes[:, 1, 0] >= lo_x))[0]
+    if not len(near):
+      continue
+    # Padded to a power of two so the jitted step compiles a few times.
+    size = 1 << int(np.ceil(np.log2(len(near))))
+    pick = jnp.asarray(np.concatenate([near, np.full(size - len(near), n)]))
+    xs = origin[0] + (np.arange(x0, x1) + 0.5) * voxel
+    xs = np.concatenate([xs, np.full(slab - (x1 - x0), xs[-1])])
+    centres = jnp.asarray(np.stack(np.meshgrid(xs, ys, zs, indexing="ij"),
+                                   -1), jnp.float32)
+    t, wt = _integrate_slab(centres, dj[pick], rj[pick], pj[pick], intr,
+                            jnp.float32(rel_band), jnp.float32(min_band))
+    tsdf[x0:x1] = np.asarray(t)[:x1 - x0]
+    weight[x0:x1] = np.asarray(wt)[:x1 - x0]
+  return Volume(tsdf, weight, np.asarray(origin, np.float64), float(voxel))
+
+
+def extract(volume: Volume, min_weight: float):
+  """(vertices [V, 3] world, faces [F, 3]) of the zero level set, each
+  face wound counter-clockwise seen from the free side (tsdf > 0), so back
+  faces are those seen from inside the surface."""
+  from skimage import measure  # pylint: disable=g-import-not-at-top
+  seen = volume.weight >= min_weight
+  if not seen.any() or volume.tsdf[seen].min() >= 0 or (
+      volume.tsdf[seen].max() <= 0):
+    raise DenseError("the fused volume holds no surface (no zero crossing "
+                     f"among samples seen by >= {min_weight:g} views)")
+  verts, faces, _, _ = measure.marching_cubes(
+      volume.tsdf, level=0.0, allow_degenerate=False)
+  # Unseen samples hold the initial +1: a vertex interpolated from one of
+  # them closes the surface against space no view has looked at, so its
+  # faces go. Each vertex lies on a grid edge; both ends must be seen.
+  lo = np.floor(verts + 1e-6).astype(np.int64)
+  hi = np.minimum(np.ceil(verts - 1e-6).astype(np.int64),
+                  np.asarray(seen.shape) - 1)
+  ok_vert = seen[tuple(lo.T)] & seen[tuple(hi.T)]
+  faces = faces[ok_vert[faces].all(1)]
+  used, faces = np.unique(faces, return_inverse=True)
+  faces = faces.reshape(-1, 3).astype(np.int64)
+  world = volume.origin + (verts[used] + 0.5) * volume.voxel
+  if not len(faces):
+    raise DenseError("marching cubes found no faces in the fused volume")
+  return world.astype(np.float32), orient(volume, world, faces)
+
+
+def orient(volume: Volume, world, faces) -> np.ndarray:
+  """faces wound so each normal points up the tsdf (to the free side)."""
+  faces = np.array(faces, np.int64)
+  world = np.asarray(world, np.float64)
+  a, b, c = (world[faces[:, k]] for k in range(3))
+  n = np.cross(b - a, c - a)
+  n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+  centre = (a + b + c) / 3.0
+  step = 0.5 * volume.voxel
+  ahead = _sample(volume, centre + step * n)
+  behind = _sample(volume, centre - step * n)
+  flip = ahead < behind
+  faces[flip] = faces[flip][:, [0, 2, 1]]
+  return faces
+
+
+def decimate(verts, faces, max_faces: int):
+  """(vertices, faces) simplified to at most max_faces by quadric edge
+  collapse (fast-simplification): marching cubes spends two triangles per
+  voxel on a flat floor, where a few large ones say the same."""
+  if len(faces) <= max_faces:
+    return verts, faces
+  import fast_simplification  # pylint: disable=g-import-not-at-top
+  target = 1.0 - 0.98 * max_faces / len(faces)
+  v, f = fast_simplification.simplify(
+      np.asarray(verts, np.float32), np.asarray(faces, np.int32),
+      target_reduction=target)
+  return np.asarray(v, np.float32), np.asarray(f, np.int64)
+
+
+def _sample(volume: Volume, pts: np.ndarray) -> np.ndarray:
+  from scipy import ndimage  # pylint: disable=g-import-not-at-top
+  idx = (pts - volume.origin) / volume.voxel - 0.5
+  return ndimage.map_coordinates(volume.tsdf, idx.T, order=1, mode="nearest")
+
+
+def surface_depths(verts, faces, views: Views) -> np.ndarray:
+  """[N, H, W] depth of the fused surface seen from each view (0: none),
+  rendered at the depth-map resolution for the occlusion test."""
+  import pyrender  # pylint: disable=g-import-not-at-top
+  from posejax import render  # pylint: disable=g-import-not-at-top
+  scene = pyrender.Scene()
+  # Both sides drawn: a view that sees a face from behind is occluded by
+  # it all the same.
+  material = pyrender.MetallicRoughnessMaterial(doubleSided=True)
+  scene.add(pyrender.Mesh([pyrender.Primitive(
+      positions=verts, indices=faces.astype(np.int32), material=material)]))
+  span = float(np.linalg.norm(verts.max(0) - verts.min(0)))
+  out = np.zeros((len(views.names), views.cam.height, views.cam.width),
+                 np.float32)
+  with render.Renderer(views.cam, znear=1e-3 * span, zfar=100.0 * span) as r:
+    for i in range(len(views.names)):
+      out[i] = r.render(scene, views.r_wc[i], views.p[i], flat=True)[1]
+  return out
+
+
+def rank_views(verts, faces, views: Views, seen_depth: np.ndarray,
+               min_cos: float, occlusion_tol: float, keep: int = 3,
+               margin_px: float = 1.0) -> np.ndarray:
+  """[F, keep] the views that may texture each face, best first (-1: none).
+
+  A view qualifies when all three corners project inside its image, the
+  face turns its front to it at more than acos(min_cos) and its centre is
+  not behind the surface the view sees. Of those, the most frontal at the
+  nearest distance ranks first (score cos / distance: a frame's pixel
+  footprint on the face grows with both). The runners-up let a frame be
+  left out of texturing (fidelity's leave-one-out) without a new build.
+  """
+  cam = views.cam
+  a, b, c = (verts[faces[:, k]].astype(np.float64) for k in range(3))
+  centre = (a + b + c) / 3.0
+  n = np.cross(b - a, c - a)
+  n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+  scores = np.zeros((len(views.names), len(faces)), np.float32)
+  h, w = cam.height, cam.width
+  for i in range(len(views.names)):
+    to_cam = views.p[i] - centre
+    dist = np.linalg.norm(to_cam, axis=1)
+    cos = np.einsum("fk,fk->f", n, to_cam) / np.maximum(dist, 1e-12)
+    ok = cos > min_cos
+    for corner in (a, b, c):
+      x = (corner - views.p[i]) @ views.r_wc[i]
+      z = np.where(x[:, 2] > 1e-9, x[:, 2], np.nan)
+      u = x[:, 0] / z * cam.fx + cam.cx
+      v = x[:, 1] / z * cam.fy + cam.cy
+      ok &= ((u >= margin_px) & (u <= w - margin_px)
+             & (v >= margin_px) & (v <= h - margin_px))
+    x = (centre - views.p[i]) @ views.r_wc[i]
+    z = np.maximum(x[:, 2], 1e-9)
+    u = np.clip((x[:, 0] / z * cam.fx + cam.cx).astype(np.int64), 0, w - 1)
+    v = np.clip((x[:, 1] / z * cam.fy + cam.cy).astype(np.int64), 0, h - 1)
+    front = seen_depth[i][v, u]
+    ok &= (front > 0) & (z <= front * (1.0 + occlusion_tol))
+    scores[i] = np.where(ok, cos / np.maximum(dist, 1e-12), 0.0)
+  keep = min(keep, len(views.names))
+  order = np.argsort(-scores, axis=0)[:keep].T  # [F, keep]
+  best = np.take_along_axis(scores.T, order, 1)
+  return np.where(best > 0, order, -1).astype(np.int32)
+
+
+def owners(ranking: np.ndarray, leave_out: int | None = None) -> np.ndarray:
+  """[F] the view texturing each face: its first-ranked view other than
+  `leave_out` (-1: none left)."""
+  if leave_out is None:
+    return ranking[:, 0].astype(np.int64)
+  out = np.full(len(ranking), -1, np.int64)
+  for k in range(ranking.shape[1] - 1, -1, -1):
+    pick = (ranking[:, k] >= 0) & (ranking[:, k] != leave_out)
+    out[pick] = ranking[pick, k]
+  return out
+
+
+def per_view_meshes(verts, faces, owner, cam: Pinhole, r_wc, p):
+  """The faces grouped by their view, in DenseModel's layout: per view
+  (vertices [V, 3], uv [V, 2] into that view's texture, faces [F, 3])."""
+  out = []
+  for i in range(len(r_wc)):
+    mine = faces[owner == i]
+    used, local = np.unique(mine, return_inverse=True)
+    v = verts[used].astype(np.float64)
+    x = (v - p[i]) @ r_wc[i]
+    u = x[:, 0] / x[:, 2] * cam.fx + cam.cx
+    t = x[:, 1] / x[:, 2] * cam.fy + cam.cy
+    uv = np.stack([u / cam.width, 1.0 - t / cam.height], -1)
+    out.append((verts[used].astype(np.float32), uv.astype(np.float32),
+                local.reshape(-1, 3).astype(np.int32)))
+  return out
+
+
+def fused_meshes(views: Views, depths: np.ndarray, cfg: DenseConfig,
+                 progress: bool = True):
+  """(per-view meshes, surface, info dict): the fused, view-textured
+  surface under cfg.max_faces faces; `surface` holds its vertices, faces
+  and per-face view ranking (rank_views) for DenseModel.leave_out.
+
+  The voxel is the coarser of the depth maps' own footprint (a pixel at
+  the median depth) and what cfg.max_voxels allows over the surface's box;
+  the surface is then decimated to cfg.max_faces.
+  """
+  bounds = surface_bounds(views, depths)
+  extent = np.maximum(bounds[1] - bounds[0], 1e-9)
+  median_depth = float(np.median(depths[depths > 0]))
+  footprint = median_depth / views.cam.fx
+  voxel = max(footprint, float(np.prod(extent) / cfg.max_voxels) ** (1 / 3))
+  origin, shape = grid_for(bounds, voxel)
+  volume = integrate(views, depths, origin, shape, voxel, cfg.tsdf_band)
+  verts, faces = extract(volume, cfg.tsdf_min_weight)
+  extracted = len(faces)
+  verts, faces = decimate(verts, faces, cfg.max_faces)
+  faces = orient(volume, verts, faces)
+  seen = surface_depths(verts, faces, views)
+  ranking = rank_views(verts, faces, views, seen, cfg.texture_min_cos,
+                       cfg.occlusion_tol)
+  owner = owners(ranking)
+  info = {"voxel": voxel, "grid": list(shape), "extracted_faces": extracted,
+          "surface_faces": len(faces),
+          "textured_faces": int((owner >= 0).sum()),
+          "tsdf_seen_fraction": float((volume.weight > 0).mean())}
+  if progress:
+    print(f"fused surface: voxel {voxel:.4g}, grid {shape}, "
+          f"{len(faces)} faces, {info['textured_faces']} textured")
+  surface = {"surface_vertices": verts,
+             "surface_faces": faces.astype(np.int32),
+             "surface_views": ranking}
+  return (per_view_meshes(verts, faces, owner, views.cam, views.r_wc,
+                          views.p), surface, info)
