@@ -248,3 +248,42 @@ def test_coverage_cli_rejects_a_non_synth_dir(tmp_path, capsys):
   from posejax.synth import coverage  # pylint: disable=g-import-not-at-top
   assert coverage.main([str(tmp_path)]) == 2
   assert "manifest.json" in capsys.readouterr().err
+
+
+def test_first_run_measures_fidelity_and_passes_a_faithful_model(room,
+                                                                 tiny_run):
+  """synthesize gates on fidelity: the room's model, rendered at its
+  testA poses and left-one-out at train poses, is above the floor."""
+  from posejax.synth import fidelity  # pylint: disable=g-import-not-at-top
+  gate = tiny_run["fidelity"]
+  assert gate == json.loads((room / "fidelity" / "gate.json").read_text())
+  for split in ("testA", "train"):
+    m = gate["splits"][split]
+    assert m["gradient_ncc"] >= fidelity.FLOOR["gradient_ncc"], m
+    assert m["psnr_filled_db"] >= fidelity.FLOOR["psnr_filled_db"], m
+    assert (room / "fidelity" / f"gate_{split}.png").exists()
+  assert gate["splits"]["train"]["leave_one_out"]
+  assert gate["below_floor"] == [] and fidelity.warning_lines(gate) == []
+
+
+def test_a_model_that_does_not_look_like_the_place_is_flagged_loudly(
+    tmp_path, room, capsys):
+  """Textures swapped for grey noise: coverage stays, the look does not;
+  synthesize still writes the photos but says so, and the report line
+  names the failed split."""
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  from posejax.synth import fidelity  # pylint: disable=g-import-not-at-top
+  bad = tmp_path / "room"
+  shutil.copytree(room, bad, ignore=shutil.ignore_patterns(
+      "synth", "fidelity", "dense.lock"))
+  rng = np.random.default_rng(0)
+  for tex in (bad / "dense" / "textures").glob("*.jpg"):
+    w, h = Image.open(tex).size
+    Image.fromarray(rng.integers(0, 255, (h, w), np.uint8)).convert(
+        "RGB").save(tex)
+  rc = synthesize.main(["--scene_dir", str(bad), "--preset", "tiny"])
+  err = capsys.readouterr().err
+  assert rc == 0 and "do not look like the place" in err
+  assert "testA: gradient_ncc" in err
+  lines = fidelity.report_lines(bad)
+  assert lines[0].startswith("**The synthesized photos do not look like")

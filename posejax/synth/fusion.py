@@ -19,6 +19,7 @@ and the sampler are unchanged.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -63,10 +64,34 @@ def grid_for(bounds: np.ndarray, voxel: float, pad: int = 3):
   return origin, tuple(int(s) for s in np.maximum(shape, 2))
 
 
-def _integrate_one(tsdf, weight, centres, depth, r_wc, p, intr, rel_band,
-                   min_band):
+def band_maps(cam: Pinhole, depths: np.ndarray, rel_band: float,
+              min_band: float, min_cos: float = 0.15) -> np.ndarray:
+  """[N, H, W] truncation band per pixel, in depth along the ray.
+
+  A projective TSDF measures distance along the ray, which on a surface
+  seen at incidence cos is 1/cos times the distance to it: a floor seen at
+  a grazing angle got a band thinner than a voxel, its zero crossing fell
+  between samples, and the floor in front of every camera went missing
+  (stadium). So the band is min_band / cos (cos from the depth map's own
+  normal, at least min_cos), or rel_band of the depth where that is more.
+  """
+  v, u = np.mgrid[0:cam.height, 0:cam.width] + 0.5
+  rays = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy,
+                   np.ones_like(u)], -1)
+  unit = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+  out = np.zeros(depths.shape, np.float32)
+  for i, d in enumerate(depths):
+    pts = rays * d[..., None]
+    n = np.cross(np.gradient(pts, axis=1), np.gradient(pts, axis=0))
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    cos = np.clip(np.abs((n * unit).sum(-1)), min_cos, 1.0)
+    out[i] = np.maximum(rel_band * d, min_band / cos)
+  return out
+
+
+def _integrate_one(tsdf, weight, centres, depth_band, r_wc, p, intr):
   fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
-  h, w = depth.shape
+  h, w = depth_band.shape[:2]
   # Written out: XLA:CPU runs a [..., 3] x [3, 3] matmul far slower than
   # the nine multiply-adds.
   d0, d1, d2 = (centres[..., k] - p[k] for k in range(3))
@@ -76,11 +101,14 @@ def _integrate_one(tsdf, weight, centres, depth, r_wc, p, intr, rel_band,
   u = jnp.floor(xc * inv * fx + cx).astype(jnp.int32)
   v = jnp.floor(yc * inv * fy + cy).astype(jnp.int32)
   inside = (z > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-  d = depth[jnp.clip(v, 0, h - 1), jnp.clip(u, 0, w - 1)]
-  # Projective distance along the ray's depth; the band scales with depth
-  # because a pixel's depth error does (stereo: relative, not absolute),
-  # and spans a few voxels at least so the zero crossing is sampled.
-  band = jnp.maximum(rel_band * d, min_band)
+  # One gather of (depth, band): XLA:CPU pays per gather, not per value.
+  both = depth_band[jnp.clip(v, 0, h - 1), jnp.clip(u, 0, w - 1)]
+  d = both[..., 0]
+  # Projective distance along the ray; the band (band_maps) scales with
+  # depth because a pixel's depth error does (stereo: relative, not
+  # absolute) and spans a few voxels across the surface so that its zero
+  # crossing is sampled.
+  band = both[..., 1]
   sdf = d - z
   upd = inside & (d > 0) & (sdf > -band)
   t = jnp.clip(sdf / jnp.maximum(band, 1e-9), -1.0, 1.0)
@@ -90,23 +118,24 @@ def _integrate_one(tsdf, weight, centres, depth, r_wc, p, intr, rel_band,
 
 
 @jax.jit
-def _integrate_slab(centres, depths, r_wc, p, intr, rel_band, min_band):
+def _integrate_slab(centres, depth_bands, r_wc, p, intr):
   def body(i, carry):
-    return _integrate_one(*carry, centres, depths[i], r_wc[i], p[i], intr,
-                          rel_band, min_band)
+    return _integrate_one(*carry, centres, depth_bands[i], r_wc[i], p[i],
+                          intr)
   init = (jnp.ones(centres.shape[:3], jnp.float32),
           jnp.zeros(centres.shape[:3], jnp.float32))
-  return jax.lax.fori_loop(0, depths.shape[0], body, init)
+  return jax.lax.fori_loop(0, depth_bands.shape[0], body, init)
 
 
-def view_boxes(views: Views, depths: np.ndarray, band: float) -> np.ndarray:
+def view_boxes(views: Views, depths: np.ndarray,
+               bands: np.ndarray) -> np.ndarray:
   """[N, 2, 3] per view, the box its integration can touch: its camera
   centre (free space is carved from there) and its depths plus the band."""
   out = np.zeros((len(depths), 2, 3))
   for i in range(len(depths)):
     pts = back_project(views.cam, views.r_wc[i], views.p[i], depths[i])
     pts = np.concatenate([pts, views.p[i][None]])
-    reach = band * max(float(depths[i].max()), 0.0)
+    reach = float(bands[i].max()) if depths[i].any() else 0.0
     out[i] = pts.min(0) - reach, pts.max(0) + reach
   return out
 
@@ -128,12 +157,14 @@ def integrate(views: Views, depths: np.ndarray, origin, shape, voxel: float,
   ys = origin[1] + (np.arange(shape[1]) + 0.5) * voxel
   zs = origin[2] + (np.arange(shape[2]) + 0.5) * voxel
   # View n is a blank one: the padding of a slab's view list.
-  dj = jnp.asarray(np.concatenate([depths, np.zeros_like(depths[:1])]),
-                   jnp.float32)
+  min_band = 3 * voxel
+  bands = band_maps(cam, depths, rel_band, min_band)
+  both = np.stack([depths, bands], -1)
+  dbj = jnp.asarray(np.concatenate([both, np.ones_like(both[:1]) * [0, 1]]),
+                    jnp.float32)
   rj = jnp.asarray(np.concatenate([views.r_wc, np.eye(3)[None]]), jnp.float32)
   pj = jnp.asarray(np.concatenate([views.p, np.zeros((1, 3))]), jnp.float32)
-  boxes = view_boxes(views, depths, rel_band)
-  min_band = 3 * voxel
+  boxes = view_boxes(views, depths, bands)
   slab = int(np.clip(slab_voxels // (shape[1] * shape[2]), 1, shape[0]))
   for x0 in range(0, shape[0], slab):
     x1 = min(x0 + slab, shape[0])
@@ -149,8 +180,7 @@ def integrate(views: Views, depths: np.ndarray, origin, shape, voxel: float,
     xs = np.concatenate([xs, np.full(slab - (x1 - x0), xs[-1])])
     centres = jnp.asarray(np.stack(np.meshgrid(xs, ys, zs, indexing="ij"),
                                    -1), jnp.float32)
-    t, wt = _integrate_slab(centres, dj[pick], rj[pick], pj[pick], intr,
-                            jnp.float32(rel_band), jnp.float32(min_band))
+    t, wt = _integrate_slab(centres, dbj[pick], rj[pick], pj[pick], intr)
     tsdf[x0:x1] = np.asarray(t)[:x1 - x0]
     weight[x0:x1] = np.asarray(wt)[:x1 - x0]
   return Volume(tsdf, weight, np.asarray(origin, np.float64), float(voxel))
@@ -253,35 +283,84 @@ def rank_views(verts, faces, views: Views, seen_depth: np.ndarray,
   left out of texturing (fidelity's leave-one-out) without a new build.
   """
   cam = views.cam
-  a, b, c = (verts[faces[:, k]].astype(np.float64) for k in range(3))
+  if not len(faces):
+    return np.zeros((0, min(keep, len(views.names))), np.int32)
+  corners = jnp.asarray(np.asarray(verts, np.float32)[faces])  # [F, 3, 3]
+  intr = jnp.asarray([cam.fx, cam.fy, cam.cx, cam.cy], jnp.float32)
+  out = _rank(corners, jnp.asarray(seen_depth, jnp.float32),
+              jnp.asarray(views.r_wc, jnp.float32),
+              jnp.asarray(views.p, jnp.float32), intr,
+              jnp.float32(min_cos), jnp.float32(occlusion_tol),
+              jnp.float32(margin_px), keep=min(keep, len(views.names)))
+  return np.asarray(out, np.int32)
+
+
+@functools.partial(jax.jit, static_argnames=("keep",))
+def _rank(corners, seen, r_wc, p, intr, min_cos, tol, margin, *, keep):
+  fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+  h, w = seen.shape[1:]
+  a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
   centre = (a + b + c) / 3.0
-  n = np.cross(b - a, c - a)
-  n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-  scores = np.zeros((len(views.names), len(faces)), np.float32)
-  h, w = cam.height, cam.width
-  for i in range(len(views.names)):
-    to_cam = views.p[i] - centre
-    dist = np.linalg.norm(to_cam, axis=1)
-    cos = np.einsum("fk,fk->f", n, to_cam) / np.maximum(dist, 1e-12)
+  n = jnp.cross(b - a, c - a)
+  n = n / jnp.maximum(jnp.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+  def project(x, i):
+    x_c = (x - p[i]) @ r_wc[i]
+    z = x_c[:, 2]
+    safe = jnp.where(z > 1e-9, z, 1.0)
+    return x_c[:, 0] / safe * fx + cx, x_c[:, 1] / safe * fy + cy, z
+
+  def score(i):
+    to_cam = p[i] - centre
+    dist = jnp.maximum(jnp.linalg.norm(to_cam, axis=1), 1e-12)
+    cos = (n * to_cam).sum(1) / dist
     ok = cos > min_cos
     for corner in (a, b, c):
-      x = (corner - views.p[i]) @ views.r_wc[i]
-      z = np.where(x[:, 2] > 1e-9, x[:, 2], np.nan)
-      u = x[:, 0] / z * cam.fx + cam.cx
-      v = x[:, 1] / z * cam.fy + cam.cy
-      ok &= ((u >= margin_px) & (u <= w - margin_px)
-             & (v >= margin_px) & (v <= h - margin_px))
-    x = (centre - views.p[i]) @ views.r_wc[i]
-    z = np.maximum(x[:, 2], 1e-9)
-    u = np.clip((x[:, 0] / z * cam.fx + cam.cx).astype(np.int64), 0, w - 1)
-    v = np.clip((x[:, 1] / z * cam.fy + cam.cy).astype(np.int64), 0, h - 1)
-    front = seen_depth[i][v, u]
-    ok &= (front > 0) & (z <= front * (1.0 + occlusion_tol))
-    scores[i] = np.where(ok, cos / np.maximum(dist, 1e-12), 0.0)
-  keep = min(keep, len(views.names))
-  order = np.argsort(-scores, axis=0)[:keep].T  # [F, keep]
-  best = np.take_along_axis(scores.T, order, 1)
-  return np.where(best > 0, order, -1).astype(np.int32)
+      u, v, z = project(corner, i)
+      ok &= ((z > 1e-9) & (u >= margin) & (u <= w - margin)
+             & (v >= margin) & (v <= h - margin))
+    u, v, z = project(centre, i)
+    front = seen[i][jnp.clip(v.astype(jnp.int32), 0, h - 1),
+                    jnp.clip(u.astype(jnp.int32), 0, w - 1)]
+    ok &= (front > 0) & (z <= front * (1.0 + tol))
+    return jnp.where(ok, cos / dist, 0.0)
+
+  def body(i, best):
+    scores, index = best
+    s = jnp.concatenate([scores, score(i)[:, None]], 1)
+    k = jnp.concatenate([index, jnp.full((len(centre), 1), i)], 1)
+    top, pick = jax.lax.top_k(s, keep)
+    return top, jnp.take_along_axis(k, pick, 1)
+
+  init = (jnp.zeros((len(centre), keep), jnp.float32),
+          jnp.full((len(centre), keep), -1, jnp.int32))
+  scores, index = jax.lax.fori_loop(0, r_wc.shape[0], body, init)
+  return jnp.where(scores > 0, index, -1)
+
+
+def subdivide(verts, faces, which: np.ndarray):
+  """(vertices, faces, children): the faces in `which` split in four at
+  their edge midpoints, the children appended after the other faces.
+
+  Decimation leaves a flat floor in triangles metres long, and a triangle
+  no single frame sees whole gets no texture; its quarters may. The
+  midpoints lie on the (flat) face, so the surface does not move.
+  """
+  keep = faces[~which]
+  split = faces[which]
+  if not len(split):
+    return verts, faces, np.zeros(0, np.int64)
+  a, b, c = split[:, 0], split[:, 1], split[:, 2]
+  n = len(verts)
+  m = len(split)
+  mids = np.concatenate([(verts[a] + verts[b]) / 2, (verts[b] + verts[c]) / 2,
+                         (verts[c] + verts[a]) / 2])
+  ab, bc, ca = (n + np.arange(m) + k * m for k in range(3))
+  children = np.concatenate([np.stack(t, -1) for t in (
+      (a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+  out = np.concatenate([keep, children])
+  return (np.concatenate([verts, mids.astype(verts.dtype)]), out,
+          np.arange(len(keep), len(out)))
 
 
 def owners(ranking: np.ndarray, leave_out: int | None = None) -> np.ndarray:
@@ -313,6 +392,35 @@ def per_view_meshes(verts, faces, owner, cam: Pinhole, r_wc, p):
   return out
 
 
+def _textured(verts, faces, views: Views, voxel: float, cfg: DenseConfig,
+              seen=None):
+  """(vertices, faces, ranking, seen) of the faces some frame can texture,
+  long untextured faces quartered (up to three times) until one can.
+
+  seen: what each view sees of the surface (surface_depths), when known.
+  """
+  if seen is None:
+    seen = surface_depths(verts, faces, views)
+  ranking = rank_views(verts, faces, views, seen, cfg.texture_min_cos,
+                       cfg.occlusion_tol)
+  for _ in range(3):
+    a, b, c = (verts[faces[:, k]] for k in range(3))
+    longest = np.max([np.linalg.norm(a - b, axis=1),
+                      np.linalg.norm(b - c, axis=1),
+                      np.linalg.norm(c - a, axis=1)], axis=0)
+    which = (ranking[:, 0] < 0) & (longest > 2 * voxel)
+    if not which.any():
+      break
+    verts, faces, children = subdivide(verts, faces, which)
+    # The surface did not move, so what each view sees (seen) holds.
+    ranking = np.concatenate([ranking[~which], rank_views(
+        verts, faces[children], views, seen, cfg.texture_min_cos,
+        cfg.occlusion_tol)])
+  # Still untextured: back faces, occluded ones, or seen whole by no frame.
+  textured = ranking[:, 0] >= 0
+  return verts, faces[textured], ranking[textured], seen
+
+
 def fused_meshes(views: Views, depths: np.ndarray, cfg: DenseConfig,
                  progress: bool = True):
   """(per-view meshes, surface, info dict): the fused, view-textured
@@ -321,7 +429,8 @@ def fused_meshes(views: Views, depths: np.ndarray, cfg: DenseConfig,
 
   The voxel is the coarser of the depth maps' own footprint (a pixel at
   the median depth) and what cfg.max_voxels allows over the surface's box;
-  the surface is then decimated to cfg.max_faces.
+  the surface is then decimated to cfg.max_faces, its long untextured
+  faces quartered (_textured), and decimated harder if that overshot.
   """
   bounds = surface_bounds(views, depths)
   extent = np.maximum(bounds[1] - bounds[0], 1e-9)
@@ -330,21 +439,35 @@ def fused_meshes(views: Views, depths: np.ndarray, cfg: DenseConfig,
   voxel = max(footprint, float(np.prod(extent) / cfg.max_voxels) ** (1 / 3))
   origin, shape = grid_for(bounds, voxel)
   volume = integrate(views, depths, origin, shape, voxel, cfg.tsdf_band)
-  verts, faces = extract(volume, cfg.tsdf_min_weight)
-  extracted = len(faces)
-  verts, faces = decimate(verts, faces, cfg.max_faces)
-  faces = orient(volume, verts, faces)
-  seen = surface_depths(verts, faces, views)
-  ranking = rank_views(verts, faces, views, seen, cfg.texture_min_cos,
-                       cfg.occlusion_tol)
+  surface_verts, surface_faces = extract(volume, cfg.tsdf_min_weight)
+  extracted = len(surface_faces)
+  # Faces no frame can texture (the far sides of stands and blobs, hidden
+  # behind the visible surface) go first, or decimation spends the face
+  # budget on them: on the stadium half the budget went unseen.
+  surface_verts, surface_faces, _, seen = _textured(
+      surface_verts, surface_faces, views, voxel, cfg)
+  visible = len(surface_faces)
+  # Quartering untextured faces adds faces: decimate harder if it overshot.
+  target = cfg.max_faces
+  for attempt in range(3):
+    verts, faces = decimate(surface_verts, surface_faces, target)
+    faces = orient(volume, verts, faces)
+    decimated = len(faces)
+    # Decimation moves the surface by a fraction of a voxel, well within
+    # the occlusion test's slack: what the views see of it holds.
+    verts, faces, ranking, _ = _textured(verts, faces, views, voxel, cfg,
+                                         seen)
+    if len(faces) <= cfg.max_faces or attempt == 2:
+      break
+    target = int(0.97 * target * cfg.max_faces / len(faces))
   owner = owners(ranking)
   info = {"voxel": voxel, "grid": list(shape), "extracted_faces": extracted,
-          "surface_faces": len(faces),
-          "textured_faces": int((owner >= 0).sum()),
+          "visible_faces": visible, "decimated_faces": decimated, "textured_faces": len(faces),
           "tsdf_seen_fraction": float((volume.weight > 0).mean())}
   if progress:
-    print(f"fused surface: voxel {voxel:.4g}, grid {shape}, "
-          f"{len(faces)} faces, {info['textured_faces']} textured")
+    print(f"fused surface: voxel {voxel:.4g}, grid {shape}, {extracted} "
+          f"faces, {visible} visible, {decimated} decimated, {len(faces)} "
+          "textured")
   surface = {"surface_vertices": verts,
              "surface_faces": faces.astype(np.int32),
              "surface_views": ranking}
