@@ -112,3 +112,20 @@ def test_prepare_scaling_fits_an_exponent_over_tiny_captures(tmp_path):
       rows[0]["stages_s"])
   assert data["video"]["exponent"] == pytest.approx(prepare_scaling.exponent(
       [12, 24], [r["prepare_s"] for r in rows]))
+
+
+def test_dense_build_benchmark_times_both_surfaces_side_by_side(
+    tmp_path, tmp_path_factory):
+  from benchmarks import dense_build  # pylint: disable=g-import-not-at-top
+  from test_dense import room_with_dense  # pylint: disable=g-import-not-at-top
+  room = room_with_dense(tmp_path_factory)
+  out = tmp_path / "dense.json"
+  assert dense_build.main(["--scene_dir", str(room), "--preset", "tiny",
+                           "--json", str(out)]) == 0
+  data = json.loads(out.read_text())
+  assert set(data["builds"]) == {"views", "fused"}
+  assert data["ratio_to_views"]["views"] == 1.0
+  assert data["builds"]["fused"]["fused"]["voxel"] > 0
+  assert not (room / "dense_build").exists()  # scratch copies only
+  assert dense_build.main(["--scene_dir", str(room), "--surfaces",
+                           "poisson"]) == 2

@@ -228,6 +228,10 @@ def test_own_capture_in_one_command(tmp_path):
   units = "m" if scene["alignment"]["metric"] else "SfM units"
   assert f"positions in {units}" in md and f"units **{scene['units']}**" in md
   assert "## Localize new photos" in md and "posejax.predict --workdir" in md
+  # The synthesized photos judged against the real frames, with the grid.
+  assert "Fidelity of the dense model at real frames' poses" in md
+  assert "| testA |" in md and "| train, leave-one-out |" in md
+  assert "real | dense render at testA poses" in md
   took = json.loads((out / "results.json").read_text())
   assert took["results"]["googlepose_dagger"]["testA"]["count"] > 0
   assert (out / "googlepose_dagger" / "predict_testA_frames.csv").exists()

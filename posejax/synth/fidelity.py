@@ -31,9 +31,9 @@ import numpy as np
 from PIL import Image, ImageDraw
 from scipy import ndimage
 
-from posejax import atomic, geometry, shards, synthesize
+from posejax import atomic, geometry, shards
 from posejax.scene import labels
-from posejax.synth import dense, sampler, shaders
+from posejax.synth import dense, sampler, scenes, shaders
 
 SPLITS = ("testA", "train")
 
@@ -97,7 +97,7 @@ def psnr(a, b, mask=None) -> float:
   return float(10 * np.log10(255.0 ** 2 / mse))
 
 
-def geometry_masks(scene: synthesize.Scene, split: str, names, cam):
+def geometry_masks(scene: scenes.Scene, split: str, names, cam):
   """Per frame, the pixels of the real frame that show a surface."""
   source = scene.meta.get("source") or {}
   gt = scene.root / "labels" / f"{split}_gt.csv"
@@ -129,7 +129,7 @@ def evaluate(scene_dir, split: str = "testA", preset: str = "demo",
              progress: bool = True, max_train_frames: int = 12):
   """(summary dict, per-model renders {model: {name: rgb}}, real images)."""
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
-  scene = synthesize.load_scene(scene_dir)
+  scene = scenes.load_scene(scene_dir)
   cam = scene.cam
   real = shards.ShardedSplit(scene.root / "shards", split)
   names, rows = labels.read(scene.root / "labels" / f"{split}.csv")
@@ -137,7 +137,7 @@ def evaluate(scene_dir, split: str = "testA", preset: str = "demo",
   keep = [k for k, n in enumerate(names) if n in real_by_name]
   names, rows = [names[k] for k in keep], rows[keep]
   if not names:
-    raise synthesize.SynthError(f"{scene.root}: no {split} frame is in both "
+    raise scenes.SynthError(f"{scene.root}: no {split} frame is in both "
                                 f"labels/{split}.csv and shards/{split}")
   if split == "train" and len(names) > max_train_frames:
     # Leave-one-out re-textures the model per frame: a spread sample.
@@ -153,8 +153,8 @@ def evaluate(scene_dir, split: str = "testA", preset: str = "demo",
   for model in models:
     if model == "sparse" and not (scene.root / "points.ply").exists():
       continue
-    gl_scene = synthesize.model_scene(scene, model, preset)
-    renderer = synthesize.single_sample_renderer(
+    gl_scene = scenes.model_scene(scene, model, preset)
+    renderer = scenes.single_sample_renderer(
         cam, scene.unit, point_size if model == "sparse" else 1.0)
     whole = dense.load(scene.root) if model == "dense" else None
     per, renders[model] = {}, {}
@@ -219,7 +219,7 @@ def variants_figure(scene_dir, preset, path, variants=shaders.ALL,
                     num_rows: int = 4, seed: int = 0) -> None:
   """Fig. 2: per row, a real train frame, then synthesized photos per
   variant at the sampled pose nearest to it."""
-  scene = synthesize.load_scene(scene_dir)
+  scene = scenes.load_scene(scene_dir)
   model = dense.ensure(scene.root, preset)
   poses = sampler.sample(scene.train_labels, sampler.PRESETS[preset], seed,
                          model.points, scene.metric)["train"].labels
@@ -228,7 +228,7 @@ def variants_figure(scene_dir, preset, path, variants=shaders.ALL,
   pick = np.linspace(0, len(real) - 1, num_rows).round().astype(int)
   r_s, p_s = geometry.pose_from_label(poses)
   gl_scene = model.pyrender_scene()
-  renderer = synthesize.single_sample_renderer(scene.cam, scene.unit)
+  renderer = scenes.single_sample_renderer(scene.cam, scene.unit)
   rows = []
   try:
     for k in pick:
@@ -294,7 +294,7 @@ def gate(scene_dir, preset: str = "demo", progress: bool = True) -> dict:
       summary, renders, reals = evaluate(
           scene_dir, split, preset, models=("dense",), progress=progress,
           max_train_frames=GATE_TRAIN_FRAMES)
-    except (synthesize.SynthError, labels.LabelsError, shards.ShardError) as e:
+    except (scenes.SynthError, labels.LabelsError, shards.ShardError) as e:
       result["splits"][split] = {"not_measured": str(e)}
       continue
     m = summary["models"]["dense"]
@@ -356,7 +356,7 @@ def main(argv=None) -> int:
   parser.add_argument("--scene_dir", required=True)
   parser.add_argument("--split", default="testA", choices=SPLITS)
   parser.add_argument("--preset", default="demo",
-                      choices=sorted(synthesize.SHARD_IMAGES),
+                      choices=sorted(dense.PRESETS),
                       help="dense settings, if dense/ must be built")
   parser.add_argument("--out", help="default: <scene_dir>/fidelity")
   parser.add_argument("--point_size", type=float, default=2.0)
@@ -370,7 +370,7 @@ def main(argv=None) -> int:
     shards.write_json_atomic(out / "fidelity.json", summary)
     comparison_figure(renders, reals, out / "fidelity.png")
     variants_figure(args.scene_dir, args.preset, out / "variants.png")
-  except (synthesize.SynthError, dense.DenseError, labels.LabelsError,
+  except (scenes.SynthError, dense.DenseError, labels.LabelsError,
           shards.ShardError, sampler.SamplerError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 1

@@ -54,7 +54,8 @@ class DenseConfig:
   # The surface: "fused" fuses every depth map into one TSDF surface
   # textured by the frame that sees each triangle best (posejax.synth.fusion);
   # "views" meshes each frame's own depth grid, which on real captures
-  # overlap in fins (fox testA: 15.0 against 20.0 dB; docs/synthesis.md).
+  # overlap in fins (fox testA: 15.0 against 20.3 dB, gradient NCC 0.25
+  # against 0.71; docs/synthesis.md, "A fused surface").
   surface: str = "fused"
   max_voxels: int = 16_000_000  # fused: TSDF grid budget
   tsdf_band: float = 0.03     # fused: truncation band, relative to depth
