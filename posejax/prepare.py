@@ -64,6 +64,9 @@ def parse_args(argv=None):
                  help="--scene capture: a walk round the place, an orbit "
                  "looking down 30-60 deg at its centrepiece, or that orbit "
                  "rolled freely by +-60 deg")
+  p.add_argument("--phone", action="store_true",
+                 help="--scene capture recorded as a phone does: motion "
+                 "blur, sensor noise, drifting exposure")
   p.add_argument("--camera_height", type=float, default=None,
                  help="metres of the camera above the ground (sets scale)")
   p.add_argument("--scale", type=float, default=None,
@@ -138,7 +141,7 @@ def _procedural(args, tmp: pathlib.Path, timings: dict):
   try:
     info = procedural.make_capture(args.scene, args.preset, tmp / "capture",
                                    seed=args.seed, lighting=args.lighting,
-                                   path=args.path)
+                                   path=args.path, phone=args.phone)
   except ValueError as e:  # unknown scene or lighting
     raise video.InputError(f"--scene {args.scene}: {e}") from None
   timings["capture"] = time.perf_counter() - t0

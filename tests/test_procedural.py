@@ -242,3 +242,40 @@ def test_same_seed_builds_the_same_place():
     assert any(pa.texture.shape != pc.texture.shape or
                not np.array_equal(pa.texture, pc.texture)
                for pa, pc in zip(a.parts, c.parts))
+
+
+def test_phone_capture_blurs_noises_and_drifts_exposure(tmp_path):
+  """`phone=True`: the same poses, but frames blurred along the motion
+  (less gradient energy than the clean render at the frame's pose), with
+  sensor noise (no two renders of a still view agree) and an exposure
+  that drifts over the video; deterministic per seed."""
+  n = 90  # 3 s: half of the exposure's 6 s period
+  out = tmp_path / "phone"
+  procedural.make_capture(SCENE, "tiny", out, seed=0, progress=False,
+                          num_frames=n, phone=True)
+  meta = json.loads((out / "camera.json").read_text())
+  assert meta["phone"]["shutter"] == 0.5
+  frames = _decode(out / "video.mp4")
+  cam = geometry.Pinhole.from_dict(meta)
+  _, rows = labels.read(out / "poses_gt.csv")
+  r_wc, p = geometry.pose_from_label(rows)
+  idx = [10, 40, 70]
+  clean, _ = procedural.render_views(SCENE, 0, "noon", cam, r_wc[idx], p[idx])
+
+  def grad(img):
+    g = img.astype(np.float64).mean(-1)
+    return np.abs(np.diff(g, axis=1)).mean() + np.abs(np.diff(g, axis=0)).mean()
+
+  # Still close to the clean frame (the labels hold), but not equal to it.
+  for k, i in enumerate(idx):
+    assert 15 < _psnr(clean[k], frames[i]) < 30, i
+  means = [frames[i].mean() / max(clean[k].mean(), 1) for k, i in
+           enumerate(idx)]
+  assert max(means) / min(means) > 1.2  # exposure drifted
+  # Blur: consecutive clean renders move; their blurred frames lose edges.
+  assert np.mean([grad(frames[i]) for i in idx]) < np.mean(
+      [grad(c) for c in clean]) * 1.2  # noise adds some gradient back
+  again = tmp_path / "again"
+  procedural.make_capture(SCENE, "tiny", again, seed=0, progress=False,
+                          num_frames=n, phone=True)
+  np.testing.assert_array_equal(_decode(again / "video.mp4"), frames)

@@ -1,7 +1,7 @@
 """Captures of the procedural places: a phone video plus its true poses.
 
     python -m posejax.scene.procedural.capture --scene stadium --preset tiny \
-        --out DIR [--path walk|orbit]
+        --out DIR [--path walk|orbit|orbit_rolling] [--phone]
 
 writes DIR/video.mp4 (H.264, 30 fps: the kind of file a user brings),
 DIR/poses_gt.csv (posejax.scene.labels rows, one per video frame,
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import dataclasses
 import functools
 import json
 import os
@@ -29,6 +30,7 @@ from posejax.scene import labels
 from posejax.scene.procedural import courtyard
 from posejax.scene.procedural import lighting as lt
 from posejax.scene.procedural import path as walkpath
+from posejax.scene.procedural import phone as phonelib
 from posejax.scene.procedural import stadium
 
 _MODULES = {"stadium": stadium, "courtyard": courtyard}
@@ -177,8 +179,12 @@ def _encode(frames_iter, path: pathlib.Path, width: int, height: int, fps: int):
 
 def make_capture(scene: str, preset: str, out_dir, seed: int = 0,
                  lighting: str = "noon", progress: bool = True,
-                 num_frames: int | None = None, path: str = "walk") -> dict:
+                 num_frames: int | None = None, path: str = "walk",
+                 phone: bool = False) -> dict:
   """Renders the preset's walk through `scene` and writes the capture.
+
+  phone=True records it as a phone does: motion blur, sensor noise and
+  drifting exposure (posejax.scene.procedural.phone).
 
   Returns {"video", "poses", "camera"} paths, "num_frames", "fps", "width",
   "height", "seconds" (wall time). Files are written under temporary names
@@ -208,9 +214,15 @@ def make_capture(scene: str, preset: str, out_dir, seed: int = 0,
       from tqdm import tqdm  # pylint: disable=g-import-not-at-top
       it = tqdm(it, desc=f"capture {scene}/{preset}/{path}/{lighting}",
                 unit="frame")
+    rng = np.random.default_rng([seed, 90210])
+    phase = rng.uniform(0, 2 * np.pi)
     for i in it:
-      rgb, _ = render_views(scene, seed, lighting, cam, r_wc[i], p[i])
-      yield rgb[0]
+      if phone:
+        yield phonelib.frame(
+            lambda r, c: render_views(scene, seed, lighting, cam, r, c)[0][0],
+            r_wc, p, i, FPS, phonelib.Phone(), rng, phase)
+      else:
+        yield render_views(scene, seed, lighting, cam, r_wc[i], p[i])[0][0]
 
   try:
     written = _encode(frames(), tmp["video"], cam.width, cam.height, FPS)
@@ -219,7 +231,8 @@ def make_capture(scene: str, preset: str, out_dir, seed: int = 0,
     labels.write_poses(tmp["poses"], names, r_wc, p)
     meta = cam.to_dict()
     meta.update(fps=FPS, num_frames=n, scene=scene, preset=preset, path=path,
-                seed=int(seed),
+                seed=int(seed), phone=(dataclasses.asdict(phonelib.Phone())
+                                       if phone else None),
                 lighting=lighting, hfov_deg=HFOV_DEG,
                 note="true poses of every video frame are in poses_gt.csv")
     with open(tmp["camera"], "w") as f:
@@ -246,11 +259,13 @@ def main(argv=None) -> int:
   ap.add_argument("--lighting", default="noon", choices=sorted(lt.LIGHTINGS))
   ap.add_argument("--path", default="walk", choices=PATHS)
   ap.add_argument("--seed", type=int, default=0)
+  ap.add_argument("--phone", action="store_true",
+                  help="motion blur, sensor noise and drifting exposure")
   ap.add_argument("--out", required=True)
   args = ap.parse_args(argv)
   try:
     info = make_capture(args.scene, args.preset, args.out, args.seed,
-                        args.lighting, path=args.path)
+                        args.lighting, path=args.path, phone=args.phone)
   except (OSError, ValueError, RuntimeError) as e:
     print(f"error: {args.out}: {e}", file=sys.stderr)
     return 1
