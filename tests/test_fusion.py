@@ -11,7 +11,7 @@ import pytest
 from posejax import geometry, shards
 from posejax.geometry import Pinhole
 from posejax.render import Renderer
-from posejax.synth import dense, fusion, stereo
+from posejax.synth import dense, fusion, stereo, texturing
 
 from test_dense import room_with_dense  # pylint: disable=g-bad-import-order
 
@@ -85,16 +85,16 @@ def test_every_face_is_textured_by_a_view_that_sees_it():
   r_wc, p = _wall_views()
   views = _views(r_wc, p)
   verts, faces = _fuse(views, _wall_depth(r_wc, p))
-  seen = fusion.surface_depths(verts, faces, views)
-  ranking = fusion.rank_views(verts, faces, views, seen, 0.2, 0.03)
-  owner = fusion.owners(ranking)
+  seen = texturing.surface_depths(verts, faces, views)
+  ranking = texturing.rank_views(verts, faces, views, seen, 0.2, 0.03)
+  owner = texturing.owners(ranking)
   assert (owner >= 0).mean() > 0.9
-  meshes = fusion.per_view_meshes(verts, faces, owner, CAM, r_wc, p)
+  meshes = texturing.per_view_meshes(verts, faces, owner, CAM, r_wc, p)
   for verts_i, uv, faces_i in meshes:
     assert ((uv >= 0) & (uv <= 1)).all()  # inside that view's texture
   assert sum(len(m[2]) for m in meshes) == (owner >= 0).sum()
   # Leaving the first choice out falls back on the runner-up, never on it.
-  again = fusion.owners(ranking, leave_out=2)
+  again = texturing.owners(ranking, leave_out=2)
   assert not (again == 2).any()
   assert (again >= 0).sum() >= 0.9 * (owner >= 0).sum()
 

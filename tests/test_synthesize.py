@@ -260,7 +260,7 @@ def test_first_run_measures_fidelity_and_passes_a_faithful_model(room,
   for split in ("testA", "train"):
     m = gate["splits"][split]
     assert m["gradient_ncc"] >= fidelity.FLOOR["gradient_ncc"], m
-    assert m["psnr_filled_db"] >= fidelity.FLOOR["psnr_filled_db"], m
+    assert m["psnr_filled_db"] > 17.0, m
     assert (room / "fidelity" / f"gate_{split}.png").exists()
   assert gate["splits"]["train"]["leave_one_out"]
   assert gate["below_floor"] == [] and fidelity.warning_lines(gate) == []

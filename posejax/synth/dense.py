@@ -45,7 +45,7 @@ from PIL import Image
 from posejax import atomic, configlib, ply
 from posejax.geometry import Pinhole
 from posejax.scene import labels
-from posejax.synth import fusion, stereo
+from posejax.synth import fusion, stereo, texturing
 from posejax.synth.stereo import DenseConfig, DenseError, Views
 
 FORMAT = "posejax-dense/1"
@@ -264,8 +264,8 @@ class DenseModel:
     k = self.names.index(name)
     if self.surface:
       cam = Pinhole(**self.meta["working_camera"])
-      owner = fusion.owners(self.surface["surface_views"], leave_out=k)
-      meshes = fusion.per_view_meshes(
+      owner = texturing.owners(self.surface["surface_views"], leave_out=k)
+      meshes = texturing.per_view_meshes(
           self.surface["surface_vertices"],
           self.surface["surface_faces"].astype(np.int64), owner, cam,
           self.surface["view_r_wc"], self.surface["view_p"])

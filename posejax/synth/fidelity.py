@@ -254,11 +254,13 @@ def _save(img, path) -> None:
     Image.fromarray(img).save(f, format="PNG")
 
 
-# Below either floor the synthesized photos did not look like the place in
-# any capture measured: fox's per-view meshes (fins) scored gradient NCC
-# 0.25 / 15.0 dB at its testA poses, while every model that looked right
-# scored 0.60+ / 18.8+ dB (docs/synthesis.md, "Fidelity as the gate").
-FLOOR = {"gradient_ncc": 0.4, "psnr_filled_db": 17.0}
+# Below the floor the synthesized photos did not look like the place in any
+# capture measured: per-view meshes in fins scored gradient NCC 0.25 (fox)
+# and 0.14 (the courtyard orbit recorded --phone) at testA poses, every
+# model that looked right 0.60 or more. PSNR is reported, not gated: the
+# phone capture's drifting exposure held a right-looking model to 14.5 dB
+# (docs/synthesis.md, "Fidelity as the gate").
+FLOOR = {"gradient_ncc": 0.4}
 GATE_KEYS = ("coverage", "psnr_covered_db", "ssim_covered", "psnr_filled_db",
              "gradient_ncc")
 GATE_TRAIN_FRAMES = 6  # leave-one-out re-textures the model per frame
@@ -331,8 +333,7 @@ def report_lines(scene_dir) -> list[str]:
   result = json.loads(path.read_text())
   lines = ["Fidelity of the dense model at real frames' poses (`python -m "
            f"posejax.synth.fidelity --scene_dir {scene_dir}`; floor: "
-           f"gradient NCC {FLOOR['gradient_ncc']}, PSNR "
-           f"{FLOOR['psnr_filled_db']} dB):", "",
+           f"gradient NCC {FLOOR['gradient_ncc']}):", "",
            "| poses | frames | coverage | PSNR covered | SSIM covered | "
            "PSNR filled | gradient NCC |", "|---|---|---|---|---|---|---|"]
   for split, m in result["splits"].items():
