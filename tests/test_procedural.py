@@ -275,7 +275,16 @@ def test_phone_capture_blurs_noises_and_drifts_exposure(tmp_path):
   # Blur: consecutive clean renders move; their blurred frames lose edges.
   assert np.mean([grad(frames[i]) for i in idx]) < np.mean(
       [grad(c) for c in clean]) * 1.2  # noise adds some gradient back
+  # Deterministic per seed: the effects exactly (on a stand-in render);
+  # the video within codec loss (in a full test run two encodes of the
+  # same frames differed by up to 31 grey levels on some pixels).
+  from posejax.scene.procedural import phone  # pylint: disable=g-import-not-at-top
+  fake = lambda r, c: np.full((8, 8, 3), 100 + 10 * c[0], np.uint8)
+  runs = [phone.frame(fake, r_wc, p, 5, 30, phone.Phone(),
+                      np.random.default_rng(seed), 0.3) for seed in (0, 0, 1)]
+  np.testing.assert_array_equal(runs[0], runs[1])
+  assert (runs[0] != runs[2]).any()
   again = tmp_path / "again"
   procedural.make_capture(SCENE, "tiny", again, seed=0, progress=False,
                           num_frames=n, phone=True)
-  np.testing.assert_array_equal(_decode(again / "video.mp4"), frames)
+  assert _psnr(_decode(again / "video.mp4"), frames) > 30
