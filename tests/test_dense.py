@@ -185,23 +185,31 @@ def test_dense_model_renders_like_the_scene_at_held_out_poses(
   model = dense.load(room)
   assert model.meta["config"]["surface"] == surface
   assert model.num_faces <= dense.PRESETS["tiny"].max_faces
-  meta = json.loads((room / "scene.json").read_text())
+  for rgb, depth, item in render_at_testa(model.pyrender_scene(), room):
+    covered = depth > 0
+    # tiny: 64 px depth maps, 16 frames. The fused surface loses a voxel
+    # or two at the frusta's edges (the walls' tops, seen by the frames'
+    # top rows only): 0.84-0.86 against the per-view meshes' 0.88-0.92.
+    assert covered.mean() > (0.8 if surface == "fused" else 0.85)
+    err = np.abs(rgb.astype(float) - item["image"])[covered].mean()
+    assert err < 30, f"mean abs colour error {err:.1f} at {item['name']}"
+
+
+def render_at_testa(gl, root):
+  """[(rgb, depth, real shard item)] of a pyrender scene (culled when it is
+  a dense model's) at each testA pose of scene dir `root`."""
+  meta = json.loads((root / "scene.json").read_text())
   cam = Pinhole.from_dict(meta["shard_camera"])
-  real = shards.ShardedSplit(room / "shards", "testA")
-  gl = model.pyrender_scene()
+  real = shards.ShardedSplit(root / "shards", "testA")
+  out = []
   with Renderer(cam) as r:
     for i in range(len(real)):
       item = real[i]
       r_wc, p = geometry.pose_from_label(item["pose"].astype(np.float64))
       dense.cull(gl, cam, r_wc, p)
       rgb, depth = r.render(gl, r_wc, p, flat=True)
-      covered = depth > 0
-      # tiny: 64 px depth maps, 16 frames. The fused surface loses a voxel
-      # or two at the frusta's edges (the walls' tops, seen by the frames'
-      # top rows only): 0.84-0.86 against the per-view meshes' 0.88-0.92.
-      assert covered.mean() > (0.8 if surface == "fused" else 0.85)
-      err = np.abs(rgb.astype(float) - item["image"])[covered].mean()
-      assert err < 30, f"mean abs colour error {err:.1f} at {item['name']}"
+      out.append((rgb, depth, item))
+  return out
 
 
 def test_frustum_culling_never_changes_a_photo(room):

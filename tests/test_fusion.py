@@ -2,15 +2,11 @@
 space carving a view's wrong depth, each face textured by a view that sees
 it, and leave-one-out re-texturing (real EGL rendering, tiny sizes)."""
 
-import json
-import shutil
-
 import numpy as np
 import pytest
 
-from posejax import geometry, shards
+from posejax import geometry
 from posejax.geometry import Pinhole
-from posejax.render import Renderer
 from posejax.synth import dense, fusion, stereo, texturing
 
 from test_dense import room_with_dense  # pylint: disable=g-bad-import-order
@@ -104,45 +100,21 @@ def fused_room(tmp_path_factory):
   return dense.load(room_with_dense(tmp_path_factory, "fused"))
 
 
-def _render_testa(model, root):
-  meta = json.loads((root / "scene.json").read_text())
-  cam = Pinhole.from_dict(meta["shard_camera"])
-  real = shards.ShardedSplit(root / "shards", "testA")
-  gl = model.pyrender_scene()
-  out = []
-  with Renderer(cam) as r:
-    for i in range(len(real)):
-      item = real[i]
-      r_wc, p = geometry.pose_from_label(item["pose"].astype(np.float64))
-      dense.cull(gl, cam, r_wc, p)
-      rgb, depth = r.render(gl, r_wc, p, flat=True)
-      out.append((rgb, depth, item["image"]))
-  return out
-
-
 def test_fused_room_lies_on_the_true_walls(fused_room, tmp_path_factory):
   """At the held-out poses the fused surface's depth is the true room's
   (rendered from the room itself) on nearly every pixel it draws, and no
   further from it than the per-view meshes'."""
-  from test_dense import room_scene  # pylint: disable=g-import-not-at-top
+  from test_dense import render_at_testa, room_scene  # pylint: disable=g-import-not-at-top
   root = fused_room.root.parent
-  meta = json.loads((root / "scene.json").read_text())
-  cam = Pinhole.from_dict(meta["shard_camera"])
-  truth = room_scene()
-  real = shards.ShardedSplit(root / "shards", "testA")
+  truth = [d for _, d, _ in render_at_testa(room_scene(), root)]
   errors = {}
   for name, model in (("fused", fused_room), ("views", dense.load(
       room_with_dense(tmp_path_factory, "views")))):
-    gl = model.pyrender_scene()
     rel = []
-    with Renderer(cam) as r:
-      for i in range(len(real)):
-        r_wc, p = geometry.pose_from_label(real[i]["pose"].astype(np.float64))
-        dense.cull(gl, cam, r_wc, p)
-        got = r.render(gl, r_wc, p, flat=True)[1]
-        true = r.render(truth, r_wc, p, flat=True)[1]
-        ok = (got > 0) & (true > 0)
-        rel.append(np.abs(got[ok] - true[ok]) / true[ok])
+    for (_, got, _), true in zip(render_at_testa(model.pyrender_scene(), root),
+                                 truth):
+      ok = (got > 0) & (true > 0)
+      rel.append(np.abs(got[ok] - true[ok]) / true[ok])
     errors[name] = np.concatenate(rel)
   # Measured: fused 0.82 % median, 89.7 % within 3 %; views 0.90 %, 87.9 %.
   assert np.mean(errors["fused"] < 0.03) > 0.85

@@ -494,16 +494,15 @@ def test_tiny_stadium(tmp_path, mapper):
 
 
 
-@pytest.mark.slow
-def test_orbit_imported_turned_90_about_x_comes_out_z_up(tmp_path):
-  """A procedural capture circling the courtyard's fountain, looking down
-  30-60 deg, imported as a transforms.json whose frame is turned 90 deg
-  about x (y up): the scene comes out z-up, its ground within 2 deg of
-  level, and the true poses follow the scene's frame."""
+def _orbit_imported_turned_90_about_x(tmp_path, path: str):
+  """The courtyard's tiny `path` capture, its true poses written as a
+  transforms.json in a frame turned 90 deg about x (y up), prepared from
+  them -> (scene, true label rows, degrees between the scene's up and the
+  true one)."""
   procedural = pytest.importorskip("posejax.scene.procedural")
   from posejax.scene import formats  # pylint: disable=g-import-not-at-top
   cap = tmp_path / "capture"
-  procedural.make_capture("courtyard", "tiny", cap, path="orbit",
+  procedural.make_capture("courtyard", "tiny", cap, path=path,
                           progress=False)
   names, rows = labels.read(cap / "poses_gt.csv")
   r_wc, p = geometry.pose_from_label(rows)
@@ -520,16 +519,28 @@ def test_orbit_imported_turned_90_about_x_comes_out_z_up(tmp_path):
                  "--fps", "6", "--out", str(out))  # 7.5 deg of orbit apart
   assert res.returncode == 0, res.stderr[-3000:]
   scene = _check_scene(out)
-  lv = scene.meta["alignment"]["level"]
-  assert lv["applied"] and abs(lv["imported_tilt_deg"] - 90.0) < 2.0, lv
   # The scene's frame against the true z-up one: a turn about z only.
   l_names, l_rows = scene.labels("train")
   r_got, _ = geometry.pose_from_label(l_rows)
   r_true = r_wc[[names.index(n) for n in l_names]]
   u, _, vt = np.linalg.svd((r_got @ np.swapaxes(r_true, -1, -2)).sum(0))
   frame = u @ vt
-  assert geometry.angle_between_deg(frame @ [0, 0, 1], [0, 0, 1]) < 2.0
-  xyz, _ = sd.SceneDir(out).points()
+  return scene, rows, geometry.angle_between_deg(frame @ [0, 0, 1], [0, 0, 1])
+
+
+@pytest.mark.slow
+def test_orbit_imported_turned_90_about_x_comes_out_z_up(tmp_path):
+  """A procedural capture circling the courtyard's fountain, looking down
+  30-60 deg, imported as a transforms.json whose frame is turned 90 deg
+  about x (y up): the scene comes out z-up, its ground within 2 deg of
+  level, and the true poses follow the scene's frame."""
+  scene, rows, tilt = _orbit_imported_turned_90_about_x(tmp_path, "orbit")
+  lv = scene.meta["alignment"]["level"]
+  assert lv["applied"] and abs(lv["imported_tilt_deg"] - 90.0) < 2.0, lv
+  # The scene's frame against the true z-up one: a turn about z only.
+  assert tilt < 2.0
+  l_rows = scene.labels("train")[1]
+  xyz, _ = sd.SceneDir(scene.path).points()
   ground = align.ground_plane(xyz, [0, 0, 1], geometry.pose_from_label(
       l_rows)[1])
   assert geometry.angle_between_deg(ground["normal"], [0, 0, 1]) < 2.0
@@ -543,34 +554,10 @@ def test_freely_rolled_orbit_imported_turned_90_about_x_comes_out_z_up(
     tmp_path):
   """The orbit rolled freely by +-60 deg (a phone turned in the hand while
   looking down), imported turned 90 deg about x: still z-up within 2 deg."""
-  procedural = pytest.importorskip("posejax.scene.procedural")
-  from posejax.scene import formats  # pylint: disable=g-import-not-at-top
-  cap = tmp_path / "capture"
-  procedural.make_capture("courtyard", "tiny", cap, path="orbit_rolling",
-                          progress=False)
-  names, rows = labels.read(cap / "poses_gt.csv")
-  r_wc, p = geometry.pose_from_label(rows)
+  scene, rows, tilt = _orbit_imported_turned_90_about_x(tmp_path,
+                                                        "orbit_rolling")
   assert np.ptp(rows[:, 9]) > 90.0  # the rolls span most of +-60 deg
-  turn = geometry.rotation_between([0, 0, 1], [0, -1, 0])  # 90 about x
-  r_imp, p_imp = geometry.apply_sim3(1.0, turn, np.zeros(3), r_wc, p)
-  cam = json.loads((cap / "camera.json").read_text())
-  formats.write_transforms(tmp_path / "transforms.json", formats.Poses(
-      names, r_imp, p_imp, {"model": "PINHOLE", "width": cam["width"],
-                            "height": cam["height"], "params": [
-                                cam["fx"], cam["fy"], cam["cx"], cam["cy"]]}))
-  out = tmp_path / "scene"
-  res = _prepare("--video", str(cap / "video.mp4"), "--poses",
-                 str(tmp_path / "transforms.json"), "--preset", "tiny",
-                 "--fps", "6", "--out", str(out))
-  assert res.returncode == 0, res.stderr[-3000:]
-  scene = _check_scene(out)
-  l_names, l_rows = scene.labels("train")
-  r_got, _ = geometry.pose_from_label(l_rows)
-  r_true = r_wc[[names.index(n) for n in l_names]]
-  u, _, vt = np.linalg.svd((r_got @ np.swapaxes(r_true, -1, -2)).sum(0))
-  frame = u @ vt
-  assert geometry.angle_between_deg(frame @ [0, 0, 1], [0, 0, 1]) < 2.0, (
-      scene.meta["alignment"]["level"])
+  assert tilt < 2.0, scene.meta["alignment"]["level"]
 
 
 @pytest.mark.slow

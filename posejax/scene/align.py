@@ -177,33 +177,51 @@ def ground_plane(points, up, centres, max_tilt_deg: float = 15.0,
   if len(below) < 30:
     return None
   thr = 0.01 * _spread(points)
-  rng = np.random.default_rng(seed)
   cos_max = np.cos(np.deg2rad(max_tilt_deg))
+
+  def near_horizontal(n, a):
+    n = n * (np.sign(n @ up) or 1.0)
+    return None if n @ up < cos_max else n
+
+  best, best_count = _ransac_plane(below, thr, np.random.default_rng(seed),
+                                   iterations, near_horizontal)
+  if best is None or best_count < max(30, 0.05 * len(below)):
+    return None
+  n, d, support = _refit_plane(below, *best, thr, toward=up)
+  return {"normal": n, "offset": d, "support": support,
+          "fraction": support / len(below)}
+
+
+def _ransac_plane(points, thr, rng, iterations, accept):
+  """((normal, offset), support) of the plane through three random points
+  that holds the most points within thr, among those `accept(n, a)` keeps:
+  it returns the unit normal n (through point a) turned as wanted, or None.
+  """
   best, best_count = None, 0
   for _ in range(iterations):
-    a, b, c = below[rng.choice(len(below), 3, replace=False)]
+    a, b, c = points[rng.choice(len(points), 3, replace=False)]
     n = np.cross(b - a, c - a)
     if np.linalg.norm(n) < 1e-12:
       continue
-    n /= np.linalg.norm(n)
-    n *= np.sign(n @ up) or 1.0
-    if n @ up < cos_max:
+    n = accept(n / np.linalg.norm(n), a)
+    if n is None:
       continue
-    count = int((np.abs(below @ n - n @ a) < thr).sum())
+    count = int((np.abs(points @ n - n @ a) < thr).sum())
     if count > best_count:
       best, best_count = (n, float(n @ a)), count
-  if best is None or best_count < max(30, 0.05 * len(below)):
-    return None
-  n, d = best
-  for _ in range(2):  # refit to the support, twice (the support moves a bit)
-    inliers = below[np.abs(below @ n - d) < thr]
+  return best, best_count
+
+
+def _refit_plane(points, n, d, thr, toward):
+  """(normal, offset, support) refitted to the plane's support, twice (the
+  support moves a bit), the normal kept on the side of `toward`."""
+  for _ in range(2):
+    inliers = points[np.abs(points @ n - d) < thr]
     centre = inliers.mean(0)
     n = plane_normal(inliers)
-    n *= np.sign(n @ up) or 1.0
+    n = n * (np.sign(n @ toward) or 1.0)
     d = float(n @ centre)
-  support = int((np.abs(below @ n - d) < thr).sum())
-  return {"normal": n, "offset": d, "support": support,
-          "fraction": support / len(below)}
+  return n, d, int((np.abs(points @ n - d) < thr).sum())
 
 
 # Third singular value of the cameras' right axes over the first above
@@ -233,33 +251,19 @@ def free_ground_plane(points, centres, r_wc, min_fraction: float = 0.2,
   mean_up /= max(np.linalg.norm(mean_up), 1e-12)
   cos_min = np.cos(np.deg2rad(max_from_image_up_deg))
   thr = 0.01 * _spread(points)
-  rng = np.random.default_rng(seed)
-  best, best_count = None, 0
-  for _ in range(iterations):
-    a, b, c = points[rng.choice(len(points), 3, replace=False)]
-    n = np.cross(b - a, c - a)
-    if np.linalg.norm(n) < 1e-12:
-      continue
-    n /= np.linalg.norm(n)
+
+  def under_the_cameras(n, a):
     side = centres @ n - n @ a
     if not ((side > thr).all() or (side < -thr).all()):
-      continue
+      return None
     n = n if side[0] > 0 else -n
-    if n @ mean_up < cos_min:
-      continue
-    count = int((np.abs(points @ n - n @ a) < thr).sum())
-    if count > best_count:
-      best, best_count = (n, float(n @ a)), count
+    return None if n @ mean_up < cos_min else n
+
+  best, best_count = _ransac_plane(points, thr, np.random.default_rng(seed),
+                                   iterations, under_the_cameras)
   if best is None or best_count < max(30, min_fraction * len(points)):
     return None
-  n, d = best
-  for _ in range(2):  # refit to the support, as ground_plane does
-    inliers = points[np.abs(points @ n - d) < thr]
-    centre = inliers.mean(0)
-    n_new = plane_normal(inliers)
-    n = n_new * (np.sign(n_new @ n) or 1.0)
-    d = float(n @ centre)
-  support = int((np.abs(points @ n - d) < thr).sum())
+  n, d, support = _refit_plane(points, *best, thr, toward=best[0])
   return {"normal": n, "offset": d, "support": support,
           "fraction": support / len(points)}
 

@@ -153,18 +153,19 @@ def evaluate(scene_dir, split: str = "testA", preset: str = "demo",
   for model in models:
     if model == "sparse" and not (scene.root / "points.ply").exists():
       continue
-    gl_scene = scenes.model_scene(scene, model, preset)
+    # At a train pose the frame itself would texture what it sees, so the
+    # dense model is scored without it, as a new view would see it.
+    leave_out = split == "train" and model == "dense"
+    whole = dense.ensure(scene.root, preset) if leave_out else None
+    gl_scene = None if leave_out else scenes.model_scene(scene, model, preset)
     renderer = scenes.single_sample_renderer(
         cam, scene.unit, point_size if model == "sparse" else 1.0)
-    whole = dense.load(scene.root) if model == "dense" else None
     per, renders[model] = {}, {}
     try:
       for name, row in tqdm(list(zip(names, rows)), desc=f"{model} {split}",
                             disable=not progress, mininterval=2):
         img = real[real_by_name[name]]["image"]
-        if split == "train" and model == "dense":
-          # At a train pose the frame itself would texture what it sees:
-          # score the model without it, as a new view would see it.
+        if leave_out:
           gl_scene = whole.leave_out(name).pyrender_scene()
         r_wc, p = geometry.pose_from_label(row)
         dense.cull(gl_scene, cam, r_wc, p)

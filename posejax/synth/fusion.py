@@ -127,60 +127,32 @@ def _integrate_slab(centres, depth_bands, r_wc, p, intr):
   return jax.lax.fori_loop(0, depth_bands.shape[0], body, init)
 
 
-def view_boxes(views: Views, depths: np.ndarray,
-               bands: np.ndarray) -> np.ndarray:
-  """[N, 2, 3] per view, the box its integration can touch: its camera
-  centre (free space is carved from there) and its depths plus the band."""
-  out = np.zeros((len(depths), 2, 3))
-  for i in range(len(depths)):
-    pts = back_project(views.cam, views.r_wc[i], views.p[i], depths[i])
-    pts = np.concatenate([pts, views.p[i][None]])
-    reach = float(bands[i].max()) if depths[i].any() else 0.0
-    out[i] = pts.min(0) - reach, pts.max(0) + reach
-  return out
-
-
 def integrate(views: Views, depths: np.ndarray, origin, shape, voxel: float,
               rel_band: float, slab_voxels: int = 2_000_000) -> Volume:
   """Fuses every view's depth map into a TSDF over the grid.
 
   Processed in slabs of x so that the [X, Y, Z, 3] sample centres never sit
-  in memory at once (a 16M-voxel grid would need 190 MB for them alone);
-  each slab takes only the views whose reach (view_boxes) overlaps it, so a
-  walk through a large place costs what each view sees, not views x grid.
+  in memory at once (a 16M-voxel grid would need 190 MB for them alone).
   """
   cam = views.cam
-  n = len(depths)
   intr = jnp.asarray([cam.fx, cam.fy, cam.cx, cam.cy], jnp.float32)
   tsdf = np.ones(shape, np.float32)
   weight = np.zeros(shape, np.float32)
   ys = origin[1] + (np.arange(shape[1]) + 0.5) * voxel
   zs = origin[2] + (np.arange(shape[2]) + 0.5) * voxel
-  # View n is a blank one: the padding of a slab's view list.
-  min_band = 3 * voxel
-  bands = band_maps(cam, depths, rel_band, min_band)
-  both = np.stack([depths, bands], -1)
-  dbj = jnp.asarray(np.concatenate([both, np.ones_like(both[:1]) * [0, 1]]),
-                    jnp.float32)
-  rj = jnp.asarray(np.concatenate([views.r_wc, np.eye(3)[None]]), jnp.float32)
-  pj = jnp.asarray(np.concatenate([views.p, np.zeros((1, 3))]), jnp.float32)
-  boxes = view_boxes(views, depths, bands)
+  bands = band_maps(cam, depths, rel_band, min_band=3 * voxel)
+  dbj = jnp.asarray(np.stack([depths, bands], -1), jnp.float32)
+  rj = jnp.asarray(views.r_wc, jnp.float32)
+  pj = jnp.asarray(views.p, jnp.float32)
   slab = int(np.clip(slab_voxels // (shape[1] * shape[2]), 1, shape[0]))
   for x0 in range(0, shape[0], slab):
     x1 = min(x0 + slab, shape[0])
-    lo_x = origin[0] + x0 * voxel - min_band
-    hi_x = origin[0] + x1 * voxel + min_band
-    near = np.nonzero((boxes[:, 0, 0] <= hi_x) & (boxes[:, 1, 0] >= lo_x))[0]
-    if not len(near):
-      continue
-    # Padded to a power of two so the jitted step compiles a few times.
-    size = 1 << int(np.ceil(np.log2(len(near))))
-    pick = jnp.asarray(np.concatenate([near, np.full(size - len(near), n)]))
     xs = origin[0] + (np.arange(x0, x1) + 0.5) * voxel
+    # Padded to a full slab so the jitted step compiles once.
     xs = np.concatenate([xs, np.full(slab - (x1 - x0), xs[-1])])
     centres = jnp.asarray(np.stack(np.meshgrid(xs, ys, zs, indexing="ij"),
                                    -1), jnp.float32)
-    t, wt = _integrate_slab(centres, dbj[pick], rj[pick], pj[pick], intr)
+    t, wt = _integrate_slab(centres, dbj, rj, pj, intr)
     tsdf[x0:x1] = np.asarray(t)[:x1 - x0]
     weight[x0:x1] = np.asarray(wt)[:x1 - x0]
   return Volume(tsdf, weight, np.asarray(origin, np.float64), float(voxel))
