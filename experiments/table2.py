@@ -1,4 +1,5 @@
 """The paper's Table 2: the regressors on stadium's testsetA and testsetB,
+and on testsetC (real photos off the capture path) where the scene has it,
 each over seeds, beside the two retrieval baselines.
 
     python -m posejax.prepare --scene stadium --preset demo --out data/stadium
@@ -10,9 +11,9 @@ each over seeds, beside the two retrieval baselines.
 PoseNet* trains on the real train frames only, CaffePose / VGGPose /
 GoogLePose on the synthesized photos, GoogLePose† on both (posejax.eval.report
 holds the configs). Each is scored on testsetA (real held-out frames) and
-testsetB (synthesized). A row is the median over its seeds with the min–max
-beside it; table2.json maps each row key to {testA, testB} aggregated
-summaries, and "per_seed" keeps every run's own.
+testsetB (synthesized), and testsetC. A row is the median over its seeds with
+the min–max beside it; table2.json maps each row key to {testA, testB[,
+testC]} aggregated summaries, and "per_seed" keeps every run's own.
 """
 
 import functools
@@ -38,7 +39,8 @@ def _models(ctx) -> list[str]:
 
 
 def get_sweep(ctx):
-  return [{"name": f"{key}_seed{seed}", "eval": ["testA", "testB"],
+  return [{"name": f"{key}_seed{seed}",
+           "eval": table.scene_splits(ctx.scene_dir),
            "overrides": {"seed": seed},
            "config": table.config_spec(key, ctx.preset, ctx.scene_dir)}
           for key in _models(ctx) for seed in _seeds(ctx)]
@@ -58,7 +60,8 @@ def _per_seed(records) -> dict:
 @functools.lru_cache(maxsize=None)
 def _retrieval(scene_dir: str, preset: str, workdir_root: str) -> dict:
   # Once per sweep: report() and summarize() both need the rows.
-  return table.score_retrieval(scene_dir, preset, workdir_root)
+  return table.score_retrieval(scene_dir, preset, workdir_root,
+                               splits=table.scene_splits(scene_dir))
 
 
 def _results(records, ctx):
@@ -74,7 +77,7 @@ def _cdfs(records, ctx) -> list[str]:
   from posejax.eval import figures  # pylint: disable=g-import-not-at-top
   lines = []
   first = f"_seed{_seeds(ctx)[0]}"
-  for split in ("testA", "testB"):
+  for split in table.scene_splits(ctx.scene_dir):
     curves = {}
     for r in records:
       path = pathlib.Path(r["workdir"]) / "eval" / f"{split}.csv"
@@ -104,6 +107,11 @@ def report(records, ctx):
   lines = [f"Seeds {_seeds(ctx)}: each cell is the median over the seeds, "
            "(min–max) beside it.", "", table.table2_markdown(results), "",
            claim]
+  splits = table.scene_splits(ctx.scene_dir)
+  if "testC" in splits:
+    lines += ["", table.must_show(results, "testC")[1]]
+  lines += [""] + [table.beats_retrieval(results, s) for s in splits
+                   if s != "testB"]
   if failed:
     lines += ["", "Not finished: " + ", ".join(failed)]
   from posejax.eval import figures  # pylint: disable=g-import-not-at-top

@@ -30,7 +30,9 @@ import time
 from posejax import atomic
 from posejax import shards
 from posejax import sweep
+from posejax.eval import offpath
 from posejax.eval import report
+from posejax.scene import labels
 from posejax.scene import scene_dir as sd
 
 DEFAULT_MODELS = ("posenet_star", "googlepose_dagger")
@@ -95,10 +97,11 @@ def run(args) -> int:
       done=(scene_dir / "synth" / synth_name / "manifest.json").exists())
 
   results, records = {}, {}
+  splits = report.scene_splits(scene_dir)
   for key in args.models:
     label = report.MODELS[key][0]
     demo.banner(f"train + evaluate {label}")
-    point = {"name": key, "overrides": {}, "eval": ["testA", "testB"],
+    point = {"name": key, "overrides": {}, "eval": splits,
              "config": report.config_spec(key, args.preset, scene_dir)}
     t0 = time.time()
     rec = sweep.run_point(point, out, "posejax.train", "posejax.evaluate",
@@ -120,7 +123,7 @@ def run(args) -> int:
   demo.banner("retrieval baselines")
   t0 = time.time()
   results.update(report.score_retrieval(scene_dir, args.preset, out,
-                                        synth_name))
+                                        synth_name, splits))
   demo.record("retrieval baselines", time.time() - t0, "ok")
 
   demo.banner("localize held-out photos with posejax.predict")
@@ -170,7 +173,6 @@ def try_predict(out: pathlib.Path, scene_dir: pathlib.Path, models,
   files, as a user would pass photos) and scores it against their labels."""
   import numpy as np  # pylint: disable=g-import-not-at-top
   from posejax.eval import metrics  # pylint: disable=g-import-not-at-top
-  from posejax.scene import labels  # pylint: disable=g-import-not-at-top
   key = "googlepose_dagger" if "googlepose_dagger" in models else models[-1]
   names, rows = labels.read(scene_dir / "labels" / "testA.csv")
   if not names:
@@ -241,7 +243,8 @@ def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models,
            + (" (frame left out)" if split == "train" else "")] = grid
   ply = scene_dir / "points.ply"
   pts, cols = figures.read_points(ply) if ply.exists() else (None, None)
-  for split in ("testA", "testB"):
+  splits = report.scene_splits(scene_dir)
+  for split in splits:
     curves = {}
     for key in models:
       f = evaluate.read_frames_csv(out / key / "eval" / f"{split}.csv")
@@ -260,6 +263,10 @@ def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models,
     figs[f"error CDF on {split}"] = figures.cdf_figure(
         out / "figures" / f"cdf_{split}.png", curves,
         title=f"error CDF on {split}")
+  if "testC" in splits:
+    figs["error against offset and turn from the path (testC)"] = (
+        offpath.figure(off_path_runs(out, models), train_labels(scene_dir),
+                       out / "figures" / "offpath_testC.png"))
   runs = {}
   for key in models:
     path = out / key / "metrics.jsonl"
@@ -276,6 +283,37 @@ def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models,
     except figures.FigureError as e:
       print(f"warning: no training curves: {e}", file=sys.stderr)
   return figs
+
+
+def off_path_runs(out: pathlib.Path, models) -> dict:
+  """{method label: testC per-frame results} of the trained and retrieval
+  rows that were scored on testC."""
+  from posejax import evaluate  # pylint: disable=g-import-not-at-top
+  runs = {}
+  for key in list(models) + list(report.RETRIEVAL):
+    path = out / key / "eval" / "testC.csv"
+    if path.exists():
+      runs[report.label(key)] = evaluate.read_frames_csv(path)
+  return runs
+
+
+def train_labels(scene_dir: pathlib.Path):
+  return labels.read(scene_dir / "labels" / "train.csv")[1]
+
+
+def off_path_lines(out, scene_dir, models) -> list[str]:
+  """testC's medians per offset and per turn bin, under Table 2."""
+  runs = off_path_runs(out, models)
+  if not runs:
+    return []
+  rows = train_labels(scene_dir)
+  return ["## Off the path (testC)", "",
+          "Real photos of the place taken off the capture path (posejax."
+          "scene.procedural.queries); offset and turn from the nearest train "
+          "camera (`python -m posejax.eval.offpath`), median position / "
+          "rotation (°) per bin:", "",
+          offpath.table(runs, rows, "offset"), "",
+          offpath.table(runs, rows, "turn"), ""]
 
 
 def coverage_lines(scene_dir: pathlib.Path, synth_name: str) -> str:
@@ -337,6 +375,13 @@ def write_report(out, scene_dir, results, records, demo, figs, args,
       f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
       *first, *([""] if first else []), f"## Table 2 (median errors, positions in {units})", "",
       report.table2_markdown(results, units=units), "", claim, "",
+      *[line for split in report.scene_splits(scene_dir)
+        if split != "testA" and split != "testB"
+        for line in (report.must_show(results, split)[1], "")],
+      *[line for split in report.scene_splits(scene_dir) if split != "testB"
+        for line in (report.beats_retrieval(results, split), "")],
+      *off_path_lines(out, scene_dir, [k for k in results
+                                       if k in report.MODELS]),
       "## Data", "", *capture_lines(scene, scene_dir, out), "",
       coverage_lines(scene_dir, sd.synth_name(args.synth_name, args.preset)),
       "", *([] if first else looks), "",

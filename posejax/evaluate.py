@@ -1,11 +1,12 @@
 """Scores a trained run on a labelled split: `python -m posejax.evaluate`.
 
-    python -m posejax.evaluate --workdir runs/x [--split testA|testB|DIR:SPLIT]
+    python -m posejax.evaluate --workdir runs/x [--split testA|testB|testC|DIR:SPLIT]
     python -m posejax.evaluate --retrieval real|synth --scene_dir D
         [--synth_name N] --workdir runs/retrieval_real [--split ...]
 
-`testA` is the real held-out frames (`<scene_dir>/shards`), `testB` the
-synthesized test photos (`<scene_dir>/synth/<synth_name>`; a run trained
+`testA` is the real held-out frames (`<scene_dir>/shards`), `testC` the
+real photos taken off the capture path (same shards; built-in places have
+them, posejax.scene.procedural.queries), `testB` the synthesized test photos (`<scene_dir>/synth/<synth_name>`; a run trained
 without synthesized photos, like PoseNet*, is scored on the preset's
 synthesis), `train` the real train frames, and `DIR:SPLIT` any shard
 directory (relative paths are tried against the scene dir too, so
@@ -57,12 +58,13 @@ def eval_name(spec: str) -> str:
 def resolve_split(config, spec: str) -> tuple[pathlib.Path, str, str]:
   """Split spec -> (shard dir, split inside it, eval name)."""
   scene_dir = pathlib.Path(str(config.scene_dir))
-  if spec in ("testA", "train"):
+  if spec in ("testA", "testC", "train"):
     return scene_dir / "shards", spec, spec
   if spec == "testB":
     return scene_dir / "synth" / default_synth_name(config), "testB", "testB"
   if ":" not in spec:
-    raise EvalError(f"split {spec!r}: use testA, testB, train or DIR:SPLIT")
+    raise EvalError(f"split {spec!r}: use testA, testB, testC, train or "
+                    "DIR:SPLIT")
   root, split = spec.rsplit(":", 1)
   path = pathlib.Path(root)
   if not path.exists() and not path.is_absolute() and (scene_dir / path).exists():
@@ -223,7 +225,8 @@ def main(argv=None) -> int:
                       help="with --retrieval: keep every k-th database image "
                       "(capture order), as config.data.real_every does")
   parser.add_argument("--split", action="append", default=None,
-                      help="testA, testB, train or DIR:SPLIT (repeatable; "
+                      help="testA, testB, testC, train or DIR:SPLIT "
+                      "(repeatable; "
                       "default testA)")
   parser.add_argument("--step", type=int, default=None,
                       help="checkpoint step (default: the latest); its "

@@ -3,11 +3,16 @@
   python -m posejax.prepare --scene stadium --preset demo --out data/stadium
   python -m posejax.prepare --video my.mp4 --out data/mine [--fps 3] [--camera_height 1.6]
   python -m posejax.prepare --images DIR [--transforms transforms.json] --out data/x
+  python -m posejax.prepare --video my.mp4 --query_images MORE --out data/mine
 
 Frames -> split (every --test_every-th frame is testA) -> SfM on the train
 frames -> register testA -> align (true poses by Sim(3), else gravity and
-ground height) -> labels, points.ply, real-frame shards, scene.json. The
-directory appears only when everything succeeded (scene_dir.staging).
+ground height) -> labels, points.ply, real-frame shards, scene.json. A
+built-in place also gets testC: photos of the true place taken off the
+capture path (posejax.scene.procedural.queries); for a real capture, testC is
+a second capture of the place (--query_video / --query_images, same camera)
+registered into the model as testA is. The directory appears only when
+everything succeeded (scene_dir.staging).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import argparse
 import json
 import pathlib
 import platform
+import shutil
 import sys
 import time
 import warnings
@@ -43,6 +49,11 @@ def parse_args(argv=None):
                    "courtyard)")
   src.add_argument("--video", help="a video file (mp4, mov, ...)")
   src.add_argument("--images", help="a folder of images (one camera)")
+  query = p.add_mutually_exclusive_group()
+  query.add_argument("--query_video", help="testC: a second video of the "
+                     "place, off the first one's path, same camera")
+  query.add_argument("--query_images", help="testC: a folder of photos of "
+                     "the place taken off the capture's path, same camera")
   p.add_argument("--out", required=True, help="scene directory to write")
   p.add_argument("--name", default=None, help="the scene's name in reports "
                  "(default: --scene, else the --out folder's name)")
@@ -98,6 +109,9 @@ def parse_args(argv=None):
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--overwrite", action="store_true")
   args = p.parse_args(argv)
+  if args.scene and (args.query_video or args.query_images):
+    p.error("--query_video/--query_images: a built-in --scene makes its own "
+            "testC (off-path renders of the true place)")
   if not args.ba_global_ratio > 1.0:
     p.error(f"--ba_global_ratio {args.ba_global_ratio:g}: must be above 1 "
             "(the factor the model grows by between global adjustments)")
@@ -154,6 +168,71 @@ def _procedural(args, tmp: pathlib.Path, timings: dict):
       "model": "PINHOLE", "params": [pin.fx, pin.fy, pin.cx, pin.cy],
       "width": pin.width, "height": pin.height})
   return cap / "video.mp4", true, info
+
+
+def _procedural_queries(args, tmp: pathlib.Path, frames_dir: pathlib.Path,
+                        frames) -> tuple[dict, dict]:
+  """testC of a built-in place -> ({name: label}, what was made).
+
+  Rendered at the video's camera and size and saved as JPEG frames like
+  the video's, so they take the same path into the shards. The scene frame
+  of a built-in place is its true frame (aligned by its true poses), so
+  the true poses are the labels.
+  """
+  from posejax.scene.procedural import queries  # pylint: disable=g-import-not-at-top
+  cam = Pinhole.from_dict(json.loads((tmp / "capture" / "camera.json")
+                                     .read_text()))
+  r_wc, p, images, info = queries.query_poses(
+      args.scene, args.preset, args.seed, args.path, args.lighting, cam)
+  rows = {}
+  for i, (r, c, image) in enumerate(zip(r_wc, p, images)):
+    name = f"query_{i:04d}"
+    image = video.resized(image, args.max_size)
+    if image.shape[:2] != (frames.height, frames.width):
+      raise video.InputError(f"testC renders are {image.shape[1]}x"
+                             f"{image.shape[0]}, the frames {frames.width}x"
+                             f"{frames.height}")
+    video.write_jpeg(image, frames_dir / f"{name}.jpg")
+    rows[name] = geometry.label_from_pose(r, c)
+  return rows, {"kind": "procedural off-path renders", "count": len(rows),
+                "offsets_m": list(queries.OFFSETS_M),
+                "turns_deg": list(queries.TURNS_DEG),
+                "skipped": info["skipped"],
+                "nominal": {n: {"offset_m": o, "turn_deg": t} for n, o, t in
+                            zip(rows, info["offset_m"], info["turn_deg"])}}
+
+
+QUERY_PREFIX = "query_"
+
+
+def _query_frames(args, tmp: pathlib.Path, frames_dir: pathlib.Path,
+                  frames) -> list[str]:
+  """A second capture's frames into frames_dir as query_<name>.jpg.
+
+  They are registered with the first capture's camera (one camera for
+  all, as SfM models it), so they must have its aspect ratio; another size
+  is resized to the frames' own.
+  """
+  src = args.query_video or args.query_images
+  out = tmp / "query_frames"
+  if args.query_video:
+    got = video.extract_video(src, out, args.fps, args.max_size, min_frames=1)
+  else:
+    got = video.extract_folder(src, out, args.max_size, min_frames=1)
+  if abs(got.width / got.height - frames.width / frames.height) > 1e-2:
+    raise video.InputError(
+        f"{src}: its frames are {got.width}x{got.height}, the capture's "
+        f"{frames.width}x{frames.height}; testC must come from the same "
+        "camera (the same aspect ratio)")
+  names = []
+  for name in got.names:
+    image = video.load_frame(out, name)
+    if image.shape[:2] != (frames.height, frames.width):
+      image = video.resized_to(image, frames.width, frames.height)
+    video.write_jpeg(image, frames_dir / f"{QUERY_PREFIX}{name}.jpg")
+    names.append(QUERY_PREFIX + name)
+  shutil.rmtree(out)
+  return names
 
 
 def _true_poses_for(true: formats.Poses, names: list[str], source: str,
@@ -263,6 +342,12 @@ def prepare(args) -> dict:
           f"posejax needs at least {MIN_FRAMES} (record a longer video, "
           "20 s or more of slow walking, or raise --fps)")
     split = video.split_names(frames.names, args.test_every)
+    queries = []
+    if args.query_video or args.query_images:
+      t0 = time.perf_counter()
+      queries = _query_frames(args, tmp, frames_dir, frames)
+      split["testC"] = queries
+      timings["query_frames"] = time.perf_counter() - t0
     sd.write_json(tmp / "split.json", split)
     sift_size, sift_features = SIFT[args.preset]
     # auto (posejax.scene.pairing): a video is a sequence; an image folder
@@ -283,11 +368,17 @@ def prepare(args) -> dict:
     t0 = time.perf_counter()
     try:
       res = sfm.reconstruct(frames_dir, tmp / "sfm", split["train"],
-                            split["testA"], camera, opts, order, priors)
+                            split["testA"] + queries, camera, opts, order,
+                            priors)
     except sfm.SfMError as e:
       where = args.video or args.images or f"--scene {args.scene}"
       raise sfm.SfMError(f"{where}: {e}") from None
     timings["sfm"] = time.perf_counter() - t0
+    # The queries were registered as testA is; they are testC.
+    res["testC"] = {n: res["testA"].pop(n) for n in queries
+                    if n in res["testA"]}
+    res["testC_dropped"] = {n: res["testA_dropped"].pop(n) for n in queries
+                            if n in res["testA_dropped"]}
     timings.update({f"sfm_{k}": v for k, v in res["timings_s"].items()})
 
     t0 = time.perf_counter()
@@ -322,6 +413,27 @@ def prepare(args) -> dict:
 
     rows = {"train": _label_rows(res["train"], alignment),
             "testA": _label_rows(res["testA"], alignment)}
+    testc = None
+    if queries:
+      rows["testC"] = _label_rows(res["testC"], alignment)
+      split["testC"] = [n for n in queries if n in rows["testC"]]
+      sd.write_json(tmp / "split.json", split)
+      testc = {"kind": "second capture",
+               "source": str(pathlib.Path(args.query_video or
+                                          args.query_images).resolve()),
+               "count": len(queries), "registered": len(rows["testC"]),
+               "dropped": res["testC_dropped"]}
+      if not rows["testC"]:
+        raise sfm.SfMError(
+            f"{args.query_video or args.query_images}: none of its "
+            f"{len(queries)} frames registered into the model, so there is "
+            "no testC (is it the same place, with the same camera?)")
+    elif args.scene and args.test_every:
+      t0 = time.perf_counter()
+      rows["testC"], testc = _procedural_queries(args, tmp, frames_dir, frames)
+      split["testC"] = list(rows["testC"])
+      sd.write_json(tmp / "split.json", split)
+      timings["testC"] = time.perf_counter() - t0
     for split_name in ("train", "testA"):
       names, arr = sd.names_rows(rows[split_name], split[split_name])
       sd.write_labels(tmp, split_name, names, arr)
@@ -330,6 +442,12 @@ def prepare(args) -> dict:
               if n in true_d}
         sd.write_labels(tmp, f"{split_name}_gt", *sd.names_rows(
             gt, split[split_name]))
+    if testc is not None:
+      sd.write_labels(tmp, "testC", *sd.names_rows(rows["testC"],
+                                                    split["testC"]))
+      if args.scene:  # true poses: the labels are their own _gt
+        sd.write_labels(tmp, "testC_gt", *sd.names_rows(rows["testC"],
+                                                         split["testC"]))
     xyz_w = alignment.points(res["points_xyz"])
     ply.write(tmp / "points.ply", xyz_w, res["points_rgb"])
 
@@ -340,7 +458,7 @@ def prepare(args) -> dict:
     umap = res["undistort_map"]
     sd.write_frame_shards(
         tmp / "shards",
-        {s: sd.names_rows(rows[s], split[s]) for s in ("train", "testA")},
+        {s: sd.names_rows(rows[s], split[s]) for s in rows},
         lambda n: sfm.undistort(video.load_frame(frames_dir, n), umap),
         size, shard_cam, {"scene": args.name or args.scene or out.name,
                           "preset": args.preset})
@@ -369,12 +487,14 @@ def prepare(args) -> dict:
             "frames": len(frames.names), "train": len(split["train"]),
             "train_registered": len(res["train"]),
             "testA": len(split["testA"]), "testA_registered": len(res["testA"]),
+            "testC": len(rows.get("testC", ())),
             "points": int(len(xyz_w)), "sfm_models": res["num_models"],
             "matched_pairs": res["num_pairs"]},
         "pairing": res["pairing"],
         "mapper": res["mapper"],
         "train_unregistered": res["unregistered"],
         "testA_dropped": res["testA_dropped"],
+        "testC": testc,
         "testA_inliers": {n: {"inliers": v[2], "matches": v[3]}
                           for n, v in res["testA"].items()},
         "sfm": {"mean_reprojection_error_px":
@@ -406,7 +526,8 @@ def main(argv=None) -> int:
   print(f"{args.out}: {c['train_registered']}/{c['train']} train and "
         f"{c['testA_registered']}/{c['testA']} testA frames registered, "
         f"{c['points']} points, units {meta['units']}, "
-        f"{meta['timings_s']['total']:.0f} s")
+        + (f"{c['testC']} testC photos off the path, " if c["testC"] else "")
+        + f"{meta['timings_s']['total']:.0f} s")
   for s, acc in meta["label_accuracy"].items():
     if isinstance(acc, dict) and acc:
       print(f"  {s} labels vs true poses: median {acc['median_position']:.4g}"

@@ -124,7 +124,7 @@ def test_split_specs_resolve_to_the_scene_layout(tmp_path):
   with pytest.raises(evaluate.EvalError, match="no split 'train'"):
     evaluate.evaluate(pred, tmp_path / "run", f"{scene / 'shards'}:train")
   with pytest.raises(evaluate.EvalError, match="DIR:SPLIT"):
-    evaluate.resolve_split(pred.config, "testC")
+    evaluate.resolve_split(pred.config, "testD")
 
 
 def test_evaluate_cli_rejects_a_non_workdir(tmp_path, capsys):
@@ -445,3 +445,25 @@ def test_predict_goes_back_to_the_imported_frame(tmp_path):
       "source": {"kind": "video"}, "alignment": {}}))
   with pytest.raises(predict.PredictError, match="not prepared with --poses"):
     predict.to_imported_frame(scene, tmp_path)
+
+
+def test_off_path_measures_distance_and_turn_from_the_nearest_train_camera(
+    tmp_path):
+  from posejax.eval import offpath
+  train = geometry.label_from_pose(
+      geometry.matrix_from_euler(np.zeros((3, 3))),
+      np.array([[0.0, 0, 1.5], [10, 0, 1.5], [20, 0, 1.5]]))
+  pyr = np.array([[0.0, 30.0, 0.0], [0.0, -10.0, 0.0]])
+  query = geometry.label_from_pose(geometry.matrix_from_euler(pyr),
+                                   np.array([[10.0, 3.0, 5.0], [1, 0, 1.5]]))
+  offset, turn = offpath.off_path(train, query)
+  np.testing.assert_allclose(offset, [3.0, 1.0])  # horizontal only
+  np.testing.assert_allclose(turn, [30.0, 10.0], atol=1e-9)
+  frames = {"true": query, "position_error_m": np.array([2.0, 0.5]),
+            "rotation_error_deg": np.array([4.0, 1.0])}
+  text = offpath.table({"m": frames}, train, "offset")
+  # 1 m lands in the "1 m" bin, 3 m in "3 m"; the rest are empty.
+  assert "| m | – | 0.50 / 1.0 | – | 2.00 / 4.0 | – |" in text
+  assert "(n=1)" in text and "(n=0)" in text
+  png = offpath.figure({"m": frames}, train, tmp_path / "off.png")
+  assert Image.open(png).format == "PNG"

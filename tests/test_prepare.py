@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from posejax import geometry, imaging, prepare
 from posejax.scene import align, labels, sfm, video
@@ -491,6 +492,15 @@ def test_tiny_stadium(tmp_path, mapper):
   true_names, true = labels.read(out / "capture" / "poses_gt.csv")
   idx = [true_names.index(n) for n in gt_names]
   np.testing.assert_allclose(gt, true[idx], atol=1e-6)
+  # testC: renders of the true place off the path, labelled with their true
+  # poses, in the shards beside testA and in split.json.
+  c_names, c_rows = scene.labels("testC")
+  assert scene.split["testC"] == c_names and len(c_names) == meta["counts"][
+      "testC"] == 25
+  assert scene.shards("testC").all_names() == c_names
+  assert all((out / "frames" / f"{n}.jpg").exists() for n in c_names)
+  _, c_gt = scene.labels("testC_gt")
+  np.testing.assert_array_equal(c_rows, c_gt)
 
 
 
@@ -669,3 +679,53 @@ def test_an_unordered_folder_is_matched_in_linear_pairs(tmp_path, with_poses):
   if with_poses:
     acc = meta["label_accuracy"]["testA"]
     assert acc["median_position"] < 0.05 and acc["median_rotation_deg"] < 0.5
+
+
+@pytest.mark.slow
+def test_a_second_capture_registers_as_testC(tmp_path):
+  """A real capture's testC: the built-in place's off-path photos given as
+  a folder beside its video, registered into the video's model. Compared
+  with their true poses through the train frames' own Sim(3)."""
+  pytest.importorskip("posejax.scene.procedural",
+                      reason="procedural places not built yet")
+  made = tmp_path / "made"
+  assert _prepare("--scene", "stadium", "--preset", "tiny", "--out",
+                  str(made)).returncode == 0
+  photos = tmp_path / "photos"
+  photos.mkdir()
+  true_c = dict(zip(*labels.read(made / "labels" / "testC.csv")))
+  for name in true_c:
+    (photos / f"{name}.jpg").write_bytes(
+        (made / "frames" / f"{name}.jpg").read_bytes())
+  out = tmp_path / "video"
+  res = _prepare("--video", str(made / "capture" / "video.mp4"),
+                 "--query_images", str(photos), "--camera_height", "1.5",
+                 "--preset", "tiny", "--out", str(out))
+  assert res.returncode == 0, res.stderr[-3000:]
+  assert "testC photos" in res.stdout
+  scene = _check_scene(out)
+  names, rows = scene.labels("testC")
+  assert len(names) >= 0.8 * len(true_c) and scene.split["testC"] == names
+  assert scene.shards("testC").all_names() == names
+  assert not scene.has_labels("testC_gt")  # no true poses came with it
+  # Registered testC in the true frame, by the train frames' alignment.
+  t_names, t_rows = scene.labels("train")
+  true_names, true = labels.read(made / "capture" / "poses_gt.csv")
+  _, p_true = geometry.pose_from_label(true[[true_names.index(n)
+                                             for n in t_names]])
+  s, rot, t = geometry.umeyama_sim3(geometry.pose_from_label(t_rows)[1],
+                                    p_true)
+  r_c, p_c = geometry.apply_sim3(s, rot, t, *geometry.pose_from_label(rows))
+  r_g, p_g = geometry.pose_from_label(np.array(
+      [true_c[n[len("query_"):]] for n in names]))
+  assert np.median(np.linalg.norm(p_c - p_g, axis=1)) < 0.15
+  assert np.median(geometry.rotation_error_deg(r_c, r_g)) < 2.0
+  # Another camera's aspect ratio is refused, naming the folder.
+  wide = tmp_path / "wide"
+  wide.mkdir()
+  Image.new("RGB", (400, 100)).save(wide / "x.jpg")
+  res = _prepare("--video", str(made / "capture" / "video.mp4"),
+                 "--query_images", str(wide), "--preset", "tiny",
+                 "--out", str(tmp_path / "bad"))
+  assert res.returncode == 2 and "same camera" in res.stderr
+  assert str(wide) in res.stderr and not (tmp_path / "bad").exists()

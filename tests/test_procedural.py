@@ -288,3 +288,31 @@ def test_phone_capture_blurs_noises_and_drifts_exposure(tmp_path):
   procedural.make_capture(SCENE, "tiny", again, seed=0, progress=False,
                           num_frames=n, phone=True)
   assert _psnr(_decode(again / "video.mp4"), frames) > 30
+
+
+@pytest.mark.parametrize("scene,path", [("stadium", "walk"),
+                                        ("courtyard", "orbit")])
+def test_queries_stand_off_the_path_in_free_space_and_show_the_place(scene,
+                                                                       path):
+  from posejax.eval import offpath
+  from posejax.scene.procedural import queries
+  cam = capture.phone_camera(160, 120)
+  r, p, images, info = queries.query_poses(scene, "tiny", 0, path, "noon", cam)
+  n = len(queries.OFFSETS_M) * len(queries.TURNS_DEG)
+  assert len(p) == n - info["skipped"] and info["skipped"] <= 2
+  assert images.shape == (len(p), 120, 160, 3)
+  assert procedural.is_free(scene, 0, p).all()
+  # Measured from the capture path, each stays within its nominal step and
+  # the steps grow: a 4 m step ends well away from every path frame.
+  path_r, path_p = capture.walk_poses(scene, "tiny", 0, path)
+  offset, turn = offpath.off_path(geometry.label_from_pose(path_r, path_p),
+                                  geometry.label_from_pose(r, p))
+  nominal = np.asarray(info["offset_m"])
+  assert (offset <= nominal + 1e-6).all()
+  assert np.median(offset[nominal == 4.0]) > 2.5
+  assert np.median(offset[nominal == 0.0]) < 0.05
+  assert np.median(turn[np.asarray(info["turn_deg"]) == 45.0]) > 30
+  # Deterministic, so testC is the same photos on every prepare.
+  r2, p2, images2, _ = queries.query_poses(scene, "tiny", 0, path, "noon", cam)
+  np.testing.assert_array_equal(p, p2)
+  np.testing.assert_array_equal(images, images2)

@@ -115,7 +115,17 @@ PAPER = {
 }
 
 SPLITS = (("testA", "testsetA (real frames)"),
-          ("testB", "testsetB (synthesized)"))
+          ("testB", "testsetB (synthesized)"),
+          ("testC", "testsetC (real, off the path)"))
+
+
+def scene_splits(scene_dir) -> list[str]:
+  """The test sets a scene has: testA and testB, and testC where prepare
+  made one (built-in places: posejax.scene.procedural.queries)."""
+  import json  # pylint: disable=g-import-not-at-top
+  split = pathlib.Path(scene_dir) / "split.json"
+  has_c = split.exists() and "testC" in json.loads(split.read_text())
+  return ["testA", "testB"] + (["testC"] if has_c else [])
 
 
 def config_spec(key: str, preset: str, scene_dir) -> str:
@@ -147,8 +157,10 @@ def table2_markdown(results: dict, paper: bool = True, units: str = "m"
   aggregated over seeds (aggregate_seeds) show the median and, in
   brackets, the min–max over the seeds.
   """
+  splits = [(k, l) for k, l in SPLITS if k != "testC" or any(
+      "testC" in r for r in results.values())]
   head = ["method"]
-  for _, split_label in SPLITS:
+  for _, split_label in splits:
     head += [f"{split_label} median {units}", "median °",
              "0.5m/5°" if units == "m" else "0.5/5°"]
   if paper:
@@ -158,13 +170,13 @@ def table2_markdown(results: dict, paper: bool = True, units: str = "m"
     if key not in results:
       continue
     cells = [label(key)]
-    for split, _ in SPLITS:
+    for split, _ in splits:
       s = results[key].get(split)
       cells += [cell(s, "median_position_m", "{:.2f}"),
                 cell(s, "median_rotation_deg", "{:.2f}"),
                 cell(s, "recall_0.5m_5deg", "{:.0%}")]
     if paper:
-      for split, _ in SPLITS:
+      for split in ("testA", "testB"):
         p = PAPER.get((key, split))
         cells.append(f"{p[0]:.2f} m, {p[1]:.2f}°" if p else "–")
     lines.append("| " + " | ".join(cells) + " |")
@@ -174,23 +186,42 @@ def table2_markdown(results: dict, paper: bool = True, units: str = "m"
 BASELINES = ("posenet_star", "posenet_star_gn")
 
 
-def must_show(results: dict) -> tuple[bool | None, str]:
-  """The issue's claim: GoogLePose† beats PoseNet* on testA by 2x / 3x,
-  against the stronger of the PoseNet* rows present in each measure."""
-  base = [results[k]["testA"] for k in BASELINES
-          if "testA" in results.get(k, {})]
-  if "testA" not in results.get("googlepose_dagger", {}) or not base:
-    return None, "GoogLePose† vs PoseNet* on testA: not both evaluated"
-  a = results["googlepose_dagger"]["testA"]
+def must_show(results: dict, split: str = "testA"
+              ) -> tuple[bool | None, str]:
+  """The paper's claim: GoogLePose† beats PoseNet* by 2x / 3x (on testA;
+  the paper measured 3.0x / 8.3x), against the stronger of the PoseNet*
+  rows present in each measure."""
+  base = [results[k][split] for k in BASELINES
+          if split in results.get(k, {})]
+  if split not in results.get("googlepose_dagger", {}) or not base:
+    return None, f"GoogLePose† vs PoseNet* on {split}: not both evaluated"
+  a = results["googlepose_dagger"][split]
   pos = (min(b["median_position_m"] for b in base) /
          max(a["median_position_m"], 1e-9))
   rot = (min(b["median_rotation_deg"] for b in base) /
          max(a["median_rotation_deg"], 1e-9))
   ok = pos >= 2.0 and rot >= 3.0
-  return ok, (f"GoogLePose† vs PoseNet* on testA, the best PoseNet*'s median "
-              f"error over GoogLePose†'s: position {pos:.2f}x (goal >= 2x), "
-              f"rotation {rot:.2f}x (goal >= 3x): "
-              f"{'met' if ok else 'NOT met'} (the paper: 3.0x and 8.3x)")
+  return ok, (f"GoogLePose† vs PoseNet* on {split}, the best PoseNet*'s "
+              f"median error over GoogLePose†'s: position {pos:.2f}x (goal "
+              f">= 2x), rotation {rot:.2f}x (goal >= 3x): "
+              f"{'met' if ok else 'NOT met'} (the paper, on its testA: 3.0x "
+              "and 8.3x)")
+
+
+def beats_retrieval(results: dict, split: str) -> str:
+  """Which learned rows beat both retrieval rows on `split` in median
+  position and rotation: a model that does not has not learned the place."""
+  floor = [results[k][split] for k in RETRIEVAL if split in results.get(k, {})]
+  if not floor:
+    return f"Retrieval on {split}: not evaluated."
+  best_p = min(f["median_position_m"] for f in floor)
+  best_r = min(f["median_rotation_deg"] for f in floor)
+  rows = [label(k) for k in MODELS if split in results.get(k, {})
+          and results[k][split]["median_position_m"] < best_p
+          and results[k][split]["median_rotation_deg"] < best_r]
+  return (f"On {split}, beating both retrieval rows (best {best_p:.2f} / "
+          f"{best_r:.2f}°) in position and rotation: "
+          + (", ".join(rows) if rows else "no learned model") + ".")
 
 
 def relative(path, start) -> str:

@@ -22,7 +22,9 @@ at most LOOP_ALL_MAX of them, and beyond that each with its `loop_k` most
 similar keyframes by the same descriptor (a walk that comes back to its
 start closes there). Each test frame is matched
 against its `2 * overlap` nearest train frames: by time in a sequence, by
-pose, or by descriptor. Every method but "exhaustive" gives O(n) pairs.
+pose, or by descriptor; a test frame that is not part of the capture (a
+second capture's query, with no place in its order and no pose) always by
+descriptor. Every method but "exhaustive" gives O(n) pairs.
 """
 
 from __future__ import annotations
@@ -161,6 +163,20 @@ def select(train: list[str], test: list[str], order: list[str], method: str,
   it is given, called only when a method or the loop closure needs it.
   """
   pairs: set[tuple[str, str]] = set()
+  known = (set(order) if method == "sequential" else
+           set(poses or {}) if method == "poses" else set(test))
+  outside = [t for t in test if t not in known]
+  if outside:
+    test = [t for t in test if t in known]
+    if descriptors is None:
+      raise PairingError(f"{len(outside)} test frames outside the capture "
+                         f"(e.g. {outside[0]}): matching needs the images' "
+                         "descriptors")
+    table = descriptors(list(train) + outside)
+    gt = np.stack([table[n] for n in train])
+    gq = np.stack([table[n] for n in outside])
+    for q, row in zip(outside, nearest(-(gq @ gt.T), 2 * overlap, False)):
+      pairs |= {tuple(sorted((q, train[j]))) for j in row}
   if method == "exhaustive":
     pairs |= {(a, b) for i, a in enumerate(train) for b in train[i + 1:]}
     pairs |= {(t, a) for t in test for a in train}

@@ -51,7 +51,12 @@ def resized(image: np.ndarray, max_size: int | None) -> np.ndarray:
       size, Image.Resampling.LANCZOS))
 
 
-def _write_jpeg(image: np.ndarray, path: pathlib.Path) -> None:
+def resized_to(image: np.ndarray, width: int, height: int) -> np.ndarray:
+  return np.asarray(Image.fromarray(image).resize(
+      (width, height), Image.Resampling.LANCZOS))
+
+
+def write_jpeg(image: np.ndarray, path: pathlib.Path) -> None:
   with atomic.writing(path) as f:
     Image.fromarray(image).save(f, format="JPEG", quality=JPEG_QUALITY)
 
@@ -125,7 +130,7 @@ def extract_video(path, out_dir, fps: float = 3.0,
     if size is None:
       size = image.shape[1::-1]
     name = frame_name(index)
-    _write_jpeg(image, out_dir / f"{name}.jpg")
+    write_jpeg(image, out_dir / f"{name}.jpg")
     names.append(name)
   if not names:
     raise InputError(f"{path}: contains zero decodable frames")
@@ -178,7 +183,7 @@ def extract_folder(folder, out_dir, max_size: int | None = None,
       # One camera for the whole capture: SfM and the shards assume it.
       raise InputError(f"{f}: size {image.shape[1]}x{image.shape[0]} differs "
                        f"from the first image's {size[0]}x{size[1]}")
-    _write_jpeg(image, out_dir / f"{f.stem}.jpg")
+    write_jpeg(image, out_dir / f"{f.stem}.jpg")
     names.append(f.stem)
   return Frames(names, size[0], size[1])
 
