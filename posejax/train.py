@@ -359,8 +359,10 @@ def train(config, workdir, allow_config_change: bool = False,
   num_train = sum(len(s) for s in sources.values())
   steps_per_epoch, total_steps = _steps(config, num_train)
   kind = losses.target_kind(config.loss)
-  stats = input_pipeline.load_or_compute_stats(workdir, sources, kind,
-                                               config.model)
+  stats = input_pipeline.load_or_compute_stats(
+      workdir, sources, kind, config.model,
+      # Configs without the field subtract the train set's mean.
+      config.data.get("mean", ()))
   mean = stats["mean"]
   ds = input_pipeline.train_dataset(config, sources, mean, pi, pc,
                                    total_steps)

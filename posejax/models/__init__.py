@@ -17,7 +17,7 @@ import numpy as np
 from posejax import geometry
 
 FAMILIES = {"caffenet": "caffenet", "googlenet": "googlenet", "vgg16": "vgg",
-            "posenet": "posenet"}
+            "posenet": "posenet", "efficientnet_lite0": "efficientnet"}
 # How many numbers each target kind has (geometry owns the kinds).
 TARGET_WIDTH = geometry.TARGET_WIDTH
 

@@ -11,8 +11,11 @@ the checkpoint stores beside the model and which resumes the stream exactly.
 Preprocessing is the paper's: centre crop to config.data.crop (224 in the
 paper), per-channel mean subtraction with the train set's mean (computed
 once, stored in the workdir as mean.json, reused on resume and by
-inference), no mirroring. config.data.std divides afterwards (torchvision's
-ImageNet weights expect it; 1 = Caffe's plain mean subtraction). Optional
+inference), no mirroring; config.data.mean, where a config sets it, takes
+its place with the mean a pretrained backbone was trained on
+(EfficientNet-Lite's 127). config.data.std divides afterwards
+(torchvision's ImageNet weights expect it; 1 = Caffe's plain mean
+subtraction). Optional
 photometric jitter (config.data.photometric > 0) changes brightness,
 contrast and colour balance per image, seeded by the image's stream index.
 Optional turns (config.data.rotate_deg) show each train photo as its camera
@@ -151,13 +154,16 @@ def target_stats(targets: np.ndarray, floor: float = 1e-2):
 
 
 def load_or_compute_stats(workdir: pathlib.Path, sources, kind: str,
-                          model_config=None) -> dict:
+                          model_config=None, image_mean=()) -> dict:
   """The run's statistics, from workdir/mean.json or computed and stored:
   {"mean": per-channel image mean, "target_mean", "target_std"}, and the
   anchors config.model asks for (anchors.fit_sets: "anchors", the k-means
   centres of the train positions in metres; "rotation_anchors", of the
-  target's unitless rotation part)."""
+  target's unitless rotation part). image_mean (config.data.mean), if
+  given, is stored as "mean" in place of the train set's, so inference,
+  which reads mean.json, subtracts it too."""
   path = pathlib.Path(workdir) / "mean.json"
+  image_mean = [float(v) for v in image_mean]
   wanted = anchors.counts(model_config) if model_config is not None else {}
   if path.exists():
     stats = json.loads(path.read_text())
@@ -166,11 +172,14 @@ def load_or_compute_stats(workdir: pathlib.Path, sources, kind: str,
       if have != k:
         raise DataError(f"{path} holds {have} {name} anchors, config.model."
                         f"{anchors.FIELDS[name]} is {k}: use a new --workdir")
+    if image_mean and stats["mean"] != image_mean:
+      raise DataError(f"{path} holds mean {stats['mean']}, config.data.mean "
+                      f"is {image_mean}: use a new --workdir")
     return stats
   splits = list(sources.values())
   t = train_targets(splits, kind)
   t_mean, t_std = target_stats(t)
-  stats = {"mean": channel_mean(splits), "target_mean": t_mean,
+  stats = {"mean": image_mean or channel_mean(splits), "target_mean": t_mean,
            "target_std": t_std, "target": kind,
            "sources": {k: str(v.root) for k, v in sources.items()}}
   if wanted:
