@@ -11,7 +11,9 @@ each over seeds, beside the two retrieval baselines.
 PoseNet* trains on the real train frames only, CaffePose / VGGPose /
 GoogLePose on the synthesized photos, GoogLePose† on both (posejax.eval.report
 holds the configs). Each is scored on testsetA (real held-out frames) and
-testsetB (synthesized), and testsetC. A row is the median over its seeds with
+testsetB (synthesized), and testsetC, and on testA and testC again with each
+answer rendered and refined against the dense model (posejax.eval.refine),
+retrieval's too. A row is the median over its seeds with
 the min–max beside it; table2.json maps each row key to {testA, testB[,
 testC]} aggregated summaries, and "per_seed" keeps every run's own.
 """
@@ -38,9 +40,14 @@ def _models(ctx) -> list[str]:
   return keys
 
 
+def _splits(scene_dir) -> list[str]:
+  """testA, testB (and testC), then testA and testC with render and refine."""
+  splits = table.scene_splits(scene_dir)
+  return splits + table.refined_splits(splits)
+
+
 def get_sweep(ctx):
-  return [{"name": f"{key}_seed{seed}",
-           "eval": table.scene_splits(ctx.scene_dir),
+  return [{"name": f"{key}_seed{seed}", "eval": _splits(ctx.scene_dir),
            "overrides": {"seed": seed},
            "config": table.config_spec(key, ctx.preset, ctx.scene_dir)}
           for key in _models(ctx) for seed in _seeds(ctx)]
@@ -61,7 +68,7 @@ def _per_seed(records) -> dict:
 def _retrieval(scene_dir: str, preset: str, workdir_root: str) -> dict:
   # Once per sweep: report() and summarize() both need the rows.
   return table.score_retrieval(scene_dir, preset, workdir_root,
-                               splits=table.scene_splits(scene_dir))
+                               splits=_splits(scene_dir))
 
 
 def _results(records, ctx):
@@ -107,9 +114,9 @@ def report(records, ctx):
   lines = [f"Seeds {_seeds(ctx)}: each cell is the median over the seeds, "
            "(min–max) beside it.", "", table.table2_markdown(results), "",
            claim]
-  splits = table.scene_splits(ctx.scene_dir)
-  if "testC" in splits:
-    lines += ["", table.must_show(results, "testC")[1]]
+  splits = _splits(ctx.scene_dir)
+  lines += [""] + [table.must_show(results, s)[1] for s in splits
+                   if s not in ("testA", "testB")]
   lines += [""] + [table.beats_retrieval(results, s) for s in splits
                    if s != "testB"]
   if failed:

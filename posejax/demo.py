@@ -98,6 +98,7 @@ def run(args) -> int:
 
   results, records = {}, {}
   splits = report.scene_splits(scene_dir)
+  splits += report.refined_splits(splits)
   for key in args.models:
     label = report.MODELS[key][0]
     demo.banner(f"train + evaluate {label}")
@@ -235,7 +236,10 @@ def write_figures(out: pathlib.Path, scene_dir: pathlib.Path, models,
   from posejax import evaluate  # pylint: disable=g-import-not-at-top
   from posejax.eval import figures  # pylint: disable=g-import-not-at-top
   figs = {"synthesized photos beside real frames":
-          photo_grid(out, scene_dir, synth_name)}
+          photo_grid(out, scene_dir, synth_name),
+          "where the synthesized photos stand and look":
+          figures.coverage_map_figure(scene_dir / "synth" / synth_name,
+                                      out / "figures" / "coverage_map.png")}
   for split in ("testA", "train"):  # posejax.synth.fidelity.gate's grids
     grid = scene_dir / "fidelity" / f"gate_{split}.png"
     if grid.exists():
@@ -290,15 +294,33 @@ def off_path_runs(out: pathlib.Path, models) -> dict:
   rows that were scored on testC."""
   from posejax import evaluate  # pylint: disable=g-import-not-at-top
   runs = {}
-  for key in list(models) + list(report.RETRIEVAL):
-    path = out / key / "eval" / "testC.csv"
-    if path.exists():
-      runs[report.label(key)] = evaluate.read_frames_csv(path)
+  for suffix, tag in (("", ""), ("_refined", report.REFINE_LABEL)):
+    for key in list(models) + list(report.RETRIEVAL):
+      path = out / key / "eval" / f"testC{suffix}.csv"
+      if path.exists():
+        runs[report.label(key) + tag] = evaluate.read_frames_csv(path)
   return runs
 
 
 def train_labels(scene_dir: pathlib.Path):
   return labels.read(scene_dir / "labels" / "train.csv")[1]
+
+
+def refine_lines(results) -> list[str]:
+  """What render and refine costs per query, and how often it took."""
+  rows = []
+  for key, splits in results.items():
+    for split, summary in splits.items():
+      if split.endswith(report.REFINED) and "refine" in summary:
+        rows.append(f"{report.label(key)} on {split[:-len(report.REFINED)]}: "
+                    f"{summary['refine']['refined_fraction']:.0%} refined, "
+                    f"{summary['inference_ms_per_image']:.0f} ms/query")
+  if not rows:
+    return []
+  return ["Render and refine (`evaluate --refine`, posejax.eval.refine): "
+          "each answer corrected against the dense model's render at it; "
+          "the rest keep the regressor's answer. " + "; ".join(rows) + ".",
+          ""]
 
 
 def off_path_lines(out, scene_dir, models) -> list[str]:
@@ -375,11 +397,15 @@ def write_report(out, scene_dir, results, records, demo, figs, args,
       f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
       *first, *([""] if first else []), f"## Table 2 (median errors, positions in {units})", "",
       report.table2_markdown(results, units=units), "", claim, "",
-      *[line for split in report.scene_splits(scene_dir)
-        if split != "testA" and split != "testB"
+      *[line for split in report.scene_splits(scene_dir)[2:] + [
+          "testA+refine", "testC+refine"]
+        if split in results.get("googlepose_dagger", {})
         for line in (report.must_show(results, split)[1], "")],
-      *[line for split in report.scene_splits(scene_dir) if split != "testB"
+      *[line for split in report.scene_splits(scene_dir) + [
+          "testA+refine", "testC+refine"] if split != "testB"
+        and any(split in r for r in results.values())
         for line in (report.beats_retrieval(results, split), "")],
+      *refine_lines(results),
       *off_path_lines(out, scene_dir, [k for k in results
                                        if k in report.MODELS]),
       "## Data", "", *capture_lines(scene, scene_dir, out), "",

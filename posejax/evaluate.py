@@ -14,6 +14,8 @@ directory (relative paths are tried against the scene dir too, so
 model size) and `W/eval/<name>.csv` (one row per frame); with --step N they
 go to `W/eval/step_N/` instead, so the final scores, which sweeps, the
 demo report and the figures read from `W/eval/`, stay the final step's.
+With --refine each prediction is rendered and refined against the dense
+model (posejax.eval.refine) and scored as `eval/<split>_refined`.
 With --retrieval the method is the nearest-neighbour baseline
 (posejax.eval.retrieval) against the real train frames or the synthesized
 train photos; W then only receives its config.json and eval/.
@@ -173,6 +175,11 @@ def evaluate(predictor, workdir, spec: str = "testA",
   batch_size = batch_size or int(getattr(predictor, "batch_size", 32))
   config = predictor.config
   data, name = load_split(config, spec, verify)
+  # A posejax.eval.refine.Refiner scores under its own name, beside the
+  # predictor it wraps.
+  name += getattr(predictor, "eval_suffix", "")
+  if hasattr(predictor, "stats"):
+    predictor.stats.clear()
   pred, timing = predict_split(predictor, data, batch_size, progress)
   true = data.all_poses().astype(np.float64)
   pos_err, rot_err = metrics.errors(pred, true)
@@ -186,6 +193,8 @@ def evaluate(predictor, workdir, spec: str = "testA",
       "step": getattr(predictor, "step", None),
       "num_params": num_params, "model_size_mb": num_params * 4 / 2**20,
   }
+  if hasattr(predictor, "summary"):
+    summary["refine"] = predictor.summary()
   if latency_runs:
     summary.update(latency_ms(predictor, data[0]["image"], latency_runs))
   out_dir = pathlib.Path(out_dir) if out_dir else eval_dir(workdir)
@@ -228,6 +237,10 @@ def main(argv=None) -> int:
                       help="testA, testB, testC, train or DIR:SPLIT "
                       "(repeatable; "
                       "default testA)")
+  parser.add_argument("--refine", action="store_true",
+                      help="render and refine each prediction against the "
+                      "dense model (posejax.eval.refine); scored as "
+                      "eval/<split>_refined")
   parser.add_argument("--step", type=int, default=None,
                       help="checkpoint step (default: the latest); its "
                       "scores go to W/eval/step_N/")
@@ -255,6 +268,9 @@ def main(argv=None) -> int:
                    "frames are set by its config.data.real_every")
     else:
       predictor = inference.load_workdir(workdir, step=args.step)
+    if args.refine:
+      from posejax.eval import refine  # pylint: disable=g-import-not-at-top
+      predictor = refine.Refiner(predictor)
   except (inference.WorkdirError, retrieval.RetrievalError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 2

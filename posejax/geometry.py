@@ -442,6 +442,21 @@ def project(cam: Pinhole, r_wc, p, points_w) -> np.ndarray:
   return uv, x_c[:, 2]
 
 
+def unproject(cam: Pinhole, r_wc, p, uv, depth) -> np.ndarray:
+  """Pixel coordinates [N, 2] at camera-z depths [N] -> world points [N, 3]
+  (project's inverse)."""
+  uv, depth = np.asarray(uv, np.float64), np.asarray(depth, np.float64)
+  x_c = np.stack([(uv[:, 0] - cam.cx) / cam.fx * depth,
+                  (uv[:, 1] - cam.cy) / cam.fy * depth, depth], -1)
+  return x_c @ np.asarray(r_wc).T + p
+
+
+def pose_from_colmap(r_cw, t):
+  """COLMAP's cam_from_world (R_CW, t) -> (R_WC, camera centre)."""
+  r_cw = np.asarray(r_cw)
+  return r_cw.T, center_from_colmap(r_cw, t)
+
+
 LABEL_COLUMNS = ("x", "y", "z", "qw", "qx", "qy", "qz", "pitch", "yaw", "roll")
 
 

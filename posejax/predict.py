@@ -1,11 +1,14 @@
 """Poses for new photos from a trained run: `python -m posejax.predict`.
 
     python -m posejax.predict --workdir runs/x IMAGES... --out poses.csv \
-        [--format csv|cambridge|colmap] [--frame scene|imported]
+        [--format csv|cambridge|colmap] [--frame scene|imported] [--refine]
 
 Images of any size go through posejax.imaging.square_image at the run's
 shard size (the resize and crop every training photo went through); the
-predictor then applies the training crop and mean itself. Formats:
+predictor then applies the training crop and mean itself. --refine renders
+the scene's dense model at each answer and corrects it from the two images
+(posejax.eval.refine: ~0.3 s a photo on 2 CPU cores, against ~3 ms for the
+regressor alone). Formats:
 
 - csv: labels/*.csv columns, name,x,y,z,qw,qx,qy,qz,pitch,yaw,roll.
 - cambridge: Cambridge Landmarks dataset_*.txt: `name x y z qw qx qy qz`,
@@ -131,6 +134,9 @@ def main(argv=None) -> int:
                       default="scene", help="poses in the scene's gravity-up "
                       "frame, or in the frame of the poses it was prepared "
                       "with (--poses; undoes prepare's levelling)")
+  parser.add_argument("--refine", action="store_true",
+                      help="render and refine each pose against the scene's "
+                      "dense model (needs the scene directory)")
   args = parser.parse_args(argv)
   workdir = pathlib.Path(args.workdir)
   for p in args.images:
@@ -140,7 +146,10 @@ def main(argv=None) -> int:
   from posejax.training import inference  # pylint: disable=g-import-not-at-top
   try:
     predictor = inference.load_workdir(workdir, step=args.step)
-  except inference.WorkdirError as e:
+    if args.refine:
+      from posejax.eval import refine  # pylint: disable=g-import-not-at-top
+      predictor = refine.Refiner(predictor)
+  except (inference.WorkdirError, ValueError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 2
   try:

@@ -10,11 +10,12 @@ An experiment file defines `get_sweep(ctx)`, returning run points built with
     {"name": "w_rot=0.3",                       # the run's workdir name
      "config": "configs/googlepose.py:preset=demo,scene_dir=...",
      "overrides": {"loss.w": (1, 1, 1, 0.3, 0.3, 0.3)},  # --config.loss.w=...
-     "eval": ["testA", "testB"]}                # splits to score
+     "eval": ["testA", "testB", "testC+refine"]}  # splits to score
 
 Each point trains in its own `python -m posejax.train` subprocess (log in
 `<workdir>/train.log`), is then scored by `python -m posejax.evaluate`, and
-is skipped when already done: training counts as done once it has exited 0
+is skipped when already done (a split named `S+refine` is S scored with
+`evaluate --refine`, render and refine: posejax.eval.refine): training counts as done once it has exited 0
 (`<workdir>/sweep.json` records it), an evaluation once its
 `eval/<split>.json` is newer than that. A failed point is reported and the
 others still run. The file may define `report(results, ctx) -> markdown` for
@@ -172,12 +173,33 @@ def train_command(point: dict, workdir: pathlib.Path,
            for k, v in point["overrides"].items()])
 
 
+REFINED = "+refine"  # "testC+refine": testC, with evaluate --refine
+
+
 def eval_command(workdir: pathlib.Path, splits,
                  module: str = "posejax.evaluate") -> list[str]:
-  # One process for every split: loading and compiling the model costs more
-  # than scoring a test set.
-  return [sys.executable, "-m", module, "--workdir", str(workdir)] + [
-      a for s in splits for a in ("--split", s)]
+  """One process for the plain splits (loading and compiling the model
+  costs more than scoring a test set); the `+refine` ones follow in a
+  second, under --refine."""
+  plain = [s for s in splits if not s.endswith(REFINED)]
+  refined = [s[:-len(REFINED)] for s in splits if s.endswith(REFINED)]
+  cmd = [sys.executable, "-m", module, "--workdir", str(workdir)]
+  out = cmd + [a for s in plain for a in ("--split", s)] if plain else []
+  if refined:
+    out = out + ([";"] if out else []) + cmd + ["--refine"] + [
+        a for s in refined for a in ("--split", s)]
+  return out
+
+
+def _commands(cmd: list[str]) -> list[list[str]]:
+  """eval_command's list, split at its ";" into the processes it runs."""
+  out = [[]]
+  for a in cmd:
+    if a == ";":
+      out.append([])
+    else:
+      out[-1].append(a)
+  return [c for c in out if c]
 
 
 def _shell(cmd) -> str:
@@ -207,8 +229,8 @@ def run_point(point: dict, root: pathlib.Path, train_module: str,
             "overrides": point["overrides"], "workdir": str(workdir),
             "train_command": _shell(train_command(point, workdir,
                                                   train_module)),
-            "eval_commands": [_shell(eval_command(workdir, point["eval"],
-                                                  eval_module))],
+            "eval_commands": [_shell(c) for c in _commands(
+                eval_command(workdir, point["eval"], eval_module))],
             "status": "ok", "eval": {}}
   if dry_run:
     record["status"] = "dry_run"
@@ -231,14 +253,18 @@ def run_point(point: dict, root: pathlib.Path, train_module: str,
     record["trained_now"] = True
   record["train_s"] = done.get("train_s")
   def out(split):
+    if split.endswith(REFINED):
+      return workdir / "eval" / (
+          f"{evaluate.eval_name(split[:-len(REFINED)])}_refined.json")
     return workdir / "eval" / f"{evaluate.eval_name(split)}.json"
   pending = [s for s in point["eval"] if not out(s).exists() or
              out(s).stat().st_mtime < done["finished"]]
-  if pending:
-    rc = _run_logged(eval_command(workdir, pending, eval_module), log)
+  for cmd in _commands(eval_command(workdir, pending, eval_module)):
+    rc = _run_logged(cmd, log)
     if rc:
       record.update(status="eval_failed", returncode=rc,
                     log=str(log or "(shown)"))
+      break
   for split in point["eval"]:
     if out(split).exists() and out(split).stat().st_mtime >= done["finished"]:
       record["eval"][split] = json.loads(out(split).read_text())

@@ -273,14 +273,15 @@ def test_tiny_demo_end_to_end(tmp_path):
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
   results = json.loads((out / "results.json").read_text())
   for key in ("posenet_star", "googlepose_dagger"):
-    for split in ("testA", "testB"):
+    for split in ("testA", "testB", "testC"):
       s = results["results"][key][split]
       assert s["count"] > 0 and np.isfinite(s["median_position_m"])
   report_md = (out / "report.md").read_text()
   assert "GoogLePose†" in report_md and "PoseNet*" in report_md
   for png in ("map_googlepose_dagger_testA.png", "cdf_testA.png",
               "photos.png", "curves_googlepose_dagger.png",
-              "curves_posenet_star.png"):
+              "curves_posenet_star.png", "cdf_testC.png",
+              "offpath_testC.png", "coverage_map.png"):
     assert Image.open(out / "figures" / png).format == "PNG"
   # The baselines that learn nothing sit in the table, and the report says
   # how much of the place the synthesized photos show.
@@ -288,6 +289,12 @@ def test_tiny_demo_end_to_end(tmp_path):
     assert results["results"][key]["testA"]["count"] > 0
   assert "Retrieval (real train frames)" in report_md
   assert "Coverage of the synthesized photos" in report_md
+  # testC, off the path: in Table 2, against offset and turn, and the
+  # retrieval floor said for it.
+  assert "testsetC (real, off the path)" in report_md
+  assert "## Off the path (testC)" in report_md
+  assert "On testC beating both retrieval rows" in report_md
+  assert results["results"]["retrieval_synth"]["testC"]["count"] > 0
   timings = json.loads((out / "timings.json").read_text())["stages"]
   assert timings["prepare"]["status"] == "ok"
   # Resuming redoes nothing.

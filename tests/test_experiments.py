@@ -155,3 +155,38 @@ def test_transfer_counts_steps_to_each_level_over_seeds(tmp_path):
   records[-1] = run("from_stadium", 3, [1.8, 1.2, 1.0, 1.0, 1.0])
   x15 = exp.results(records)["from_stadium"]["steps_to"]["x1.5"]
   assert (x15["median"], x15["min"], x15["max"]) == (200, 200, 300)
+
+
+def test_pretrained_trains_effpose_for_fewer_steps_and_reports_them(tmp_path):
+  exp = sweep.load_experiment(REPO / "experiments" / "pretrained.py")
+  ctx = sweep.Context(scene_dir=str(tmp_path), results_dir=str(tmp_path),
+                      extra={"seeds": "0,1", "synth_name": "wide",
+                             "effpose_steps": "300"})
+  points = exp.get_sweep(ctx)
+  assert [p["name"] for p in points] == [
+      "googlepose_dagger_seed0", "googlepose_dagger_seed1",
+      "effpose_dagger_seed0", "effpose_dagger_seed1"]
+  assert points[2]["config"].startswith("configs/effpose.py:")
+  assert points[2]["overrides"] == {"synth_name": "wide", "total_steps": 300,
+                                    "seed": 0}
+  assert "total_steps" not in points[0]["overrides"]
+  assert "testC+refine" in points[0]["eval"]
+  records = [{"name": p["name"], "status": "ok", "overrides": p["overrides"],
+              "train_s": 100.0 + 5 * i, "eval": {
+                  s: {"median_position_m": 1.0 + i, "median_rotation_deg": 2.0}
+                  for s in exp.SPLITS}} for i, p in enumerate(points)]
+  md = exp.report(records, ctx)
+  assert "| EffPose† (ImageNet) | 300 | 112 | 3.50 (3.00–4.00) / 2.00" in md
+
+
+def test_sampler_coverage_trains_googlepose_dagger_on_each_arm(tmp_path):
+  exp = sweep.load_experiment(REPO / "experiments" / "sampler_coverage.py")
+  for name in ("demo", "wide3k"):  # made already: nothing is synthesized
+    (tmp_path / "synth" / name).mkdir(parents=True)
+    (tmp_path / "synth" / name / "manifest.json").write_text("{}")
+  ctx = sweep.Context(scene_dir=str(tmp_path),
+                      extra={"seeds": "0", "arms": "demo,wide3k"})
+  points = exp.get_sweep(ctx)
+  assert [(p["name"], p["overrides"]["synth_name"]) for p in points] == [
+      ("demo_seed0", "demo"), ("wide3k_seed0", "wide3k")]
+  assert all("real_fraction=0.5" in p["config"] for p in points)

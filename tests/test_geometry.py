@@ -9,6 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from posejax import geometry
+from posejax.geometry import Pinhole
 
 angle = st.floats(-180.0, 180.0, allow_nan=False)
 pitch = st.one_of(st.floats(-90.0, 90.0), st.sampled_from(
@@ -284,3 +285,19 @@ def test_label_errors_are_distance_and_geodesic_angle():
   pos, rot = geometry.label_errors(pred, true)
   np.testing.assert_allclose(pos, [5.0])
   np.testing.assert_allclose(rot, [10.0], atol=1e-6)
+
+
+def test_unproject_inverts_project_and_colmap_poses_round_trip():
+  rng = np.random.default_rng(3)
+  cam = Pinhole(64, 48, 50.0, 52.0, 31.5, 24.5)
+  r_wc = geometry.random_rotations(1, rng)[0]
+  p = rng.normal(size=3)
+  points = p + (r_wc @ np.stack([rng.uniform(-1, 1, 20), rng.uniform(-1, 1, 20),
+                                 rng.uniform(2, 9, 20)])).T
+  uv, z = geometry.project(cam, r_wc, p, points)
+  np.testing.assert_allclose(geometry.unproject(cam, r_wc, p, uv, z), points,
+                             atol=1e-9)
+  r_cw = r_wc.T
+  back = geometry.pose_from_colmap(r_cw, geometry.colmap_t_from_center(r_cw, p))
+  np.testing.assert_allclose(back[0], r_wc, atol=1e-12)
+  np.testing.assert_allclose(back[1], p, atol=1e-12)

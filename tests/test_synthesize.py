@@ -6,6 +6,7 @@ import shutil
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from posejax import geometry, shards, synthesize
 from posejax.geometry import Pinhole
@@ -197,6 +198,10 @@ def test_coverage_is_recorded_and_matches_a_fresh_render(room, tiny_run):
   assert len(holes) == 48 and (holes <= 1 - cov + 1e-4).all()
   assert "holes" in got["train"] and "holes median" in coverage.format_line(
       "train", got["train"])
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  assert figures.main(["coverage", str(out), "--out",
+                       str(room / "map.png")]) == 0
+  assert Image.open(room / "map.png").format == "PNG"
   # A synth dir made before coverage was recorded: rendered again instead.
   for record in manifest["splits"]["train"]["shards"]:
     del record["coverage"]

@@ -1,5 +1,5 @@
 """Result figures, PNG or as the name says: scene maps, error CDFs,
-training curves.
+training curves, where the synthesized photos stand and look.
 
     python -m posejax.eval.figures map --workdir runs/x [--split testA] \
         --out map.png
@@ -7,6 +7,7 @@ training curves.
         --out cdf.png
     python -m posejax.eval.figures curves runs/a runs/b --out curves.png
     python -m posejax.eval.figures run_curves runs/a --out curves_a.png
+    python -m posejax.eval.figures coverage <scene>/synth/<name> --out map.png
 
 Inputs are the on-disk artifacts only (points.ply, eval/<split>.csv,
 metrics.jsonl), so a figure can be redrawn without a model or a GPU.
@@ -281,6 +282,66 @@ def photos_figure(out, rows: dict, per_row: int = 8) -> pathlib.Path:
   return save(fig, out)
 
 
+def coverage_map_figure(synth_dir, out) -> pathlib.Path:
+  """Top-down: train photos by coverage, train cameras, testC; and the
+  headings of the photos and of testC off the nearest train camera's."""
+  from scipy.spatial import cKDTree  # pylint: disable=g-import-not-at-top
+  from posejax import shards  # pylint: disable=g-import-not-at-top
+  from posejax.scene import labels  # pylint: disable=g-import-not-at-top
+  from posejax.synth import coverage  # pylint: disable=g-import-not-at-top
+  synth_dir = pathlib.Path(synth_dir)
+  scene_dir = synth_dir.parent.parent
+  photos = shards.ShardedSplit(synth_dir, "train").all_poses().astype(
+      np.float64)
+  cov = coverage.recorded(shards.read_manifest(synth_dir), "train")
+  _, train = labels.read(scene_dir / "labels" / "train.csv")
+  test_c = scene_dir / "labels" / "testC.csv"
+  queries = labels.read(test_c)[1] if test_c.exists() else np.zeros((0, 10))
+  tree = cKDTree(train[:, :3])
+  yaw_t = geometry.euler_from_matrix(geometry.pose_from_label(train)[0])[:, 1]
+
+  def yaw_off(rows):
+    if not len(rows):
+      return np.zeros(0)
+    yaw = geometry.euler_from_matrix(geometry.pose_from_label(rows)[0])[:, 1]
+    return geometry.wrap_deg(yaw - yaw_t[tree.query(rows[:, :3])[1]])
+
+  fig, (ax, hx) = plt.subplots(1, 2, figsize=(13, 6),
+                               gridspec_kw={"width_ratios": [1.6, 1]})
+  sc = ax.scatter(photos[:, 0], photos[:, 1], s=3, linewidths=0,
+                  c=cov if cov is not None else "tab:blue", cmap="viridis",
+                  vmin=0, vmax=1, rasterized=True)
+  if cov is not None:
+    fig.colorbar(sc, ax=ax, shrink=0.7, label="photo coverage")
+  ax.plot(train[:, 0], train[:, 1], "-", color="black", lw=1,
+          label="train cameras")
+  xy = np.concatenate([photos[:, :2], train[:, :2], queries[:, :2]])
+  lo, hi = xy.min(0), xy.max(0)
+  arrow = max(float(np.max(hi - lo)), 1e-3) / 30
+  if len(queries):
+    d = headings(queries) * arrow
+    ax.quiver(queries[:, 0], queries[:, 1], d[:, 0], d[:, 1], color="tab:red",
+              angles="xy", scale_units="xy", scale=1, width=0.004,
+              label="testC")
+  ax.set_xlim(lo[0] - 2 * arrow, hi[0] + 2 * arrow)
+  ax.set_ylim(lo[1] - 2 * arrow, hi[1] + 2 * arrow)
+  ax.set_aspect("equal")
+  ax.set_xlabel("x")
+  ax.set_ylabel("y")
+  ax.legend(loc="upper right", fontsize=8)
+  ax.set_title(f"{len(photos)} train photos of {synth_dir.name}")
+  bins = np.linspace(-180, 180, 37)
+  hx.hist(yaw_off(photos), bins, density=True, alpha=0.6, label="train photos")
+  if len(queries):
+    hx.hist(yaw_off(queries), bins, density=True, alpha=0.6, label="testC",
+            color="tab:red")
+  hx.set_xlabel("heading off the nearest train camera's (°)")
+  hx.set_ylabel("density")
+  hx.legend(fontsize=8)
+  fig.tight_layout()
+  return save(fig, out)
+
+
 def _run_label(workdir: pathlib.Path) -> str:
   return workdir.name
 
@@ -305,6 +366,9 @@ def main(argv=None) -> int:
   r = sub.add_parser("run_curves")
   r.add_argument("workdir")
   r.add_argument("--out", required=True)
+  v = sub.add_parser("coverage")
+  v.add_argument("synth_dir")
+  v.add_argument("--out", required=True)
   args = parser.parse_args(argv)
   try:
     if args.kind == "map":
@@ -324,6 +388,8 @@ def main(argv=None) -> int:
         f = evaluate.read_frames_csv(w / "eval" / f"{name}.csv")
         curves[_run_label(w)] = (f["position_error_m"], f["rotation_error_deg"])
       cdf_figure(args.out, curves, title=f"error CDF on {args.split}")
+    elif args.kind == "coverage":
+      coverage_map_figure(args.synth_dir, args.out)
     elif args.kind == "run_curves":
       w = pathlib.Path(args.workdir)
       run_curves_figure(args.out, read_metrics(w / "metrics.jsonl"),

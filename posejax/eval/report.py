@@ -33,6 +33,10 @@ MODELS = {
     "googlepose": ("GoogLePose", "configs/googlepose.py", ""),
     "googlepose_dagger": ("GoogLePose†", "configs/googlepose.py",
                           "real_fraction=0.5"),
+    # EfficientNet-Lite0 from its ImageNet weights (the paper fine-tunes
+    # pretrained nets), on synthesized and real photos as GoogLePose†.
+    "effpose_dagger": ("EffPose† (ImageNet)", "configs/effpose.py",
+                       "real_fraction=0.5"),
 }
 
 # The baselines that learn nothing (posejax.eval.retrieval): row key -> (label,
@@ -47,14 +51,29 @@ def label(key: str) -> str:
   return (MODELS.get(key) or RETRIEVAL[key])[0]
 
 
+# A split key "testC+refine" is testC scored with render and refine
+# (posejax.eval.refine; posejax.sweep runs `evaluate --refine` for it). Table
+# 2 shows those under their own row, "<method> + refine".
+REFINED = "+refine"
+REFINE_LABEL = " + render-and-refine"
+
+
+def refined_splits(splits) -> list[str]:
+  """The +refine keys of the real test sets among `splits` (testB is the
+  dense model's own renders: refining against it measures nothing)."""
+  return [f"{s}{REFINED}" for s in splits if s in ("testA", "testC")]
+
+
 def score_retrieval(scene_dir, preset: str, out_root, synth_name: str = "",
                     splits=("testA", "testB")) -> dict:
   """Scores both retrieval baselines; {row key: {split: summary}}.
 
   Written as `<out_root>/<row key>/eval/<split>.json` like a trained run,
-  so maps and CDFs draw them alike. Cheap (seconds): no training.
+  so maps and CDFs draw them alike. Cheap (seconds): no training; a
+  `+refine` split renders and refines each answer (posejax.eval.refine).
   """
   from posejax import evaluate  # pylint: disable=g-import-not-at-top
+  from posejax.eval import refine  # pylint: disable=g-import-not-at-top
   from posejax.eval import retrieval  # pylint: disable=g-import-not-at-top
   out = {}
   for key, (_, database) in RETRIEVAL.items():
@@ -62,7 +81,17 @@ def score_retrieval(scene_dir, preset: str, out_root, synth_name: str = "",
     workdir = pathlib.Path(out_root) / key
     predictor.write_config(workdir)
     out[key] = {split: evaluate.evaluate(predictor, workdir, split,
-                                         progress=False) for split in splits}
+                                         progress=False)
+                for split in splits if not split.endswith(REFINED)}
+    refined = [s[:-len(REFINED)] for s in splits if s.endswith(REFINED)]
+    if refined:
+      refiner = refine.Refiner(predictor)
+      try:
+        for split in refined:
+          out[key][split + REFINED] = evaluate.evaluate(
+              refiner, workdir, split, progress=False)
+      finally:
+        refiner.close()
   return out
 
 
@@ -166,18 +195,19 @@ def table2_markdown(results: dict, paper: bool = True, units: str = "m"
   if paper:
     head += ["paper A (m, °)", "paper B (m, °)"]
   lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-  for key in list(MODELS) + list(RETRIEVAL):
-    if key not in results:
-      continue
-    cells = [label(key)]
+  rows = [(k, "") for k in list(MODELS) + list(RETRIEVAL) if k in results]
+  rows += [(k, REFINED) for k, _ in rows
+           if any(s.endswith(REFINED) for s in results[k])]
+  for key, suffix in rows:
+    cells = [label(key) + (REFINE_LABEL if suffix else "")]
     for split, _ in splits:
-      s = results[key].get(split)
+      s = results[key].get(split + suffix)
       cells += [cell(s, "median_position_m", "{:.2f}"),
                 cell(s, "median_rotation_deg", "{:.2f}"),
                 cell(s, "recall_0.5m_5deg", "{:.0%}")]
     if paper:
       for split in ("testA", "testB"):
-        p = PAPER.get((key, split))
+        p = None if suffix else PAPER.get((key, split))
         cells.append(f"{p[0]:.2f} m, {p[1]:.2f}°" if p else "–")
     lines.append("| " + " | ".join(cells) + " |")
   return "\n".join(lines)
@@ -196,6 +226,7 @@ def must_show(results: dict, split: str = "testA"
   if split not in results.get("googlepose_dagger", {}) or not base:
     return None, f"GoogLePose† vs PoseNet* on {split}: not both evaluated"
   a = results["googlepose_dagger"][split]
+  split = split.replace(REFINED, REFINE_LABEL.replace(" + ", ", with "))
   pos = (min(b["median_position_m"] for b in base) /
          max(a["median_position_m"], 1e-9))
   rot = (min(b["median_rotation_deg"] for b in base) /
@@ -210,16 +241,18 @@ def must_show(results: dict, split: str = "testA"
 
 def beats_retrieval(results: dict, split: str) -> str:
   """Which learned rows beat both retrieval rows on `split` in median
-  position and rotation: a model that does not has not learned the place."""
+  position and rotation: a model that does not has not learned the place.
+  A "+refine" split compares refined rows with refined retrieval."""
   floor = [results[k][split] for k in RETRIEVAL if split in results.get(k, {})]
+  name = split.replace(REFINED, ", each answer refined,")
   if not floor:
-    return f"Retrieval on {split}: not evaluated."
+    return f"Retrieval on {name}: not evaluated."
   best_p = min(f["median_position_m"] for f in floor)
   best_r = min(f["median_rotation_deg"] for f in floor)
   rows = [label(k) for k in MODELS if split in results.get(k, {})
           and results[k][split]["median_position_m"] < best_p
           and results[k][split]["median_rotation_deg"] < best_r]
-  return (f"On {split}, beating both retrieval rows (best {best_p:.2f} / "
+  return (f"On {name} beating both retrieval rows (best {best_p:.2f} / "
           f"{best_r:.2f}°) in position and rotation: "
           + (", ".join(rows) if rows else "no learned model") + ".")
 

@@ -10,7 +10,8 @@ wall the dense model left open, which coverage alone lets pass
 (synthesize.enclosed_holes). Synthesis records both per photo in its shard
 record (manifest.json); for a synth dir made before that, the photos' depth
 is rendered again at their labels (the scene dir is the synth dir's
-grandparent). Prints the distributions per split.
+grandparent). Prints the distributions per split. `python -m
+posejax.eval.figures coverage` draws where the photos stand and look.
 """
 
 from __future__ import annotations
@@ -121,6 +122,7 @@ def main(argv=None) -> int:
     return 2
   for split, s in result.items():
     print(format_line(split, s))
+
   if args.json:
     shards.write_json_atomic(args.json, {"synth_dir": str(args.synth_dir),
                                          "splits": result})

@@ -1,0 +1,114 @@
+"""Synthesis that covers the place: the sampler chosen by testA and testC.
+
+    python -m posejax.sweep experiments/sampler_coverage.py \
+        --scene_dir data/stadium --preset demo --workdir_root runs \
+        [--set seeds=0,1,2] [--set arms=demo,wide3k,wide6k]
+
+The demo sampler keeps its photos within 1 m of the walk and +-15 deg of
+the nearest train camera's heading (chosen on testA, which lies on the
+walk). Each arm is a synthesis of the same scene with other sampler
+settings (synthesize --sampler, made here when missing); GoogLePose† trains
+on each at the demo's 1000 steps and is scored on testA, testB, testC and,
+with render and refine, on testA and testC. Retrieval against each arm's
+photos is scored beside it: wider photos help a lookup too. A cell is the
+median over the seeds with the min–max beside it.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import subprocess
+import sys
+
+from posejax import sweep
+
+NAME = "sampler_coverage"
+WIDE = "margin_m=3,yaw_window_deg=45,pitch_jitter_deg=5,roll_jitter_deg=3"
+# Arm -> the --sampler settings over the preset's (synth.sampler.PRESETS).
+ARMS = {"demo": "", "wide3k": WIDE, "wide6k": WIDE + ",num_photos=6000"}
+SPLITS = ("testA", "testB", "testC", "testA+refine", "testC+refine")
+
+
+def _arms(ctx) -> list[str]:
+  arms = str(ctx.extra.get("arms", ",".join(ARMS))).split(",")
+  unknown = [a for a in arms if a not in ARMS]
+  if unknown:
+    raise sweep.SweepError(f"--set arms: unknown {unknown}; use {list(ARMS)}")
+  return arms
+
+
+def _synth_name(ctx, arm: str) -> str:
+  return ctx.preset if arm == "demo" else arm
+
+
+def _ensure_synthesis(ctx, arm: str) -> None:
+  name = _synth_name(ctx, arm)
+  if (pathlib.Path(ctx.scene_dir) / "synth" / name / "manifest.json").exists():
+    return
+  cmd = [sys.executable, "-m", "posejax.synthesize", "--scene_dir",
+         str(ctx.scene_dir), "--preset", ctx.preset, "--name", name]
+  if ARMS[arm]:
+    cmd += ["--sampler", ARMS[arm]]
+  subprocess.run(cmd, check=True)
+
+
+def get_sweep(ctx):
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
+  spec = table.config_spec("googlepose_dagger", ctx.preset, ctx.scene_dir)
+  points = []
+  for arm in _arms(ctx):
+    _ensure_synthesis(ctx, arm)
+    points += [{"name": f"{arm}_seed{seed}", "config": spec, "eval":
+                list(SPLITS), "overrides": {"synth_name": _synth_name(ctx, arm),
+                                            "seed": seed}}
+               for seed in sweep.seeds(ctx)]
+  return points
+
+
+def _retrieval(ctx) -> dict:
+  """{arm: {split: summary}} of retrieval on each arm's synthesized photos."""
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
+  out = {}
+  for arm in _arms(ctx):
+    root = pathlib.Path(ctx.workdir_root) / f"retrieval_{arm}"
+    out[arm] = table.score_retrieval(
+        ctx.scene_dir, ctx.preset, root, _synth_name(ctx, arm),
+        SPLITS)["retrieval_synth"]
+  return out
+
+
+def _coverage(ctx, arm: str) -> str:
+  from posejax.synth import coverage  # pylint: disable=g-import-not-at-top
+  synth = pathlib.Path(ctx.scene_dir) / "synth" / _synth_name(ctx, arm)
+  s = coverage.measure(synth, progress=False)["train"]
+  return f"{s['count']} photos, coverage median {s['median']:.2f}"
+
+
+def report(records, ctx):
+  from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
+  results = sweep.over_seeds(records)
+  lookup = _retrieval(ctx)
+  head = ["arm", "sampler", "photos"] + [s.replace("+refine", " refined")
+                                         for s in SPLITS]
+  lines = [f"Seeds {','.join(map(str, sweep.seeds(ctx)))}; GoogLePose† "
+           "median position (m) / rotation (°), each the median over the "
+           "seeds with the (min–max); under it, retrieval on the arm's "
+           "photos.", "", "| " + " | ".join(head) + " |",
+           "|" + "---|" * len(head)]
+  for arm in _arms(ctx):
+    for who, row in (("GoogLePose†", results.get(arm, {})),
+                     ("retrieval", lookup.get(arm, {}))):
+      cells = [f"{table.cell(row.get(s), 'median_position_m', '{:.2f}')} / "
+               f"{table.cell(row.get(s), 'median_rotation_deg', '{:.2f}')}"
+               for s in SPLITS]
+      lines.append(f"| {arm} ({who}) | `{ARMS[arm] or 'preset'}` | "
+                   f"{_coverage(ctx, arm)} | " + " | ".join(cells) + " |")
+  lines += sweep.unfinished(records)
+  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  return "\n".join(lines + figures.sweep_curves(records, ctx.results_dir,
+                                                NAME))
+
+
+def summarize(records, ctx):
+  return {"results": sweep.over_seeds(records), "retrieval": _retrieval(ctx),
+          "arms": {a: ARMS[a] for a in _arms(ctx)}}
