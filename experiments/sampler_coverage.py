@@ -4,9 +4,10 @@
         --scene_dir data/stadium --preset demo --workdir_root runs \
         [--set seeds=0,1,2] [--set arms=demo,wide3k,wide6k]
 
-The demo sampler keeps its photos within 1 m of the walk and +-15 deg of
+The "path" sampler kept its photos within 1 m of the walk and +-15 deg of
 the nearest train camera's heading (chosen on testA, which lies on the
-walk). Each arm is a synthesis of the same scene with other sampler
+walk); "wide3k", the demo preset's since this study, goes 3 m either side
+and +-45 deg. Each arm is a synthesis of the same scene with other sampler
 settings (synthesize --sampler, made here when missing); GoogLePose† trains
 on each at the demo's 1000 steps and is scored on testA, testB, testC and,
 with render and refine, on testA and testC. Retrieval against each arm's
@@ -23,9 +24,11 @@ import sys
 from posejax import sweep
 
 NAME = "sampler_coverage"
-WIDE = "margin_m=3,yaw_window_deg=45,pitch_jitter_deg=5,roll_jitter_deg=3"
-# Arm -> the --sampler settings over the preset's (synth.sampler.PRESETS).
-ARMS = {"demo": "", "wide3k": WIDE, "wide6k": WIDE + ",num_photos=6000"}
+# Arm -> the --sampler settings over the demo preset's (synth.sampler.
+# PRESETS), which is "wide3k" since this study: "path" is the sampler
+# before it, tuned on testA alone.
+PATH = "margin_m=1,yaw_window_deg=15,pitch_jitter_deg=0,roll_jitter_deg=0"
+ARMS = {"path": PATH, "wide3k": "", "wide6k": "num_photos=6000"}
 SPLITS = ("testA", "testB", "testC", "testA+refine", "testC+refine")
 
 
@@ -38,7 +41,7 @@ def _arms(ctx) -> list[str]:
 
 
 def _synth_name(ctx, arm: str) -> str:
-  return ctx.preset if arm == "demo" else arm
+  return ctx.preset if not ARMS[arm] else arm
 
 
 def _ensure_synthesis(ctx, arm: str) -> None:

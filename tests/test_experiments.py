@@ -181,12 +181,13 @@ def test_pretrained_trains_effpose_for_fewer_steps_and_reports_them(tmp_path):
 
 def test_sampler_coverage_trains_googlepose_dagger_on_each_arm(tmp_path):
   exp = sweep.load_experiment(REPO / "experiments" / "sampler_coverage.py")
-  for name in ("demo", "wide3k"):  # made already: nothing is synthesized
+  for name in ("demo", "path"):  # made already: nothing is synthesized
     (tmp_path / "synth" / name).mkdir(parents=True)
     (tmp_path / "synth" / name / "manifest.json").write_text("{}")
   ctx = sweep.Context(scene_dir=str(tmp_path),
-                      extra={"seeds": "0", "arms": "demo,wide3k"})
+                      extra={"seeds": "0", "arms": "path,wide3k"})
   points = exp.get_sweep(ctx)
+  # The demo preset's own sampler is the "wide3k" arm.
   assert [(p["name"], p["overrides"]["synth_name"]) for p in points] == [
-      ("demo_seed0", "demo"), ("wide3k_seed0", "wide3k")]
+      ("path_seed0", "path"), ("wide3k_seed0", "demo")]
   assert all("real_fraction=0.5" in p["config"] for p in points)

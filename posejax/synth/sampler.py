@@ -85,17 +85,25 @@ class SamplerConfig:
 PRESETS = {
     "tiny": SamplerConfig(num_photos=48, yaw_step_deg=90.0,
                           pitches_deg=(0.0,), testb_fraction=0.34),
-    # The walk's headings +- 15 and re-draws below half coverage: with the
-    # full circle, 28% of the demo's photos showed under 2% of the model
-    # (sky and horizon) and taught no position; +- 15 beat +- 45 over
-    # three seeds in both position and rotation on testA (docs/training.md).
-    # Each train photo anywhere in its grid cell (position_jitter 0.5):
-    # with position anchors GoogLePose-dagger's testA position went from
-    # 0.66 m on the nodes to 0.38 m (docs/training.md, "Position anchors").
-    "demo": SamplerConfig(num_photos=3000, yaw_window_deg=15.0,
+    # Chosen by testA and testC (photos off the path) together
+    # (experiments/results/sampler_coverage.md, 3 seeds of GoogLePose-dagger):
+    # 3 m either side of the walk and the walk's headings +- 45 deg, pitch
+    # and roll jittered by 5 and 3 deg. Against 1 m and +- 15 deg, tuned on
+    # testA alone, testC rotation went from 6.93 to 4.89 deg and its
+    # render-and-refine recall at 0.25 m / 2 deg from 84 % to 90 %, the
+    # lookup into the photos from 5.71 m / 9.87 deg to 3.53 m / 7.20 deg,
+    # while testA gave position (0.39 -> 0.67 m; refined, both 0.01 m).
+    # Re-draws below half coverage: with the full circle, 28% of the demo's
+    # photos showed under 2% of the model (sky and horizon). Each train
+    # photo anywhere in its grid cell (position_jitter 0.5): with position
+    # anchors GoogLePose-dagger's testA position went from 0.66 m on the
+    # nodes to 0.38 m (docs/training.md, "Position anchors").
+    "demo": SamplerConfig(num_photos=3000, margin_m=3.0, yaw_window_deg=45.0,
+                          pitch_jitter_deg=5.0, roll_jitter_deg=3.0,
                           min_coverage=0.5, redraws=4, position_jitter=0.5),
     # The demo's sampler with 20k photos (scripts/accelerator_run.sh).
-    "gpu": SamplerConfig(num_photos=20_000, yaw_window_deg=15.0,
+    "gpu": SamplerConfig(num_photos=20_000, margin_m=3.0, yaw_window_deg=45.0,
+                         pitch_jitter_deg=5.0, roll_jitter_deg=3.0,
                          min_coverage=0.5, redraws=4, position_jitter=0.5),
     "paper": SamplerConfig(num_photos=100_000, yaw_step_deg=15.0,
                            pitches_deg=(-20.0, -10.0, 0.0, 10.0, 20.0),
