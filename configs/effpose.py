@@ -4,7 +4,10 @@
 Command:
   python -m posejax.train --config configs/effpose.py:preset=demo,scene_dir=data/x \
       --workdir runs/effpose
-Result: not yet measured.
+Result (demo preset, stadium, 3 seeds, experiments/results/pretrained.md):
+300 steps in 176 s (GoogLePose-dagger's 1000 take 116 s) give EffPose-dagger
+0.80 m / 2.30 deg on testA and 3.97 m / 6.56 deg on testC, against
+GoogLePose-dagger's 0.39 m / 1.55 deg and 4.16 m / 6.93 deg.
 """
 
 from configs import common

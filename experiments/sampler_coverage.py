@@ -17,6 +17,7 @@ median over the seeds with the min–max beside it.
 
 from __future__ import annotations
 
+import functools
 import pathlib
 import subprocess
 import sys
@@ -70,14 +71,18 @@ def get_sweep(ctx):
 
 def _retrieval(ctx) -> dict:
   """{arm: {split: summary}} of retrieval on each arm's synthesized photos."""
+  return _score(str(ctx.scene_dir), ctx.preset, str(ctx.workdir_root),
+                tuple((arm, _synth_name(ctx, arm)) for arm in _arms(ctx)))
+
+
+@functools.lru_cache(maxsize=None)
+def _score(scene_dir: str, preset: str, root: str, arms: tuple) -> dict:
+  # Once per sweep: report() and summarize() both need it (refining takes
+  # minutes).
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  out = {}
-  for arm in _arms(ctx):
-    root = pathlib.Path(ctx.workdir_root) / f"retrieval_{arm}"
-    out[arm] = table.score_retrieval(
-        ctx.scene_dir, ctx.preset, root, _synth_name(ctx, arm),
-        SPLITS)["retrieval_synth"]
-  return out
+  return {arm: table.score_retrieval(
+      scene_dir, preset, pathlib.Path(root) / f"retrieval_{arm}", name,
+      SPLITS)["retrieval_synth"] for arm, name in arms}
 
 
 def _coverage(ctx, arm: str) -> str:

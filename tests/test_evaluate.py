@@ -313,6 +313,15 @@ def test_tiny_demo_end_to_end(tmp_path):
   assert res.returncode == 0, res.stderr[-3000:]
   names, rows = labels.read(csv_out)
   assert names == [f.name for f in frames] and np.all(np.isfinite(rows))
+  # The same with render and refine against the dense model.
+  res = subprocess.run([sys.executable, "-m", "posejax.predict", "--workdir",
+                        str(out / "googlepose_dagger"), *map(str, frames),
+                        "--out", str(csv_out), "--refine"],
+                       capture_output=True, text=True, check=False)
+  assert res.returncode == 0, res.stderr[-3000:]
+  assert np.all(np.isfinite(labels.read(csv_out)[1]))
+  assert "testA+refine" in results["results"]["googlepose_dagger"]
+  assert "render-and-refine" in report_md
   # The experiments that need a real scene but no training: testA re-lit
   # by the procedural place, and structure-based localization.
   from posejax import sweep
