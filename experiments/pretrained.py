@@ -57,9 +57,7 @@ def report(records, ctx):
     secs = [r["train_s"] for r in mine if r.get("train_s")]
     steps = mine[0]["overrides"].get("total_steps", "preset")
     row = results[arm]
-    cells = [f"{table.cell(row.get(s), 'median_position_m', '{:.2f}')} / "
-             f"{table.cell(row.get(s), 'median_rotation_deg', '{:.2f}')}"
-             for s in SPLITS]
+    cells = [table.pose_cell(row.get(s)) for s in SPLITS]
     lines.append(f"| {table.label(arm)} | {steps} | "
                  f"{np.median(secs):.0f} | " + " | ".join(cells) + " |")
   lines += sweep.unfinished(records)

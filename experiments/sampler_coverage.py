@@ -106,9 +106,7 @@ def report(records, ctx):
   for arm in _arms(ctx):
     for who, row in (("GoogLePose†", results.get(arm, {})),
                      ("retrieval", lookup.get(arm, {}))):
-      cells = [f"{table.cell(row.get(s), 'median_position_m', '{:.2f}')} / "
-               f"{table.cell(row.get(s), 'median_rotation_deg', '{:.2f}')}"
-               for s in SPLITS]
+      cells = [table.pose_cell(row.get(s)) for s in SPLITS]
       lines.append(f"| {arm} ({who}) | `{ARMS[arm] or 'preset'}` | "
                    f"{_coverage(ctx, arm)} | " + " | ".join(cells) + " |")
   lines += sweep.unfinished(records)

@@ -177,6 +177,13 @@ def cell(summary, key, fmt):
   return text
 
 
+def pose_cell(summary) -> str:
+  """"median m / median °" of a summary, each with its (min–max) over
+  seeds where it has one; "–" parts where it is missing."""
+  return (f"{cell(summary, 'median_position_m', '{:.2f}')} / "
+          f"{cell(summary, 'median_rotation_deg', '{:.2f}')}")
+
+
 def table2_markdown(results: dict, paper: bool = True, units: str = "m"
                     ) -> str:
   """{row key: {split: evaluate summary}} -> the Table-2 layout.
