@@ -16,7 +16,7 @@ cells), over 3 seeds on c8d128c's `make demo` scene (docs/training.md,
 1.55 deg (1.31-1.57), testB 1.47 m / 3.33 deg, against PoseNet* 0.977 m
 / 1.46 deg; with roll's w = 3 (--config.loss.w=1,1,1,1,1,3) 0.421 m /
 1.28 deg there, but on the courtyard 3.08 deg against 2.45. Table 2 over
-3 seeds on e0f27da's `make demo` scene (experiments/results/table2.md):
+3 seeds on e0f27da's `make demo` scene (experiments/results/table2_2026-12-22_fair_rate.md):
 GoogLePose-dagger testA median 0.47 m (0.34-0.55) / 1.75 deg
 (1.66-1.79), testB 1.43 m / 3.55 deg, against PoseNet* 0.85 m / 1.40
 deg. At a peak of 1e-3 and the old testB, on d0a0954's scene

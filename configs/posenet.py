@@ -10,7 +10,7 @@ Command:
 Result (demo preset, 1000 steps, the published layout with GoogLePose's
 warm-up (peak 3e-3) and cosine decay, no CoordConv, position as 64
 anchors plus an offset and the quaternion as 16), Table 2 over 3 seeds
-on e0f27da's `make demo` scene (experiments/results/table2.md): testA
+on e0f27da's `make demo` scene (experiments/results/table2_2026-12-22_fair_rate.md): testA
 median 0.85 m (0.78-0.91) / 1.40 deg (1.26-1.46), testB 6.24 m /
 11.7 deg. At a peak of 1e-3, on d0a0954's scene
 (table2_2026-12-22_heading_anchors.md): 1.17 m (1.11-1.29) / 1.66 deg

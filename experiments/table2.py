@@ -115,10 +115,12 @@ def report(records, ctx):
            "(min–max) beside it.", "", table.table2_markdown(results), "",
            claim]
   splits = _splits(ctx.scene_dir)
-  lines += [""] + [table.must_show(results, s)[1] for s in splits
-                   if s not in ("testA", "testB")]
-  lines += [""] + [table.beats_retrieval(results, s) for s in splits
-                   if s != "testB"]
+  for s in splits:  # one paragraph each
+    if s not in ("testA", "testB"):
+      lines += ["", table.must_show(results, s)[1]]
+  for s in splits:
+    if s != "testB":
+      lines += ["", table.beats_retrieval(results, s)]
   if failed:
     lines += ["", "Not finished: " + ", ".join(failed)]
   from posejax.eval import figures  # pylint: disable=g-import-not-at-top
