@@ -7,8 +7,8 @@ Images of any size go through posejax.imaging.square_image at the run's
 shard size (the resize and crop every training photo went through); the
 predictor then applies the training crop and mean itself. --refine renders
 the scene's dense model at each answer and corrects it from the two images
-(posejax.eval.refine: ~0.3 s a photo on 2 CPU cores, against ~3 ms for the
-regressor alone). Formats:
+(posejax.eval.refine: 0.12-0.2 s a photo on 2 CPU cores in the demo, against
+~1-3 ms for the regressor alone). Formats:
 
 - csv: labels/*.csv columns, name,x,y,z,qw,qx,qy,qz,pitch,yaw,roll.
 - cambridge: Cambridge Landmarks dataset_*.txt: `name x y z qw qx qy qz`,
