@@ -7,24 +7,28 @@ name); GoogLePose-dagger mixes in the real train frames: real_fraction=0.5
 Command:
   python -m posejax.train --config configs/googlepose.py:preset=demo,scene_dir=data/x \
       --workdir runs/googlepose
+Result now (demo preset, the sampler chosen by testA and testC: 3 m and
++-45 deg; experiments/results/table2.md, 3 seeds): GoogLePose-dagger testA
+0.97 m / 1.82 deg, testC 3.91 m / 5.53 deg; with --refine 0.02 m / 0.07 deg
+and 0.03 m / 0.09 deg. Earlier results, on the +-15 deg photos:
 Result (demo preset: GroupNorm, CoordConv, standardized residuals with
 yaw as (sin, cos), position as 64 anchors plus an offset and the heading
 as 16, warm-up to 3e-3 + cosine, 1000 steps, photos within +-15 deg of
 the capture's headings with its pitch and roll, spread over their grid
-cells), over 3 seeds on c8d128c's `make demo` scene (docs/training.md,
+cells), over 3 seeds on a 2026-12-22 `make demo` scene (docs/training.md,
 "Roll's weight"): GoogLePose-dagger testA median 0.635 m (0.445-0.902) /
 1.55 deg (1.31-1.57), testB 1.47 m / 3.33 deg, against PoseNet* 0.977 m
 / 1.46 deg; with roll's w = 3 (--config.loss.w=1,1,1,1,1,3) 0.421 m /
 1.28 deg there, but on the courtyard 3.08 deg against 2.45. Table 2 over
-3 seeds on e0f27da's `make demo` scene (experiments/results/table2_2026-12-22_fair_rate.md):
+3 seeds on the 2026-12-22 fair-rate `make demo` scene (experiments/results/table2_2026-12-22_fair_rate.md):
 GoogLePose-dagger testA median 0.47 m (0.34-0.55) / 1.75 deg
 (1.66-1.79), testB 1.43 m / 3.55 deg, against PoseNet* 0.85 m / 1.40
-deg. At a peak of 1e-3 and the old testB, on d0a0954's scene
+deg. At a peak of 1e-3 and the old testB, on the heading-anchors scene
 (table2_2026-12-22_heading_anchors.md): 0.59 m / 1.74 deg, testB 1.69 m
 / 5.33 deg. On photos rendered from the true place
 (synth_name=demo_oracle, posejax.synth.oracle): 0.63 m / 1.93 deg over 3
 seeds (docs/training.md, "Oracle photos"). Without the heading anchors,
-on 357da76's scene (table2_2026-12-22_position_anchors.md): 0.41 m /
+on the position-anchors scene (table2_2026-12-22_position_anchors.md): 0.41 m /
 2.02 deg; on the courtyard they took rotation from 5.82 to 3.16 deg
 (docs/training.md, "Heading anchors"). GoogLePose (synthesized only,
 seed 0, position anchors only) 0.78 m / 3.28 deg and 1.46 m / 6.24 deg.

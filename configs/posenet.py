@@ -7,12 +7,15 @@ learn_weights=true swaps beta for Kendall 2017's learned weighting.
 Command:
   python -m posejax.train --config configs/posenet.py:preset=demo,scene_dir=data/x \
       --workdir runs/posenet
+Result now (demo preset; experiments/results/table2.md, 3 seeds): testA
+1.09 m / 1.38 deg, testC 6.54 m / 10.24 deg; with --refine 0.02 m /
+0.07 deg and 0.04 m / 0.12 deg. Earlier results:
 Result (demo preset, 1000 steps, the published layout with GoogLePose's
 warm-up (peak 3e-3) and cosine decay, no CoordConv, position as 64
 anchors plus an offset and the quaternion as 16), Table 2 over 3 seeds
-on e0f27da's `make demo` scene (experiments/results/table2_2026-12-22_fair_rate.md): testA
+on the 2026-12-22 fair-rate `make demo` scene (experiments/results/table2_2026-12-22_fair_rate.md): testA
 median 0.85 m (0.78-0.91) / 1.40 deg (1.26-1.46), testB 6.24 m /
-11.7 deg. At a peak of 1e-3, on d0a0954's scene
+11.7 deg. At a peak of 1e-3, on the heading-anchors scene
 (table2_2026-12-22_heading_anchors.md): 1.17 m (1.11-1.29) / 1.66 deg
 (1.43-1.91), testB 7.35 m / 21.4 deg. With the
 position anchors only, over 3 seeds (docs/training.md, "Position

@@ -388,6 +388,7 @@ def write_report(out, scene_dir, results, records, demo, figs, args,
   units = "m" if metric else "SfM units"
   from posejax.synth import fidelity  # pylint: disable=g-import-not-at-top
   looks = fidelity.report_lines(scene_dir)
+  splits = report.scene_splits(scene_dir) + ["testA+refine", "testC+refine"]
   # Photos that do not look like the place void every learned row: first.
   first = looks if looks[:1] and looks[0].startswith("**") else []
   lines = [
@@ -397,12 +398,10 @@ def write_report(out, scene_dir, results, records, demo, figs, args,
       f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
       *first, *([""] if first else []), f"## Table 2 (median errors, positions in {units})", "",
       report.table2_markdown(results, units=units), "", claim, "",
-      *[line for split in report.scene_splits(scene_dir)[2:] + [
-          "testA+refine", "testC+refine"]
-        if split in results.get("googlepose_dagger", {})
+      *[line for split in splits if split not in ("testA", "testB")
+        and split in results.get("googlepose_dagger", {})
         for line in (report.must_show(results, split)[1], "")],
-      *[line for split in report.scene_splits(scene_dir) + [
-          "testA+refine", "testC+refine"] if split != "testB"
+      *[line for split in splits if split != "testB"
         and any(split in r for r in results.values())
         for line in (report.beats_retrieval(results, split), "")],
       *refine_lines(results),

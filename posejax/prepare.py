@@ -346,9 +346,7 @@ def prepare(args) -> dict:
     if args.query_video or args.query_images:
       t0 = time.perf_counter()
       queries = _query_frames(args, tmp, frames_dir, frames)
-      split["testC"] = queries
       timings["query_frames"] = time.perf_counter() - t0
-    sd.write_json(tmp / "split.json", split)
     sift_size, sift_features = SIFT[args.preset]
     # auto (posejax.scene.pairing): a video is a sequence; an image folder
     # is one when its names are numbered, and is matched by its poses when
@@ -417,7 +415,6 @@ def prepare(args) -> dict:
     if queries:
       rows["testC"] = _label_rows(res["testC"], alignment)
       split["testC"] = [n for n in queries if n in rows["testC"]]
-      sd.write_json(tmp / "split.json", split)
       testc = {"kind": "second capture",
                "source": str(pathlib.Path(args.query_video or
                                           args.query_images).resolve()),
@@ -432,8 +429,9 @@ def prepare(args) -> dict:
       t0 = time.perf_counter()
       rows["testC"], testc = _procedural_queries(args, tmp, frames_dir, frames)
       split["testC"] = list(rows["testC"])
-      sd.write_json(tmp / "split.json", split)
       timings["testC"] = time.perf_counter() - t0
+    # Once testC is known: nothing reads it before the scene is complete.
+    sd.write_json(tmp / "split.json", split)
     for split_name in ("train", "testA"):
       names, arr = sd.names_rows(rows[split_name], split[split_name])
       sd.write_labels(tmp, split_name, names, arr)
