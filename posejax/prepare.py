@@ -457,7 +457,7 @@ def prepare(args) -> dict:
     sd.write_frame_shards(
         tmp / "shards",
         {s: sd.names_rows(rows[s], split[s]) for s in rows},
-        lambda n: sfm.undistort(video.load_frame(frames_dir, n), umap),
+        lambda n: imaging.undistort(video.load_frame(frames_dir, n), umap),
         size, shard_cam, {"scene": args.name or args.scene or out.name,
                           "preset": args.preset})
     timings["shards"] = time.perf_counter() - t0

@@ -263,12 +263,12 @@ def test_partial_build_does_not_look_complete(tmp_path):
 
 def test_undistortion_maps_the_pinhole_onto_the_distorted_frame():
   pin = Pinhole(100, 80, 90.0, 90.0, 50.0, 40.0)
-  assert stereo.undistort_map({"model": "PINHOLE", "width": 100,
+  assert imaging.undistort_map({"model": "PINHOLE", "width": 100,
                                "height": 80, "params": [90, 90, 50, 40]},
                               pin) is None
   cam = {"model": "OPENCV", "width": 104, "height": 84,
          "params": [92.0, 91.0, 52.0, 42.0, 0.06, -0.08, 0.0, 0.0]}
-  remap = stereo.undistort_map(cam, pin)
+  remap = imaging.undistort_map(cam, pin)
   assert remap.shape == (80, 100, 2)
   # The principal ray is undistorted; off-axis pixels move outwards with k1.
   np.testing.assert_allclose(remap[40, 50], [52.0 + 0.5 * 92 / 90,

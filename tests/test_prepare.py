@@ -619,7 +619,7 @@ def test_undistortion_map_follows_the_opencv_model():
   # Resampling with an identity map returns the frame unchanged.
   img = np.random.default_rng(0).integers(0, 256, (8, 10, 3), np.uint8)
   ident = np.stack(np.meshgrid(np.arange(10) + 0.5, np.arange(8) + 0.5), -1)
-  np.testing.assert_array_equal(sfm.undistort(img, ident.astype(np.float32)),
+  np.testing.assert_array_equal(imaging.undistort(img, ident.astype(np.float32)),
                                 img)
 
 

@@ -376,16 +376,3 @@ def _undistortion(pycolmap, cam):
 def _pin(w, h, fx, fy, cx, cy) -> dict:
   return {"width": int(w), "height": int(h), "fx": float(fx), "fy": float(fy),
           "cx": float(cx), "cy": float(cy)}
-
-
-def undistort(image: np.ndarray, undistort_map) -> np.ndarray:
-  """Resamples a frame onto the pinhole camera (bilinear); no pycolmap."""
-  if undistort_map is None:
-    return image
-  from scipy import ndimage  # pylint: disable=g-import-not-at-top
-  # map_coordinates indexes pixel centres at integers: shift by 0.5.
-  coords = [undistort_map[..., 1] - 0.5, undistort_map[..., 0] - 0.5]
-  out = np.stack([ndimage.map_coordinates(image[..., c].astype(np.float32),
-                                          coords, order=1, mode="nearest")
-                  for c in range(3)], -1)
-  return np.clip(np.rint(out), 0, 255).astype(np.uint8)

@@ -23,7 +23,7 @@ from PIL import Image
 
 from posejax import geometry, imaging
 from posejax.geometry import Pinhole
-from posejax.scene import labels, sfm
+from posejax.scene import labels
 from posejax.scene import scene_dir as sd
 
 
@@ -85,55 +85,9 @@ class Views:
   remap: np.ndarray | None  # stored frame -> scene pinhole (read_frame)
 
 
-def _distort(model: str, params, x, y):
-  """COLMAP camera models: normalized pinhole coords -> distorted ones."""
-  if model in ("PINHOLE", "SIMPLE_PINHOLE"):
-    return x, y
-  r2 = x * x + y * y
-  if model == "SIMPLE_RADIAL":
-    radial = params[3] * r2
-    return x * (1 + radial), y * (1 + radial)
-  if model == "RADIAL":
-    radial = params[3] * r2 + params[4] * r2 * r2
-    return x * (1 + radial), y * (1 + radial)
-  if model == "OPENCV":
-    k1, k2, p1, p2 = params[4:8]
-    radial = k1 * r2 + k2 * r2 * r2
-    return (x * (1 + radial) + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
-            y * (1 + radial) + 2 * p2 * x * y + p1 * (r2 + 2 * y * y))
-  raise DenseError(f"camera model {model!r} is not supported for "
-                   "undistortion (PINHOLE, SIMPLE_PINHOLE, SIMPLE_RADIAL, "
-                   "RADIAL, OPENCV are)")
-
-
-def undistort_map(camera: dict, pinhole: Pinhole) -> np.ndarray | None:
-  """Source pixel (x, y) [H, W, 2] in the stored frame per pinhole pixel.
-
-  scene.json's frames/ keep the camera's distortion while `pinhole` is the
-  undistorted camera that labels, shards and renders use; the textures and
-  stereo must be on that pinhole too. None when nothing needs resampling.
-  """
-  model, params = camera.get("model", "PINHOLE"), list(camera.get("params",
-                                                                  []))
-  same = (int(camera.get("width", pinhole.width)) == pinhole.width and
-          int(camera.get("height", pinhole.height)) == pinhole.height)
-  if model in ("PINHOLE", "SIMPLE_PINHOLE") and same:
-    return None
-  if model == "SIMPLE_PINHOLE" or model in ("SIMPLE_RADIAL", "RADIAL"):
-    fx = fy = params[0]
-    cx, cy = params[1], params[2]
-  else:
-    fx, fy, cx, cy = params[:4]
-  v, u = np.mgrid[0:pinhole.height, 0:pinhole.width] + 0.5
-  x = (u - pinhole.cx) / pinhole.fx
-  y = (v - pinhole.cy) / pinhole.fy
-  xd, yd = _distort(model, params, x, y)
-  return np.stack([xd * fx + cx, yd * fy + cy], -1).astype(np.float32)
-
-
 def read_frame(path: pathlib.Path, remap: np.ndarray | None) -> np.ndarray:
   """A stored frame resampled onto the scene's pinhole camera (bilinear)."""
-  return sfm.undistort(np.asarray(Image.open(path).convert("RGB")), remap)
+  return imaging.undistort(np.asarray(Image.open(path).convert("RGB")), remap)
 
 
 def frame_camera(scene_dir) -> tuple[Pinhole, np.ndarray | None]:
@@ -144,7 +98,12 @@ def frame_camera(scene_dir) -> tuple[Pinhole, np.ndarray | None]:
     cam, camera = scene.pinhole, scene.frame_camera
   except sd.SceneError as e:
     raise DenseError(str(e)) from None
-  return cam, None if camera is None else undistort_map(camera, cam)
+  if camera is None:
+    return cam, None
+  try:
+    return cam, imaging.undistort_map(camera, cam)
+  except imaging.ImageError as e:
+    raise DenseError(f"{scene_dir}/scene.json: {e}") from None
 
 
 def load_views(scene_dir, long_side: int) -> Views:
