@@ -67,9 +67,11 @@ def max_pool(x, window: int, stride: int, pad: int = 0, ceil: bool = True):
                 constant_values=-jnp.inf)
   if xla_cpu.enabled():
     return xla_cpu.max_pool_valid(x, window, stride)
-  return jax.lax.reduce_window(x, -jnp.inf, jax.lax.max,
-                               (1, window, window, 1),
-                               (1, stride, stride, 1), "VALID")
+  # nn.max_pool is this reduce_window. By keyword, as ONNX converters that
+  # patch flax.linen's pooling (jax2onnx) call it, and then emit one MaxPool
+  # (their generic reduce_window is a 4-D pool ONNX Runtime lacks).
+  return nn.max_pool(x, window_shape=(window, window),
+                     strides=(stride, stride), padding="VALID")
 
 
 def relu(x: jax.Array) -> jax.Array:
@@ -86,7 +88,8 @@ def add_bias(y: jax.Array, bias: jax.Array) -> jax.Array:
 def avg_pool(x, window: int, stride: int):
   """Average pooling without padding (the aux heads' 5x5/3 pool)."""
   window = min(window, x.shape[1], x.shape[2])
-  return nn.avg_pool(x, (window, window), (stride, stride), padding="VALID")
+  return nn.avg_pool(x, window_shape=(window, window),
+                     strides=(stride, stride), padding="VALID")
 
 
 def adaptive_avg_pool(x, out_hw: Sequence[int]):

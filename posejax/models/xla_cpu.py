@@ -12,12 +12,27 @@ paths give the same outputs and gradients.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+
+_PLAIN = [False]
+
+
+@contextlib.contextmanager
+def plain_forms():
+  """Traces inside it take the plain forms on any backend: what a graph
+  exported for another runtime (ONNX) must hold."""
+  before, _PLAIN[0] = _PLAIN[0], True
+  try:
+    yield
+  finally:
+    _PLAIN[0] = before
 
 
 def enabled() -> bool:
@@ -30,7 +45,7 @@ def enabled() -> bool:
   POSEJAX_PLAIN_XLA=1 takes the plain path on the CPU too, so a test can
   check that both paths compute the same thing.
   """
-  return (jax.default_backend() == "cpu"
+  return (jax.default_backend() == "cpu" and not _PLAIN[0]
           and os.environ.get("POSEJAX_PLAIN_XLA", "") != "1")
 
 

@@ -224,20 +224,22 @@ def resize_weights(src: int, dst: int) -> np.ndarray:
   return w
 
 
-def resize_square(images: np.ndarray, side: int) -> np.ndarray:
+def resize_square(images: np.ndarray, side: int, xp=np) -> np.ndarray:
   """[..., S, S, C] -> float32 [..., side, side, C] (resize_weights on both
   axes); the same crop seen with fewer or more pixels, its field of view
-  unchanged, so the input's angular resolution is what changes."""
-  images = np.asarray(images, np.float32)
+  unchanged, so the input's angular resolution is what changes. xp=jnp
+  traces it (the ONNX export's graph holds it)."""
+  images = xp.asarray(images, xp.float32)
   if images.shape[-3] == side and images.shape[-2] == side:
     return images
   rows = resize_weights(images.shape[-3], side)
   cols = resize_weights(images.shape[-2], side)
   # Two tensordots, one axis each (BLAS): one einsum over both loops over
   # all four pixel indices at once, ~2000x slower at 112 -> 84.
-  x = np.tensordot(images, rows, axes=([-3], [1]))  # [..., W, C, side]
-  x = np.tensordot(x, cols, axes=([-3], [1]))  # [..., C, side, side]
-  return np.ascontiguousarray(np.moveaxis(x, -3, -1))
+  x = xp.tensordot(images, rows, axes=([-3], [1]))  # [..., W, C, side]
+  x = xp.tensordot(x, cols, axes=([-3], [1]))  # [..., C, side, side]
+  x = xp.moveaxis(x, -3, -1)
+  return np.ascontiguousarray(x) if xp is np else x
 
 
 def turned_crop(image: np.ndarray, k, turn, crop: int) -> np.ndarray:
