@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test test-slow clean
 
 $(STAMP): pyproject.toml requirements.lock scripts/bootstrap.sh
-	bash scripts/bootstrap.sh test,bench
+	bash scripts/bootstrap.sh test,bench,onnx
 	touch $@
 
 demo: $(STAMP)

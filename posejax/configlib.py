@@ -213,9 +213,16 @@ def from_json_file(path: str | pathlib.Path) -> ml_collections.ConfigDict:
   """Reads a workdir's config.json back, locked."""
   path = pathlib.Path(path)
   try:
-    data = json.loads(path.read_text())
-  except (OSError, json.JSONDecodeError) as e:
+    return from_json_text(path.read_text())
+  except (OSError, ValueError) as e:
     raise ConfigError(f"cannot read config {path}: {e}") from None
+
+
+def from_json_text(text: str) -> ml_collections.ConfigDict:
+  """to_json's text back as a locked config."""
+  data = json.loads(text)
+  if not isinstance(data, dict):
+    raise ValueError("a config is a JSON object")
   config = ml_collections.ConfigDict(data)
   config.lock()
   return config

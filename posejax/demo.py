@@ -127,7 +127,7 @@ def run(args) -> int:
                                         synth_name, splits))
   demo.record("retrieval baselines", time.time() - t0, "ok")
 
-  demo.banner("localize held-out photos with posejax.predict")
+  demo.banner("export the localizer; localize held-out photos with it")
   t0 = time.time()
   takeaway = try_predict(out, scene_dir, args.models)
   demo.record("predict held-out frames", time.time() - t0, "ok")
@@ -170,8 +170,9 @@ def prepare_args(args) -> list[str]:
 
 def try_predict(out: pathlib.Path, scene_dir: pathlib.Path, models,
                 count: int = 8) -> dict | None:
-  """Runs the take-away command on held-out testA frames (the raw frame
-  files, as a user would pass photos) and scores it against their labels."""
+  """Exports the localizer to one file (OUT/<model>.posejax), runs predict
+  with it on held-out testA frames (the raw frame files, as a user would
+  pass photos) and scores the poses against their labels."""
   import numpy as np  # pylint: disable=g-import-not-at-top
   from posejax.eval import metrics  # pylint: disable=g-import-not-at-top
   key = "googlepose_dagger" if "googlepose_dagger" in models else models[-1]
@@ -184,8 +185,16 @@ def try_predict(out: pathlib.Path, scene_dir: pathlib.Path, models,
   files = [f for f in files if f.exists()]
   if not files:
     return None
+  model = out / f"{key}.posejax"
+  export = [sys.executable, "-m", "posejax.export", "--workdir", str(out / key),
+            "--out", str(model)]
+  res = subprocess.run(export, capture_output=True, text=True, check=False)
+  if res.returncode:
+    print(f"warning: posejax.export failed: {res.stderr.strip()[-500:]}",
+          file=sys.stderr)
+    return {"model": key, "error": res.stderr.strip()[-500:]}
   dest = out / key / "predict_testA_frames.csv"
-  cmd = [sys.executable, "-m", "posejax.predict", "--workdir", str(out / key),
+  cmd = [sys.executable, "-m", "posejax.predict", "--model", str(model),
          *map(str, files), "--out", str(dest)]
   res = subprocess.run(cmd, capture_output=True, text=True, check=False)
   if res.returncode:
@@ -198,8 +207,10 @@ def try_predict(out: pathlib.Path, scene_dir: pathlib.Path, models,
   return {"model": key, "count": len(got_names),
           "median_position": float(np.median(pos)),
           "median_rotation_deg": float(np.median(rot)),
-          "command": (f"python -m posejax.predict --workdir "
-                      f"{out / key} IMAGES... --out poses.csv")}
+          "file": str(model), "file_mb": model.stat().st_size / 2**20,
+          "command": (f"python -m posejax.export --workdir {out / key} --out "
+                      f"{model}\npython -m posejax.predict --model {model} "
+                      "IMAGES... --out poses.csv")}
 
 
 def stage_order(item):
@@ -421,7 +432,11 @@ def write_report(out, scene_dir, results, records, demo, figs, args,
   lines += ["```", ""]
   if takeaway and "command" in takeaway:
     lines += [
-        "## Localize new photos", "", "```", takeaway["command"], "```", "",
+        "## Localize new photos", "",
+        f"The localizer is one file, `{report.relative(takeaway['file'], out)}`"
+        f" ({takeaway['file_mb']:.1f} MB; from Python: "
+        "`posejax.load(path).predict(images)`):", "",
+        "```", takeaway["command"], "```", "",
         f"Tried on {takeaway['count']} held-out testA frames of this capture "
         "(the frame files themselves, any size): median "
         f"{takeaway['median_position']:.2f} {units} / "

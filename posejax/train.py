@@ -40,7 +40,7 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 from posejax import configlib, geometry, models, shards
 from posejax.models import layers, xla_cpu
 from posejax.training import anchors as anchors_lib
-from posejax.training import input_pipeline, logger, losses, optim
+from posejax.training import inference, input_pipeline, logger, losses, optim
 from posejax.training.checkpointing import Checkpointer
 
 
@@ -343,7 +343,6 @@ def train(config, workdir, allow_config_change: bool = False,
           progress: bool = True) -> dict:
   """Runs (or resumes) training; returns the last logged metrics."""
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
-  from posejax.training import inference  # pylint: disable=g-import-not-at-top
   workdir = pathlib.Path(workdir)
   pi, pc = jax.process_index(), jax.process_count()
   devices = jax.devices()
@@ -355,6 +354,9 @@ def train(config, workdir, allow_config_change: bool = False,
   workdir.mkdir(parents=True, exist_ok=True)
   if pi == 0:
     _write_config(workdir, config, allow_config_change)
+    # The scene facts a query needs (shard size, camera, frame), so the
+    # workdir predicts and exports without its scene directory.
+    inference.write_facts(workdir, str(config.scene_dir))
 
   num_train = sum(len(s) for s in sources.values())
   steps_per_epoch, total_steps = _steps(config, num_train)
@@ -578,7 +580,8 @@ def main(argv=None) -> int:
   except (input_pipeline.DataError, shards.ShardError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 2
-  except (configlib.ConfigError, TrainError, FileNotFoundError) as e:
+  except (configlib.ConfigError, TrainError, FileNotFoundError,
+          inference.WorkdirError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 1
   return 0

@@ -30,3 +30,9 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -c requirements.lock -e ".[${extras}]"
+if [[ ",${extras}," == *",onnx,"* ]]; then
+  # jax2onnx declares orbax-checkpoint<0.11.37 (posejax pins 0.12) and
+  # equinox, dm-pix, netron, huggingface-hub, none of which converting
+  # these models imports (posejax/onnx_export.py): installed without them.
+  .venv/bin/python -m pip install -q --no-deps "$(grep -i '^jax2onnx==' requirements.lock)"
+fi

@@ -7,6 +7,7 @@ slow test at the end trains a real tiny model with posejax.train.
 """
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -17,8 +18,9 @@ from PIL import Image
 
 from posejax import evaluate
 from posejax import geometry
-from posejax import predict
+from posejax import poses, predict
 from posejax import shards
+from posejax.eval import metrics
 from posejax.scene import labels
 
 N, S = 12, 16
@@ -132,39 +134,28 @@ def test_evaluate_cli_rejects_a_non_workdir(tmp_path, capsys):
   assert "no config.json" in capsys.readouterr().err
 
 
-def test_predict_any_size_and_exports(tmp_path):
-  scene, rows = _scene(tmp_path)
-  pred = IndexPredictor(scene, rows)
-  paths = []
-  for i, (w, h) in enumerate([(64, 48), (30, 90), (16, 16)]):
-    im = np.zeros((h, w, 3), np.uint8)
-    im[..., 0] = 10 * (i + 4)
-    paths.append(tmp_path / f"im{i}.png")
-    Image.fromarray(im).save(paths[-1])
-  out = predict.predict_files(pred, [str(p) for p in paths], batch_size=2,
-                              progress=False)
-  want = pred(np.stack([np.full((S, S, 3), 10 * (i + 4), np.uint8)
-                        for i in range(3)]))
-  np.testing.assert_allclose(out, want, atol=1e-9)
-  names = [p.name for p in paths]
-  predict.write_poses(tmp_path / "p.csv", names, out, "csv")
+def test_poses_write_csv_and_cambridge(tmp_path):
+  _, rows = _scene(tmp_path)
+  names = [f"im{i}.png" for i in range(N)]
+  out = poses.Poses(names, rows)
+  out.to_csv(tmp_path / "p.csv")
   got_names, got = labels.read(tmp_path / "p.csv")
   assert got_names == names
-  np.testing.assert_allclose(got, out, atol=1e-6)
-  predict.write_poses(tmp_path / "cam.txt", names, out, "cambridge")
+  np.testing.assert_allclose(got, rows, atol=1e-6)
+  out.write(tmp_path / "cam.txt", "cambridge")
   lines = (tmp_path / "cam.txt").read_text().splitlines()
   assert lines[1].startswith("ImageFile, Camera Position")
   vals = np.array([[float(v) for v in ln.split()[1:]] for ln in lines[3:]])
-  np.testing.assert_allclose(vals[:, :3], out[:, :3], atol=1e-6)
-  assert geometry.quat_error_deg(vals[:, 3:], out[:, 3:7]).max() < 1e-4
+  np.testing.assert_allclose(vals[:, :3], rows[:, :3], atol=1e-6)
+  assert geometry.quat_error_deg(vals[:, 3:], rows[:, 3:7]).max() < 1e-4
 
 
 def test_colmap_export_reads_back_in_pycolmap(tmp_path):
   scene, rows = _scene(tmp_path)
   model = tmp_path / "model"
   model.mkdir()
-  predict.write_poses(model / "images.txt", [f"f{i}.jpg" for i in range(N)],
-                      rows, "colmap")
+  poses.write_rows(model / "images.txt", [f"f{i}.jpg" for i in range(N)],
+                   rows, "colmap")
   (model / "cameras.txt").write_text("1 PINHOLE 16 16 10 10 8 8\n")
   (model / "points3D.txt").write_text("")
   np.save(tmp_path / "rows.npy", rows)
@@ -195,11 +186,9 @@ def test_predict_cli_bad_image(tmp_path, capsys):
   assert predict.main(["--workdir", str(work), str(tmp_path / "missing.jpg"),
                        "--out", str(tmp_path / "p.csv")]) == 2
   assert "missing.jpg: no such image file" in capsys.readouterr().err
-  bad = tmp_path / "bad.jpg"
-  bad.write_text("not an image")
-  with pytest.raises(predict.PredictError, match="bad.jpg: cannot read"):
-    predict.read_image(bad, 16)
-
+  assert predict.main(["--workdir", str(work), str(tmp_path / "missing.jpg"),
+                       "--out", str(tmp_path / "no" / "p.csv")]) == 2
+  assert "--out's folder does not exist" in capsys.readouterr().err
 
 def _demo(*args, timeout=1200):
   return subprocess.run([sys.executable, "-m", "posejax.demo", *args],
@@ -227,7 +216,7 @@ def test_own_capture_in_one_command(tmp_path):
   scene = json.loads((out / "scene" / "scene.json").read_text())
   units = "m" if scene["alignment"]["metric"] else "SfM units"
   assert f"positions in {units}" in md and f"units **{scene['units']}**" in md
-  assert "## Localize new photos" in md and "posejax.predict --workdir" in md
+  assert "## Localize new photos" in md and "posejax.predict --model" in md
   # The synthesized photos judged against the real frames, with the grid.
   assert "Fidelity of the dense model at real frames' poses" in md
   assert "| testA |" in md and "| train, leave-one-out |" in md
@@ -303,16 +292,49 @@ def test_tiny_demo_end_to_end(tmp_path):
                        text=True, check=False, timeout=600)
   assert res.returncode == 0, res.stderr[-3000:]
   assert "prepare: already complete" in res.stdout
-  # predict on real frames of the scene reproduces evaluate's predictions.
-  frames = sorted((out / "scene" / "frames").glob("*.jpg"))[:2]
+  # The demo exported the localizer, and predict with the file reproduces
+  # evaluate's poses for the held-out frame files; so does the file loaded
+  # in a new process with the scene directory moved away, and the ONNX
+  # export of it (a tiny-trained model, 8 frames).
+  assert "posejax.export --workdir" in report_md
+  model = out / "googlepose_dagger.posejax"
+  assert model.exists()
+  frames_csv = evaluate.read_frames_csv(
+      out / "googlepose_dagger" / "eval" / "testA.csv")
+  names8 = list(frames_csv["names"][:8])
+  (tmp_path / "queries").mkdir()
+  frames = [tmp_path / "queries" / f"{n}.jpg" for n in names8]
+  for f in frames:
+    shutil.copy(out / "scene" / "frames" / f.name, f)
+  want = frames_csv["pred"][:8]
+  hidden = tmp_path / "scene_moved"
+  (out / "scene").rename(hidden)
+  try:
+    code = (
+        "import sys, numpy as np, posejax\n"
+        "from posejax import onnx_export\n"
+        f"loc = posejax.load({str(model)!r})\n"
+        f"p = loc.predict({[str(f) for f in frames]!r})\n"
+        "np.save(sys.argv[1], p.rows)\n"
+        f"onnx_export.export(loc, {str(tmp_path / 'm.onnx')!r})\n"
+        f"s = onnx_export.OnnxLocalizer({str(tmp_path / 'm.onnx')!r})\n"
+        "x = np.stack([loc.prepare(f) for f in "
+        f"{[str(f) for f in frames]!r}])\n"
+        "np.save(sys.argv[2], s(x))\n")
+    res = subprocess.run([sys.executable, "-c", code,
+                          str(tmp_path / "jax.npy"), str(tmp_path / "onnx.npy")],
+                         capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stderr[-3000:]
+  finally:
+    hidden.rename(out / "scene")
+  got = np.load(tmp_path / "jax.npy")
+  np.testing.assert_allclose(got[:, :3], want[:, :3], atol=1e-5)
+  rot = metrics.errors(got, want)[1]
+  assert rot.max() < 1e-4, rot
+  onnx_rows = np.load(tmp_path / "onnx.npy").astype(np.float64)
+  np.testing.assert_allclose(onnx_rows[:, :3], got[:, :3], atol=1e-4)
+  assert metrics.errors(onnx_rows, got)[1].max() < 1e-4
   csv_out = tmp_path / "poses.csv"
-  res = subprocess.run([sys.executable, "-m", "posejax.predict", "--workdir",
-                        str(out / "googlepose_dagger"), *map(str, frames),
-                        "--out", str(csv_out)], capture_output=True, text=True,
-                       check=False)
-  assert res.returncode == 0, res.stderr[-3000:]
-  names, rows = labels.read(csv_out)
-  assert names == [f.name for f in frames] and np.all(np.isfinite(rows))
   # The same with render and refine against the dense model.
   res = subprocess.run([sys.executable, "-m", "posejax.predict", "--workdir",
                         str(out / "googlepose_dagger"), *map(str, frames),
@@ -440,28 +462,6 @@ def test_seeds_aggregate_to_median_and_spread_and_the_claim_uses_the_best_baseli
   ok, text = report.must_show(agg)
   # Against the stronger PoseNet* in each measure: 1.2 / 0.7 and 2.0 / 0.6.
   assert not ok and "position 1.71x" in text and "rotation 3.33x" in text
-
-
-def test_predict_goes_back_to_the_imported_frame(tmp_path):
-  """Rows in a levelled scene's frame -> the imported poses' frame, by the
-  rotation prepare kept; a scene with no imported poses says so."""
-  rng = np.random.default_rng(0)
-  turn = geometry.rotation_between([0, 0, 1], [0, -1, 0])  # imported: y up
-  r_imp = geometry.random_rotations(4, rng)
-  p_imp = rng.normal(size=(4, 3))
-  scene = geometry.label_from_pose(turn.T @ r_imp, p_imp @ turn)
-  (tmp_path / "scene.json").write_text(json.dumps({
-      "source": {"kind": "video", "poses": "t.json"},
-      "alignment": {"level": {"R_scene_from_imported": turn.T.tolist()}}}))
-  got = predict.to_imported_frame(scene, tmp_path)
-  r_got, p_got = geometry.pose_from_label(got)
-  np.testing.assert_allclose(p_got, p_imp, atol=1e-9)
-  assert geometry.rotation_error_deg(r_got, r_imp).max() < 1e-6
-  (tmp_path / "scene.json").write_text(json.dumps({
-      "source": {"kind": "video"}, "alignment": {}}))
-  with pytest.raises(predict.PredictError, match="not prepared with --poses"):
-    predict.to_imported_frame(scene, tmp_path)
-
 
 def test_off_path_measures_distance_and_turn_from_the_nearest_train_camera(
     tmp_path):

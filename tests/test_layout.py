@@ -37,7 +37,12 @@ BASE = {"geometry", "configlib", "shards", "imaging", "atomic", "render",
 # The commands, at the top level, each in the stage it drives.
 COMMANDS = {"prepare": "scene", "synthesize": "synth", "train": "train",
             "evaluate": "eval", "predict": "eval", "demo": "eval",
-            "sweep": "eval"}
+            "sweep": "eval", "export": "eval"}
+
+# The Python API a user imports, at the top level: a trained localizer as
+# one file, the poses it answers with, its ONNX form. They query trained
+# runs, so they sit in the last stage.
+API = {"localizer": "eval", "poses": "eval", "onnx_export": "eval"}
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "posejax"
 
@@ -104,7 +109,9 @@ def stage_of(mod: str) -> str | None:
   if parts[1] in FOLDER_STAGE:
     return FOLDER_STAGE[parts[1]]
   if len(parts) == 2:
-    return "base" if parts[1] in BASE else COMMANDS.get(parts[1])
+    if parts[1] in BASE:
+      return "base"
+    return COMMANDS.get(parts[1]) or API.get(parts[1])
   return None
 
 
@@ -114,7 +121,8 @@ def unplaced(root: pathlib.Path) -> list[str]:
   for f in sorted(root.rglob("*.py")):
     rel = f.relative_to(root)
     if len(rel.parts) == 1:
-      if f.stem != "__init__" and f.stem not in BASE | COMMANDS.keys():
+      if f.stem != "__init__" and f.stem not in (BASE | COMMANDS.keys()
+                                                 | API.keys()):
         bad.append(f"{root.name}/{rel}: a top-level module is the base or a "
                    "command (test_layout.BASE, COMMANDS)")
     elif rel.parts[0] not in FOLDER_STAGE:
@@ -138,9 +146,10 @@ def test_every_module_has_a_stage():
   bad = unplaced(ROOT)
   assert not bad, "modules with no stage:\n" + "\n".join(bad)
   assert all(stage_of(m) for m in import_graph(ROOT))
-  assert set(FOLDER_STAGE.values()) | set(COMMANDS.values()) <= set(STAGES)
+  assert (set(FOLDER_STAGE.values()) | set(COMMANDS.values())
+          | set(API.values())) <= set(STAGES)
   # The lists name what is there, so they cannot outlive a module.
-  missing = sorted(n for n in BASE | COMMANDS.keys()
+  missing = sorted(n for n in BASE | COMMANDS.keys() | API.keys()
                    if not (ROOT / f"{n}.py").is_file())
   missing += sorted(f"{n}/" for n in FOLDER_STAGE if not (ROOT / n).is_dir())
   assert not missing, f"listed but not in posejax/: {missing}"

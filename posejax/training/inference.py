@@ -18,7 +18,8 @@ import pathlib
 import jax
 import numpy as np
 
-from posejax import configlib, geometry, models
+from posejax import atomic, configlib, geometry, models, shards
+from posejax.scene import scene_dir as sd
 from posejax.training import anchors as anchors_lib
 from posejax.training import input_pipeline, losses
 from posejax.training.checkpointing import Checkpointer
@@ -51,9 +52,16 @@ class Predictor:
     if config.model.get("normalize_targets", False):
       shift = np.asarray(stats["target_mean"], np.float32)
       scale = np.asarray(stats["target_std"], np.float32)
-    anchors = anchors_lib.from_stats(config.model, stats, self.kind)
-    self._apply = jax.jit(lambda v, x: models.decode_outputs(
-        *self.model.apply(v, x, train=False), shift, scale, anchors)[0])
+    self.decode_args = (shift, scale,
+                        anchors_lib.from_stats(config.model, stats, self.kind))
+    self._apply = jax.jit(self.forward)
+
+  def forward(self, variables, x):
+    """The model's main-head target for normalized crops x (traceable; the
+    ONNX export traces this, not the jitted form, whose cache it would
+    share)."""
+    return models.decode_outputs(*self.model.apply(variables, x, train=False),
+                                 *self.decode_args)[0]
 
   def predict_raw(self, images) -> np.ndarray:
     """The model's own output ([N, 6] or [N, 7]) for uint8 images."""
@@ -71,9 +79,11 @@ class Predictor:
       if side != crop:
         x = input_pipeline.resize_square(x, side)
       x = input_pipeline.normalize(x, self.mean, self.std)
-      if n < self.batch_size:  # one compiled shape for every call
-        x = np.concatenate([x, np.zeros((self.batch_size - n,) + x.shape[1:],
-                                        x.dtype)])
+      # Padded to a power of two: a few compiled shapes serve every call,
+      # and one photo costs a batch of one, not of eval.batch_size.
+      pad = min(self.batch_size, 1 << (n - 1).bit_length()) - n
+      if pad > 0:
+        x = np.concatenate([x, np.zeros((pad,) + x.shape[1:], x.dtype)])
       out.append(np.asarray(self._apply(self.variables, x))[:n])
     if not out:
       return np.zeros((0, models.TARGET_WIDTH[self.kind]), np.float32)
@@ -83,25 +93,91 @@ class Predictor:
     return rows_from_prediction(self.predict_raw(images), self.kind)
 
 
-def load(workdir, step: int | None = None) -> Predictor:
-  """The run in `workdir` at `step` (default: its latest checkpoint)."""
+class WorkdirError(ValueError):
+  """A workdir the CLIs cannot predict from; the message names it."""
+
+
+# Written into a training workdir at its start (posejax.train): what a
+# query needs from the scene, so a workdir predicts and exports without its
+# scene directory (posejax.localizer).
+FACTS_FILE = "localizer.json"
+
+
+def scene_facts(scene_dir) -> dict:
+  """What a query needs from a scene directory (JSON-able): the shard size
+  every photo is squared to, the capture camera with its distortion and the
+  pinhole it is undistorted onto, the units, the imported frame's rotation.
+
+  From scene.json where prepare wrote one; a directory holding only shards
+  (tests, hand-made scenes) gives the shard manifest's size and camera.
+  """
+  path = pathlib.Path(scene_dir)
+  if (path / "scene.json").exists():
+    try:
+      scene = sd.SceneDir(path)
+      return {
+          "scene": scene.name, "image_size": scene.shard_size,
+          "shard_camera": scene.shard_camera.to_dict(),
+          "camera": scene.frame_camera, "pinhole": scene.pinhole.to_dict(),
+          "units": "m" if scene.metric else "sfm units (scale unknown)",
+          "rotation_scene_from_imported":
+              (scene.rotation_from_imported.tolist()
+               if scene.imported_poses else None),
+          "bounds": scene.meta.get("bounds")}
+    except sd.SceneError as e:
+      raise WorkdirError(str(e)) from None
+  try:
+    manifest = shards.read_manifest(path / "shards")
+  except (shards.ShardError, OSError) as e:
+    raise WorkdirError(f"{path}: neither scene.json nor readable shards "
+                       f"({e})") from None
+  return {"scene": path.name, "image_size": int(manifest["image_size"]),
+          "shard_camera": manifest.get("camera"), "camera": None,
+          "pinhole": None, "units": "scene units",
+          "rotation_scene_from_imported": None, "bounds": None}
+
+
+def write_facts(workdir, scene_dir) -> None:
+  """W/localizer.json, once (a resumed run keeps the facts it started with)."""
+  path = pathlib.Path(workdir) / FACTS_FILE
+  if not path.exists():
+    atomic.write_text(path, json.dumps(scene_facts(scene_dir), indent=2))
+
+
+def read_workdir(workdir, step: int | None = None):
+  """(config, stats, variables, step) of a training workdir at `step`
+  (default: its latest checkpoint); every failure a WorkdirError naming it."""
   workdir = pathlib.Path(workdir)
   for name in ("config.json", "mean.json"):
     if not (workdir / name).exists():
-      raise FileNotFoundError(f"{workdir / name} does not exist: not a "
-                              "posejax.train workdir")
-  config = configlib.from_json_file(workdir / "config.json")
-  stats = json.loads((workdir / "mean.json").read_text())
-  ckpt = Checkpointer(workdir / "checkpoints", read_only=True)
+      raise WorkdirError(f"{workdir / name} does not exist: not a "
+                         "posejax.train workdir")
   try:
-    variables, step = ckpt.restore_variables(step)
-  finally:
-    ckpt.close()
+    config = configlib.from_json_file(workdir / "config.json")
+  except configlib.ConfigError as e:
+    raise WorkdirError(str(e)) from None
+  try:
+    stats = json.loads((workdir / "mean.json").read_text())
+  except (OSError, ValueError) as e:
+    raise WorkdirError(f"{workdir / 'mean.json'}: cannot read ({e})") from None
+  try:
+    ckpt = Checkpointer(workdir / "checkpoints", read_only=True)
+    try:
+      variables, step = ckpt.restore_variables(step)
+    finally:
+      ckpt.close()
+  except Exception as e:  # pylint: disable=broad-except
+    # orbax and TensorStore raise many types; the first line names the file.
+    raise WorkdirError(f"{workdir}/checkpoints: cannot restore "
+                       f"({type(e).__name__}: {str(e).splitlines()[0][:300]})"
+                       ) from None
+  return config, stats, variables, step
+
+
+def load(workdir, step: int | None = None) -> Predictor:
+  """The run in `workdir` at `step` (default: its latest checkpoint)."""
+  config, stats, variables, step = read_workdir(workdir, step)
   return Predictor(config, variables, stats, step)
-
-
-class WorkdirError(ValueError):
-  """A workdir the CLIs cannot predict from; the message names it."""
 
 
 def load_workdir(workdir, step: int | None = None) -> Predictor:
@@ -111,5 +187,7 @@ def load_workdir(workdir, step: int | None = None) -> Predictor:
     raise WorkdirError(f"{workdir}: no config.json; not a training workdir")
   try:
     return load(workdir, step=step)
+  except WorkdirError:
+    raise
   except Exception as e:  # pylint: disable=broad-except
     raise WorkdirError(f"{workdir}: cannot load a trained model: {e}") from e
