@@ -11,7 +11,9 @@ machine's load hits all three alike):
   evaluate scores), fed one shard-sized uint8 image;
 - file: the exported localizer file loaded back (posejax.load) and asked
   `predict(image)`: its preparation (8-bit RGB, square resize) included;
-- onnx: the ONNX export run by onnxruntime on the same prepared pixels.
+- onnx: the ONNX export run by onnxruntime on the same prepared pixels;
+- photo: the loaded file asked for a photo at the capture camera's size
+  (640x480 where the model has none): undistortion and resize included.
 Each call is timed end to end after a warm-up (the compile); p50 / p99 of
 --runs calls. --families measures each family's demo-preset config with
 freshly initialized weights (latency and size do not depend on the values;
@@ -26,6 +28,7 @@ import pathlib
 import sys
 import tempfile
 import time
+import warnings
 
 import numpy as np
 
@@ -74,11 +77,18 @@ def measure(name: str, loc, runs: int, tmp: pathlib.Path) -> dict:
   jax_pred = loc.predictor
   jax_pred.batch_size = 1  # it pads every call to its batch size
   s = loc.image_size
-  image = np.random.default_rng(0).integers(0, 256, (1, s, s, 3), np.uint8)
+  rng = np.random.default_rng(0)
+  image = rng.integers(0, 256, (1, s, s, 3), np.uint8)
+  cam = loc.facts.get("camera") or {"width": 640, "height": 480}
+  photo = rng.integers(0, 256, (int(cam["height"]), int(cam["width"]), 3),
+                       np.uint8)
   calls = {"jax": lambda: jax_pred(image),
            "file": lambda: loaded.predict(image[0]),
-           "onnx": lambda: session(image)}
+           "onnx": lambda: session(image),
+           "photo": lambda: loaded.predict(photo)}
   first = {}
+  # A prepared square is not the capture camera's shape: no warning for it.
+  warnings.filterwarnings("ignore", message=".*capture camera's shape")
   for key, call in calls.items():
     t0 = time.perf_counter()
     call()
@@ -139,10 +149,10 @@ def main(argv=None) -> int:
   print(f"machine: {report.machine_description()}")
   print(f"{'model':<18} {'px':>4} {'params':>10} {'file MB':>8} "
         f"{'onnx MB':>8} | p50 / p99 ms: {'jax':>13} {'file':>13} "
-        f"{'onnx':>13}")
+        f"{'onnx':>13} {'photo':>13}")
   for r in rows:
     cells = " ".join(f"{r[k + '_p50_ms']:6.2f}/{r[k + '_p99_ms']:6.2f}"
-                     for k in ("jax", "file", "onnx"))
+                     for k in ("jax", "file", "onnx", "photo"))
     print(f"{r['model']:<18} {r['image_size']:>4} {r['num_params']:>10,} "
           f"{r['file_mb']:8.2f} {r['onnx_mb']:8.2f} |               {cells}")
   structure = None

@@ -129,3 +129,19 @@ def test_dense_build_benchmark_times_both_surfaces_side_by_side(
   assert not (room / "dense_build").exists()  # scratch copies only
   assert dense_build.main(["--scene_dir", str(room), "--surfaces",
                            "poisson"]) == 2
+
+
+def test_inference_benchmark_times_jax_the_file_and_onnx_side_by_side(
+    tmp_path):
+  pytest.importorskip("jax2onnx")
+  out = tmp_path / "inference.json"
+  res = subprocess.run(
+      [sys.executable, "-m", "benchmarks.inference", "--families", "posenet",
+       "--preset", "tiny", "--runs", "3", "--structure", "none", "--json",
+       str(out)], capture_output=True, text=True, check=False)
+  assert res.returncode == 0, res.stderr[-3000:]
+  (row,) = json.loads(out.read_text())["models"]
+  for key in ("jax", "file", "onnx", "photo"):
+    assert row[f"{key}_p50_ms"] > 0 and row[f"{key}_p99_ms"] >= row[
+        f"{key}_p50_ms"]
+  assert row["file_mb"] > 0 and row["onnx_mb"] > 0 and row["image_size"] == 64
