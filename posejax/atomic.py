@@ -13,11 +13,67 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
+import json
 import os
 import pathlib
 import secrets
 
 _TAG = ".tmp-"
+
+
+def safe_name(name, source, error=ValueError) -> str:
+  """`name` if it is a relative name that stays inside any folder it is
+  joined to, else `error` naming `source` (the file it was read from).
+
+  The one check for names read from disk (labels, split.json, shard
+  records, pose files, COLMAP models) before they become paths:
+  "../../x/victim" must not become a write outside the output folder.
+  Sub-folders are fine (7-Scenes names are "seq-01/frame-000000").
+  """
+  if not isinstance(name, str):
+    raise error(f"{source}: image name {name!r} is not a string")
+  parts = pathlib.PurePosixPath(name).parts
+  if (not name or "\\" in name or "\0" in name or name.startswith("/")
+      or any(part in ("..", ".") for part in parts)):
+    raise error(f"{source}: image name {name!r} is not a relative name "
+                "inside the output folder (no '..', no leading '/'); rename "
+                "it")
+  return name
+
+
+def inside(folder, name, source, suffix: str = "",
+           error=ValueError) -> pathlib.Path:
+  """folder / (name + suffix) for a name read from `source` (safe_name)."""
+  return pathlib.Path(folder) / f"{safe_name(name, source, error)}{suffix}"
+
+
+# A JSON object posejax writes carries the SHA-256 of the rest of it under
+# this key (with_checksum), checked where it is read (checked): a flipped
+# digit in a camera, a count or a mean is named, not used.
+CHECKSUM_KEY = "sha256"
+
+
+def _canonical(obj) -> bytes:
+  return json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()
+
+
+def with_checksum(obj: dict) -> dict:
+  body = {k: v for k, v in obj.items() if k != CHECKSUM_KEY}
+  return {**body, CHECKSUM_KEY: hashlib.sha256(_canonical(body)).hexdigest()}
+
+
+def checked(obj, source, error=ValueError) -> dict:
+  """`obj` (a JSON object read from `source`) without its checksum, or
+  `error` when the checksum does not match; objects without one (written
+  before it existed) pass as they are."""
+  if not isinstance(obj, dict) or CHECKSUM_KEY not in obj:
+    return obj
+  body = {k: v for k, v in obj.items() if k != CHECKSUM_KEY}
+  if hashlib.sha256(_canonical(body)).hexdigest() != obj[CHECKSUM_KEY]:
+    raise error(f"{source}: its checksum does not match its content (edited "
+                "by hand or corrupt)")
+  return body
 
 
 def tmp_path(path) -> pathlib.Path:
@@ -91,6 +147,41 @@ def locked(path):
       yield
     finally:
       fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def exclusive(path, what: str, error=RuntimeError):
+  """The lock on `path` for the block, or at once `error` naming the
+  process that holds it: for work that must have one writer (a training
+  workdir, a scene being prepared). The holder's pid is in the file, which
+  is removed when the block ends."""
+  path = pathlib.Path(path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  with open(path, "a+") as f:
+    try:
+      fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+      f.seek(0)
+      holder = f.read().strip() or "unknown"
+      raise error(f"{path.parent}: another {what} (pid {holder}) is writing "
+                  f"it ({path.name} is held); wait for it to finish or use "
+                  "another folder") from None
+    f.seek(0)
+    f.truncate()
+    f.write(str(os.getpid()))
+    f.flush()
+    try:
+      yield
+    finally:
+      path.unlink(missing_ok=True)  # still held: no one else is in the block
+      fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def describe(e: OSError) -> str:
+  """One line for an OSError a user can act on: the path and the cause
+  ("... : Read-only file system", "... : No space left on device")."""
+  where = e.filename if e.filename is not None else "(unknown path)"
+  return f"{where}: {e.strerror or e}"
 
 
 def is_tmp(path) -> bool:

@@ -181,6 +181,12 @@ def evaluate(predictor, workdir, spec: str = "testA",
   if hasattr(predictor, "stats"):
     predictor.stats.clear()
   pred, timing = predict_split(predictor, data, batch_size, progress)
+  bad = ~np.all(np.isfinite(pred), axis=1)
+  if bad.any():  # a damaged model: no score, and nothing written
+    raise EvalError(f"{workdir}: the model at step "
+                    f"{getattr(predictor, 'step', None)} gives non-finite "
+                    f"poses for {int(bad.sum())} of {len(pred)} {spec} "
+                    "frames; its checkpoint is damaged or the run diverged")
   true = data.all_poses().astype(np.float64)
   pos_err, rot_err = metrics.errors(pred, true)
   num_params = int(getattr(predictor, "num_params", 0))
@@ -281,6 +287,9 @@ def main(argv=None) -> int:
                          out_dir=eval_dir(workdir, args.step))
     except (EvalError, shards.ShardError, ValueError) as e:
       print(f"error: {workdir}: split {spec}: {e}", file=sys.stderr)
+      return 2
+    except OSError as e:  # a read-only or full workdir
+      print(f"error: {atomic.describe(e)}", file=sys.stderr)
       return 2
     print(format_summary(summary))
   return 0

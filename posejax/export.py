@@ -19,6 +19,7 @@ import json
 import pathlib
 import sys
 
+from posejax import atomic
 from posejax import localizer as localizer_lib
 from posejax import onnx_export
 
@@ -81,6 +82,9 @@ def main(argv=None) -> int:
       size = onnx_export.export(loc, out, batch=args.batch)
   except (localizer_lib.LocalizerError, onnx_export.OnnxError) as e:
     print(f"error: {e}", file=sys.stderr)
+    return 2
+  except OSError as e:  # a read-only or full --out folder
+    print(f"error: {atomic.describe(e)}", file=sys.stderr)
     return 2
   print(f"wrote {out} ({args.format}, {size / 2**20:.1f} MB): "
         f"{loc.config.model.name} at step {loc.step}, scene {loc.scene!r}")

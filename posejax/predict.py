@@ -21,6 +21,7 @@ import argparse
 import pathlib
 import sys
 
+from posejax import atomic
 from posejax import imaging
 from posejax import localizer as localizer_lib
 from posejax import poses as poses_lib
@@ -72,7 +73,11 @@ def main(argv=None) -> int:
   except (localizer_lib.LocalizerError, imaging.ImageError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 2
-  poses.write(out, args.format)
+  try:
+    poses.write(out, args.format)
+  except OSError as e:  # a read-only or full --out folder
+    print(f"error: {atomic.describe(e)}", file=sys.stderr)
+    return 2
   print(f"wrote {len(poses)} poses to {out} ({args.format}, {poses.frame} "
         f"frame, {poses.units})")
   return 0

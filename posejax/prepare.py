@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import platform
 import shutil
@@ -28,7 +29,7 @@ import warnings
 
 import numpy as np
 
-from posejax import geometry, imaging, ply, presets
+from posejax import atomic, geometry, imaging, ply, presets, shards
 from posejax.geometry import Pinhole
 from posejax.scene import align, formats, labels, pairing, sfm, video
 from posejax.scene import scene_dir as sd
@@ -310,17 +311,20 @@ def prepare(args) -> dict:
                 "lighting": args.lighting, "seed": args.seed,
                 "video": "capture/video.mp4"}
       t0 = time.perf_counter()
+      # min_frames=1: prepare's own MIN_FRAMES check below says what the
+      # pipeline needs (10), not the decoder's floor.
       frames = video.extract_video(video_path, frames_dir, args.fps,
-                                   args.max_size)
+                                   args.max_size, min_frames=1)
     elif args.video:
       source = {"kind": "video",
                 "path": str(pathlib.Path(args.video).resolve())}
       frames = video.extract_video(args.video, frames_dir, args.fps,
-                                   args.max_size)
+                                   args.max_size, min_frames=1)
     else:
       source = {"kind": "images",
                 "path": str(pathlib.Path(args.images).resolve())}
-      frames = video.extract_folder(args.images, frames_dir, args.max_size)
+      frames = video.extract_folder(args.images, frames_dir, args.max_size,
+                                    min_frames=1)
     timings["frames"] = time.perf_counter() - t0
     if imported is not None:
       true = imported
@@ -507,8 +511,29 @@ def prepare(args) -> dict:
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
         "versions": _versions(res),
     }
-    sd.write_json(tmp / "scene.json", meta)
+    sd.write_frame_sums(tmp)
+    # The small files every stage reads, checked by SceneDir where read;
+    # scene.json itself carries its own checksum (atomic.with_checksum).
+    meta["files_sha256"] = {f: shards.file_sha256(tmp / f)
+                            for f in ("split.json", "points.ply")}
+    # Paths into the staging folder name nothing once it is renamed: they
+    # are kept relative to the scene directory.
+    sd.write_json(tmp / "scene.json",
+                  atomic.with_checksum(_relative_to(meta, tmp)))
   return meta
+
+
+def _relative_to(value, folder: pathlib.Path):
+  """`value` (JSON) with every path string inside `folder` made relative."""
+  if isinstance(value, dict):
+    return {k: _relative_to(v, folder) for k, v in value.items()}
+  if isinstance(value, list):
+    return [_relative_to(v, folder) for v in value]
+  if isinstance(value, str):
+    for prefix in {str(folder), str(folder.resolve())}:
+      if value.startswith(prefix + os.sep):
+        return value[len(prefix) + 1:]
+  return value
 
 
 def main(argv=None) -> int:
@@ -520,6 +545,8 @@ def main(argv=None) -> int:
   except (video.InputError, sfm.SfMError, formats.FormatError,
           align.AlignError, sd.SceneError, labels.LabelsError) as e:
     sd.fail(str(e))
+  except OSError as e:  # a read-only or full --out
+    sd.fail(atomic.describe(e))
   c = meta["counts"]
   print(f"{args.out}: {c['train_registered']}/{c['train']} train and "
         f"{c['testA_registered']}/{c['testA']} testA frames registered, "

@@ -34,7 +34,7 @@ class ShardError(ValueError):
   """A shard directory that is missing, incomplete or corrupt."""
 
 
-def _sha256(path: pathlib.Path) -> str:
+def file_sha256(path: pathlib.Path) -> str:
   h = hashlib.sha256()
   with open(path, "rb") as f:
     for block in iter(lambda: f.read(1 << 22), b""):
@@ -65,8 +65,9 @@ def shard_done(root: pathlib.Path, split: str, index: int) -> bool:
   try:
     record = json.loads(path.read_text())
     for key in _ARRAYS:
-      _check_file(pathlib.Path(root) / split / record["files"][key], record,
-                  key, verify=True, advice="")
+      _check_file(atomic.inside(pathlib.Path(root) / split,
+                                record["files"][key], path, error=ShardError),
+                  record, key, verify=True, advice="")
   except (json.JSONDecodeError, KeyError, TypeError, ShardError) as e:
     reason = e if isinstance(e, ShardError) else f"{path}: unreadable ({e})"
     print(f"warning: {reason}; redoing shard {index} of {split}",
@@ -85,7 +86,7 @@ def _check_file(path: pathlib.Path, record: dict, key: str, verify: bool,
   if size is not None and path.stat().st_size != size:
     raise ShardError(f"{path}: {path.stat().st_size} bytes, its record says "
                      f"{size} (truncated or overwritten){advice}")
-  if verify and _sha256(path) != record["sha256"][key]:
+  if verify and file_sha256(path) != record["sha256"][key]:
     raise ShardError(f"{path}: checksum does not match its record{advice}")
 
 
@@ -115,7 +116,7 @@ def write_shard(root, split: str, index: int, images: np.ndarray,
     with atomic.writing(final) as f:
       np.save(f, array)
     record["files"][key] = final.name
-    record["sha256"][key] = _sha256(final)
+    record["sha256"][key] = file_sha256(final)
     record.setdefault("bytes", {})[key] = final.stat().st_size
   write_json_atomic(stem.with_suffix(".json"), record)
   return record
@@ -140,7 +141,7 @@ def write_manifest(root, splits: dict[str, int], meta: dict) -> dict:
       records.append(json.loads(path.read_text()))
     manifest["splits"][split] = {
         "count": sum(r["count"] for r in records), "shards": records}
-  write_json_atomic(root / "manifest.json", manifest)
+  write_json_atomic(root / "manifest.json", atomic.with_checksum(manifest))
   return manifest
 
 
@@ -150,8 +151,11 @@ def read_manifest(root) -> dict:
     raise ShardError(f"{path} does not exist: not a complete shard directory")
   try:
     manifest = json.loads(path.read_text())
-  except json.JSONDecodeError as e:
+  except (json.JSONDecodeError, UnicodeDecodeError) as e:
     raise ShardError(f"{path} is not valid JSON: {e}") from None
+  manifest = atomic.checked(manifest, path, ShardError)
+  if not isinstance(manifest, dict):
+    raise ShardError(f"{path}: not a manifest (a JSON object)")
   if manifest.get("format") != FORMAT:
     raise ShardError(f"{path}: format {manifest.get('format')!r}, expected "
                      f"{FORMAT!r}")
@@ -185,10 +189,13 @@ class ShardedSplit:
       arrays = []
       advice = "; " + redo_advice(self.manifest, record["index"], split)
       for key in _ARRAYS:
-        path = self.root / split / record["files"][key]
-        # Size always (a stat), checksum on request: a truncated file must
-        # not reach np.load, whose error names no file.
-        _check_file(path, record, key, verify, advice)
+        path = atomic.inside(self.root / split, record["files"][key],
+                             self.root / "manifest.json", error=ShardError)
+        # Size always (a stat): a truncated file must not reach np.load,
+        # whose error names no file. The checksum of the small pose and name
+        # arrays always (a flipped byte in a pose is a silently wrong
+        # score), of the images on request (--verify).
+        _check_file(path, record, key, verify or key != "images", advice)
         try:
           arrays.append(np.load(path, mmap_mode="r"))
         except (ValueError, OSError, EOFError) as e:

@@ -310,6 +310,9 @@ def main(argv=None) -> int:
           shaders.ShaderError, sampler.SamplerError, shards.ShardError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 1
+  except OSError as e:  # a read-only or full scene directory
+    print(f"error: {atomic.describe(e)}", file=sys.stderr)
+    return 1
   print(json.dumps(summary, indent=2))
   return 0
 

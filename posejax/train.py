@@ -22,6 +22,7 @@ and the command exits non-zero saying where.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -37,10 +38,11 @@ import numpy as np
 import optax
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from posejax import configlib, geometry, models, shards
+from posejax import atomic, configlib, geometry, models, shards
 from posejax.models import layers, xla_cpu
 from posejax.training import anchors as anchors_lib
 from posejax.training import inference, input_pipeline, logger, losses, optim
+from posejax.training import checkpointing
 from posejax.training.checkpointing import Checkpointer
 
 
@@ -273,27 +275,114 @@ def _steps(config, num_train: int):
   return steps_per_epoch, total
 
 
+# Fields every config has, and what each must hold: (dotted name, check,
+# what the check says). Checked before anything is written, all at once.
+def _positive_int(v):
+  return isinstance(v, int) and not isinstance(v, bool) and v > 0
+
+
+def _count(v):
+  return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _finite(v, low=0.0, high=math.inf, open_low=False):
+  return (isinstance(v, (int, float)) and not isinstance(v, bool)
+          and math.isfinite(v) and (v > low if open_low else v >= low)
+          and v <= high)
+
+
+def _vector(n, low=0.0, open_low=False):
+  return lambda v: (isinstance(v, (list, tuple)) and len(v) == n and
+                    all(_finite(x, low, open_low=open_low) for x in v))
+
+
+_FIELDS = (
+    ("batch_size", _positive_int, "a positive integer"),
+    ("accum_steps", _positive_int, "a positive integer"),
+    ("total_steps", _count, "an integer >= 0 (0: total_epochs decides)"),
+    ("total_epochs", _finite, "a number >= 0"),
+    ("log_every_steps", _positive_int, "a positive integer"),
+    ("eval_every_steps", _count, "an integer >= 0 (0: at the end only)"),
+    ("checkpoint_every_steps", _count, "an integer >= 0 (0: at the end only)"),
+    ("keep_checkpoints", _positive_int, "a positive integer"),
+    ("max_loss_ratio", _finite, "a number >= 0 (0: off)"),
+    ("data.crop", _positive_int, "a positive integer (pixels)"),
+    ("data.input_size", _count, "an integer >= 0 (0: the crop's side)"),
+    ("data.num_threads", _positive_int, "a positive integer"),
+    ("data.real_fraction", lambda v: _finite(v, 0.0, 1.0), "in [0, 1]"),
+    ("data.photometric", _finite, "a number >= 0"),
+    ("data.std", _vector(3, open_low=True), "3 positive numbers"),
+    ("data.rotate_deg", _vector(3), "3 numbers >= 0 (degrees)"),
+    ("eval.batch_size", _positive_int, "a positive integer"),
+    ("eval.max_images", _count, "an integer >= 0"),
+    ("model.width", lambda v: _finite(v, open_low=True), "a number > 0"),
+    ("loss.w", _vector(6), "6 numbers >= 0, the paper's w for (x, y, z, "
+     "pitch, yaw, roll)"),
+    ("loss.beta", _finite, "a number >= 0"),
+    ("optim.base_lr", lambda v: _finite(v, open_low=True), "a number > 0"),
+    ("optim.momentum", lambda v: _finite(v, 0.0, 1.0), "in [0, 1]"),
+    ("optim.weight_decay", _finite, "a number >= 0"),
+    ("optim.clip_norm", _finite, "a number >= 0 (0: off)"),
+    ("optim.warmup_steps", _count, "an integer >= 0"),
+)
+
+
+def _get(config, dotted: str):
+  node = config
+  for part in dotted.split("."):
+    if part not in node:
+      return _MISSING
+    node = node[part]
+  return node
+
+
+_MISSING = object()
+
+
 def _check_config(config, n_devices: int, process_count: int):
+  """ConfigError listing every bad field at once, before anything runs."""
+  bad = []
+  for field, ok, what in _FIELDS:
+    v = _get(config, field)
+    if v is not _MISSING and not ok(v):
+      bad.append(f"{field}={v!r}: must be {what}")
   b, k = config.batch_size, config.accum_steps
-  if k < 1 or b % k:
-    raise configlib.ConfigError(f"batch_size {b} is not a multiple of "
-                                f"accum_steps {k}")
-  if (b // k) % n_devices:
-    raise configlib.ConfigError(
-        f"micro-batch {b // k} (batch_size / accum_steps) does not split "
-        f"over {n_devices} devices")
-  if b % process_count:
-    raise configlib.ConfigError(f"batch_size {b} does not split over "
-                                f"{process_count} processes")
-  kind = losses.target_kind(config.loss)
-  models.get_model_cls(config.model.name)
+  if _positive_int(b) and _positive_int(k):
+    if b % k:
+      bad.append(f"batch_size={b}: not a multiple of accum_steps {k}")
+    elif (b // k) % n_devices:
+      bad.append(f"batch_size={b}: the micro-batch {b // k} (batch_size / "
+                 f"accum_steps) does not split over {n_devices} devices")
+    if b % process_count:
+      bad.append(f"batch_size={b}: does not split over {process_count} "
+                 "processes")
+  steps, epochs = config.total_steps, config.total_epochs
+  if _count(steps) and _finite(epochs) and steps == 0 and epochs == 0:
+    bad.append("total_steps=0, total_epochs=0: set one of them > 0")
+  warm = config.optim.get("warmup_steps", 0)
+  if _count(steps) and _count(warm) and 0 < steps <= warm:
+    bad.append(f"optim.warmup_steps={warm}: must end before total_steps="
+               f"{steps}")
+  try:
+    kind = losses.target_kind(config.loss)
+  except ValueError as e:
+    bad.append(str(e))
+    kind = None
+  try:
+    models.get_model_cls(config.model.name)
+  except (KeyError, ValueError) as e:
+    bad.append(str(e).strip("'\""))
   k = config.model.get("rotation_anchors", 0)
-  if k and not anchors_lib.rotation_dims(kind):
-    raise configlib.ConfigError(
+  if kind and k and not anchors_lib.rotation_dims(kind):
+    bad.append(
         f"model.rotation_anchors={k} classifies the rotation's unitless part "
         f"(yaw's sin/cos, or a quaternion), which the {kind} target of "
         f"loss.rotation {config.loss.get('rotation')!r} does not have: add "
         "--config.model.rotation_anchors=0, or use loss.rotation yaw_sincos")
+  if bad:
+    raise configlib.ConfigError(
+        f"config has {len(bad)} bad field{'s' if len(bad) > 1 else ''} "
+        "(nothing was written): " + "; ".join(bad))
 
 
 def evaluate(predictor, splits, max_images: int) -> dict:
@@ -342,16 +431,29 @@ def _write_config(workdir: pathlib.Path, config, allow_change: bool) -> None:
 def train(config, workdir, allow_config_change: bool = False,
           progress: bool = True) -> dict:
   """Runs (or resumes) training; returns the last logged metrics."""
-  from tqdm import tqdm  # pylint: disable=g-import-not-at-top
   workdir = pathlib.Path(workdir)
-  pi, pc = jax.process_index(), jax.process_count()
-  devices = jax.devices()
-  _check_config(config, len(devices), pc)
+  _check_config(config, len(jax.devices()), jax.process_count())
   # The data is opened before anything is written, so a run that cannot
   # start (a wrong scene_dir) leaves no config.json to refuse its fix with.
   sources = input_pipeline.train_sources(config)
   evals = input_pipeline.eval_sources(config)
   workdir.mkdir(parents=True, exist_ok=True)
+  # One writer per workdir: two runs on one workdir interleaved their
+  # metrics and both died in orbax. The lock goes with the process (flock).
+  # Process 0 holds it for a multi-process run (its processes share it).
+  lock = (atomic.exclusive(workdir / "train.lock", "posejax.train",
+                           error=TrainError)
+          if jax.process_index() == 0 else contextlib.nullcontext())
+  with lock:
+    return _run(config, workdir, sources, evals, allow_config_change,
+                progress)
+
+
+def _run(config, workdir, sources, evals, allow_config_change, progress):
+  """train() after its checks, holding the workdir's lock."""
+  from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+  pi, pc = jax.process_index(), jax.process_count()
+  devices = jax.devices()
   if pi == 0:
     _write_config(workdir, config, allow_config_change)
     # The scene facts a query needs (shard size, camera, frame), so the
@@ -386,16 +488,22 @@ def train(config, workdir, allow_config_change: bool = False,
   train_leaves, train_def = jax.tree.flatten(state.train_item())
   variables = state.variables
   start = 0
-  latest, restored, failed = None, None, {}
+  latest, restored, failed, corrupt = None, None, {}, {}
   for step in sorted(ckpt.all_steps(), reverse=True):
     try:
       restored = ckpt.restore(step, variables, train_leaves)
       latest = step
       break
+    except checkpointing.CorruptCheckpoint as e:  # its recorded sums differ
+      failed[step] = corrupt[step] = str(e)
     except Exception as e:  # pylint: disable=broad-except
       # orbax and TensorStore raise many types for a damaged file; the
       # first line names it, the rest is a spec dump.
       failed[step] = f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"
+  if corrupt and restored is None and len(corrupt) == len(failed):
+    raise TrainError(f"every checkpoint of {workdir} is corrupt (newest: "
+                     f"{corrupt[max(corrupt)]}); move {ckpt.directory} aside "
+                     "to start over, or use a new --workdir")
   if failed and restored is None:
     # Every checkpoint fails alike: not a damaged file but a run that does
     # not fit them (another model or optimizer); nothing is moved.
@@ -581,8 +689,12 @@ def main(argv=None) -> int:
     print(f"error: {e}", file=sys.stderr)
     return 2
   except (configlib.ConfigError, TrainError, FileNotFoundError,
-          inference.WorkdirError) as e:
+          inference.WorkdirError, checkpointing.CheckpointSaveError,
+          logger.MetricsError) as e:
     print(f"error: {e}", file=sys.stderr)
+    return 1
+  except OSError as e:  # a read-only or full --workdir
+    print(f"error: {atomic.describe(e)}", file=sys.stderr)
     return 1
   return 0
 

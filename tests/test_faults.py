@@ -39,6 +39,12 @@ def _truncate(path: pathlib.Path, keep: int) -> None:
     f.truncate(keep)
 
 
+def _flip_byte(path: pathlib.Path, offset: int) -> None:
+  data = bytearray(path.read_bytes())
+  data[offset] ^= 0x20
+  path.write_bytes(bytes(data))
+
+
 def _flip_last_byte(path: pathlib.Path) -> None:
   data = bytearray(path.read_bytes())
   data[-1] ^= 0xFF
@@ -57,11 +63,15 @@ CORRUPTIONS = {
     "torn manifest.json": (
         "manifest.json", lambda p: _truncate(p, 40),
         lambda root: shards.ShardedSplit(root, "train"), "not valid JSON"),
-    "a record naming no file": (
+    "a file its record names is gone": (
+        "train/00000.names.npy", lambda p: p.unlink(),
+        lambda root: shards.ShardedSplit(root, "train"), "missing"),
+    "an edited manifest.json": (
         "manifest.json",
         lambda p: p.write_text(p.read_text().replace('"00000.names.npy"',
                                                      '"gone.npy"')),
-        lambda root: shards.ShardedSplit(root, "train"), "missing"),
+        lambda root: shards.ShardedSplit(root, "train"),
+        "checksum does not match"),
 }
 
 
@@ -72,7 +82,7 @@ def test_a_corrupt_shard_file_is_named(tmp_path, kind):
   damage(root / target)
   with pytest.raises(shards.ShardError) as e:
     read(root)
-  assert target.split("/")[-1] in str(e.value) or "gone.npy" in str(e.value)
+  assert target.split("/")[-1] in str(e.value)
   assert says in str(e.value), str(e.value)
 
 
@@ -85,9 +95,20 @@ def test_a_torn_shard_record_is_redone_not_trusted(tmp_path):
 def test_a_bad_csv_row_names_file_and_line(tmp_path):
   path = tmp_path / "train.csv"
   labels.write(path, ["a", "b"], np.zeros((2, 10)))
-  path.write_text(path.read_text() + "c,1,2,3\n")
+  good = path.read_text()
+  # Edited after posejax wrote it: its checksum sidecar says so.
+  path.write_text(good.replace("a,0,", "a,4,"))
+  with pytest.raises(labels.LabelsError, match="checksum differs"):
+    labels.read(path)
+  labels.sums_path(path).unlink()  # a file a user brings has no sidecar
+  path.write_text(good + "c,1,2,3\n")
   with pytest.raises(labels.LabelsError, match=r"train\.csv:4: 4 fields"):
     labels.read(path)
+  for bad, says in (("nan", "NaN or infinite"), ("inf", "NaN or infinite")):
+    path.write_text(good.replace("b,0,", f"b,{bad},"))
+    with pytest.raises(labels.LabelsError, match=f"train.csv:3: 'b' has a "
+                       f"{says}"):
+      labels.read(path)
 
 
 def test_a_torn_scene_json_is_named(tmp_path, capsys):
@@ -258,6 +279,29 @@ def test_prepare_killed_anywhere_reruns_clean(prepare_ref, tmp_path, seed):
 
 
 @pytest.mark.slow
+def test_a_flipped_checkpoint_byte_resumes_from_the_one_before(train_ref,
+                                                               tmp_path):
+  """One flipped byte mid-file in the last checkpoint's biggest file (orbax
+  restores it without a word, and the resumed loss was NaN): its recorded
+  checksum names the file, and the run resumes from step 20, ending equal
+  to the uninterrupted run."""
+  spec, ref, _ = train_ref
+  work = tmp_path / "w"
+  r = run_train(["--config", spec, "--workdir", str(work), *_TRAIN])
+  assert r.returncode == 0
+  assert sorted(p.name for p in (work / "checkpoint_sums").iterdir()) == [
+      "10.json", "20.json", "30.json"]
+  files = [p for p in (work / "checkpoints" / "30").rglob("*") if p.is_file()]
+  big = max(files, key=lambda p: p.stat().st_size)
+  _flip_byte(big, big.stat().st_size // 2)
+  r = run_train(["--config", spec, "--workdir", str(work), *_TRAIN])
+  assert r.returncode == 0, r.stderr[-2000:]
+  assert "checksum differs" in r.stderr and big.name in r.stderr
+  assert "resuming from step 20" in r.stderr
+  _same_params(ref, _params(work))
+
+
+@pytest.mark.slow
 def test_checkpoints_of_another_model_are_refused_not_moved(train_ref,
                                                             train_scene,
                                                             tmp_path):
@@ -275,3 +319,325 @@ def test_checkpoints_of_another_model_are_refused_not_moved(train_ref,
   assert "no checkpoint of this workdir fits this config" in r.stderr
   assert sorted(p.name for p in (work / "checkpoints").iterdir()) == before
   assert not (work / "corrupt_checkpoints").exists()
+
+
+def test_a_flipped_checkpoint_byte_is_named_with_the_intact_steps(tmp_path):
+  """A checkpoint's recorded sums catch one flipped byte orbax would
+  restore silently; inference names the file and the steps still intact,
+  and a step saved before the sums existed is only unverified."""
+  from posejax.training import checkpointing  # pylint: disable=g-import-not-at-top
+  ckpt = checkpointing.Checkpointer(tmp_path / "checkpoints", 1, 3)
+  for step in (1, 2):
+    ckpt.save(step, {"params": {"w": np.arange(4096.0) * step}},
+              [np.zeros((), np.int32)], {"next_batch": step}, force=True)
+  ckpt.close()
+  sums = sorted(p.name for p in (tmp_path / "checkpoint_sums").iterdir())
+  assert sums == ["1.json", "2.json"]
+  files = [p for p in (tmp_path / "checkpoints" / "2" / "params").rglob("*")
+           if p.is_file()]
+  big = max(files, key=lambda p: p.stat().st_size)
+  _flip_byte(big, big.stat().st_size // 2)
+  reader = checkpointing.Checkpointer(tmp_path / "checkpoints", read_only=True)
+  assert reader.verify(1) is True
+  with pytest.raises(checkpointing.CorruptCheckpoint, match=big.name):
+    reader.restore_variables()
+  np.testing.assert_array_equal(reader.restore_variables(1)[0]["params"]["w"],
+                                np.arange(4096.0))
+  (tmp_path / "checkpoint_sums" / "1.json").unlink()
+  assert reader.verify(1) is False  # no sums: orbax's own checks only
+  reader.close()
+
+
+def test_a_second_writer_gets_one_line_naming_the_first(tmp_path):
+  """Two trains on one workdir, or two prepares of one scene: the second
+  stops at once with the first's pid, writing nothing."""
+  import os  # pylint: disable=g-import-not-at-top
+  from posejax import atomic  # pylint: disable=g-import-not-at-top
+  scene = make_scene(tmp_path / "scene", n_train=16, n_test=8)
+  work = tmp_path / "w"
+  with atomic.exclusive(work / "train.lock", "test"):
+    r = run_train(["--config", f"configs/caffepose.py:preset=tiny,"
+                   f"scene_dir={scene}", "--workdir", str(work),
+                   "--no_progress"], timeout=300)
+  errors = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+  assert r.returncode == 1 and len(errors) == 1, r.stderr[-2000:]
+  assert f"pid {os.getpid()}" in errors[0] and "Traceback" not in r.stderr
+  assert not list(work.iterdir())  # the lock file went with its holder
+  out = tmp_path / "stadium"
+  with atomic.exclusive(tmp_path / "stadium.partial.lock", "test"):
+    r = subprocess.run([sys.executable, "-m", "posejax.prepare", "--scene",
+                        "stadium", "--preset", "tiny", "--out", str(out)],
+                       cwd=REPO, capture_output=True, text=True, timeout=300)
+  errors = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+  assert r.returncode == 2 and len(errors) == 1, r.stderr[-2000:]
+  assert f"pid {os.getpid()}" in errors[0]
+  assert not out.exists() and not list(tmp_path.glob("stadium.partial-*"))
+
+
+def test_every_bad_config_field_is_listed_before_anything_is_written(
+    tmp_path):
+  scene = make_scene(tmp_path / "scene", n_train=16, n_test=8)
+  work = tmp_path / "w"
+  r = run_train(["--config", f"configs/googlepose.py:preset=tiny,"
+                 f"scene_dir={scene}", "--workdir", str(work),
+                 "--config.loss.w=(1.0,2.0)", "--config.batch_size=0",
+                 "--config.log_every_steps=0", "--config.total_steps=10",
+                 "--config.optim.warmup_steps=30", "--no_progress"],
+                timeout=300)
+  errors = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+  assert r.returncode == 1 and len(errors) == 1, r.stderr[-2000:]
+  for field in ("loss.w=(1.0, 2.0)", "batch_size=0", "log_every_steps=0",
+                "optim.warmup_steps=30: must end before total_steps=10"):
+    assert field in errors[0], errors[0]
+  assert "4 bad fields" in errors[0] and "Traceback" not in r.stderr
+  assert not work.exists()
+
+
+# --- names read from disk never become paths outside their folder ----------
+
+_ESCAPES = ("../../x/victim", "/etc/victim", "a/../../victim", "..")
+
+
+def _transforms(folder, name):
+  path = folder / "transforms.json"
+  path.write_text(json.dumps({"frames": [{
+      "file_path": name, "transform_matrix": np.eye(4).tolist()}]}))
+  return path
+
+
+def _cambridge(folder, name):
+  path = folder / "dataset_train.txt"
+  path.write_text("Visual Landmark Dataset V1\nImageFile, Camera Position "
+                  f"[X Y Z W P Q R]\n\n{name}.png 1 2 3 1 0 0 0\n")
+  return path
+
+
+def _colmap(folder, name):
+  (folder / "cameras.txt").write_text("1 PINHOLE 16 16 10 10 8 8\n")
+  (folder / "images.txt").write_text(f"1 1 0 0 0 0 0 0 1 {name}.jpg\n\n")
+  (folder / "points3D.txt").write_text("")
+  return folder
+
+
+def _labels_csv(folder, name):
+  path = folder / "train.csv"
+  path.write_text(",".join(labels.HEADER) + f"\n{name},0,0,0,1,0,0,0,0,0,0\n")
+  return path
+
+
+@pytest.mark.parametrize("reader", [_transforms, _cambridge, _colmap,
+                                    _labels_csv])
+@pytest.mark.parametrize("name", _ESCAPES)
+def test_a_pose_file_naming_a_path_outside_is_refused(tmp_path, reader, name):
+  from posejax.scene import formats  # pylint: disable=g-import-not-at-top
+  if reader is _transforms and "/" in name.strip("/") and ".." not in \
+      name.rsplit("/", 1)[-1]:
+    pytest.skip("transforms.json frames are named by the file's stem alone")
+  if reader in (_cambridge, _colmap) and name == "..":
+    pytest.skip("'...png' names a file, it does not leave the folder")
+  path = reader(tmp_path, name)
+  with pytest.raises(formats.FormatError, match="not a relative name") as e:
+    formats.read_poses(path)
+  assert str(path) in str(e.value)
+
+
+@pytest.mark.parametrize("name", _ESCAPES)
+def test_scene_names_naming_a_path_outside_are_refused(tmp_path, name):
+  """split.json, labels/*.csv, frame paths and shard records."""
+  from posejax.scene import scene_dir as sd  # pylint: disable=g-import-not-at-top
+  (tmp_path / "scene.json").write_text("{}")
+  (tmp_path / "split.json").write_text(json.dumps({"train": ["ok", name]}))
+  scene = sd.SceneDir(tmp_path)
+  with pytest.raises(sd.SceneError, match="split.json: image name"):
+    scene.split  # pylint: disable=pointless-statement
+  with pytest.raises(sd.SceneError, match="not a relative name"):
+    scene.frame_path(name)
+  with pytest.raises(labels.LabelsError, match=r"train\.csv:2: image name"):
+    labels.read(_labels_csv(tmp_path, name))
+  root = _shard_dir(tmp_path / "synth")
+  manifest = json.loads((root / "manifest.json").read_text())
+  manifest["splits"]["train"]["shards"][0]["files"]["images"] = name
+  from posejax import atomic  # pylint: disable=g-import-not-at-top
+  # A hostile manifest with a checksum that fits it.
+  (root / "manifest.json").write_text(json.dumps(
+      atomic.with_checksum(manifest)))
+  with pytest.raises(shards.ShardError, match="manifest.json: image name"):
+    shards.ShardedSplit(root, "train")
+  record = root / "train" / "00000.json"
+  rec = json.loads(record.read_text())
+  rec["files"]["poses"] = name
+  record.write_text(json.dumps(rec))
+  assert not shards.shard_done(root, "train", 0)  # redone, not followed
+
+
+def test_a_label_name_that_leaves_the_scene_writes_nothing_outside(
+    tmp_path_factory, tmp_path):
+  """The audit's case: labels/train.csv names a frame ../../x/victim; the
+  dense build (synthesize's first step) read frames/<name>.jpg and wrote
+  dense.tmp-*/textures/<name>.jpg over a file outside the scene."""
+  from test_dense import make_room_dir  # pylint: disable=g-import-not-at-top
+  scene = tmp_path / "deep" / "er" / "scene"
+  make_room_dir(scene)
+  victim = tmp_path / "deep" / "x" / "victim.jpg"
+  victim.parent.mkdir(parents=True)
+  victim.write_bytes(b"precious")
+  csv_path = scene / "labels" / "train.csv"
+  labels.sums_path(csv_path).unlink()  # as a user's own file would be
+  text = csv_path.read_text().replace("train_000,", "../../x/victim,", 1)
+  csv_path.write_text(text)
+  (scene / "frames" / "train_000.jpg").rename(victim.with_name("v.jpg"))
+  r = subprocess.run([sys.executable, "-m", "posejax.synthesize",
+                      "--scene_dir", str(scene), "--preset", "tiny"],
+                     cwd=REPO, capture_output=True, text=True, timeout=600)
+  errors = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+  assert r.returncode != 0 and len(errors) == 1, r.stderr[-2000:]
+  assert "train.csv:2" in errors[0] and "not a relative name" in errors[0]
+  assert victim.read_bytes() == b"precious"
+  assert not (scene / "dense").exists() and not list(scene.glob("dense.tmp*"))
+
+
+@pytest.mark.parametrize("where,value", [((0, 3), "NaN"), ((2, 3), "Infinity"),
+                                         ((1, 1), "NaN")])
+def test_non_finite_imported_poses_are_named(tmp_path, where, value):
+  """A NaN or inf in a transforms.json translation (the labels came out all
+  NaN, prepare printed "median nan" and exited 0) or rotation (a raw
+  LinAlgError)."""
+  from posejax.scene import formats  # pylint: disable=g-import-not-at-top
+  m = np.eye(4).tolist()
+  frames = [{"file_path": f"images/{i:04d}.jpg", "transform_matrix": m}
+            for i in range(3)]
+  data = {"frames": frames}
+  data["frames"][1] = {**frames[1], "transform_matrix": np.eye(4).tolist()}
+  data["frames"][1]["transform_matrix"][where[0]][where[1]] = float("nan")
+  path = tmp_path / "transforms.json"
+  path.write_text(json.dumps(data).replace("NaN", value))
+  with pytest.raises(formats.FormatError, match="'0001'.*NaN or infinite"):
+    formats.read_poses(path)
+
+
+def test_non_finite_or_impossible_scene_numbers_are_named(tmp_path):
+  from posejax.scene import scene_dir as sd  # pylint: disable=g-import-not-at-top
+  cam = {"width": 64, "height": 48, "fx": 50.0, "fy": 50.0, "cx": 32.0,
+         "cy": 24.0}
+  for field, value in (("fx", float("nan")), ("fy", -1.0),
+                       ("width", 0), ("cx", float("inf"))):
+    (tmp_path / "scene.json").write_text(json.dumps(
+        {"pinhole": {**cam, field: value}}))
+    with pytest.raises(sd.SceneError, match="scene.json: 'pinhole'"):
+      sd.SceneDir(tmp_path).pinhole  # pylint: disable=expression-not-assigned
+  # An edited shard camera disagrees with the pinhole it was made from.
+  from posejax import imaging  # pylint: disable=g-import-not-at-top
+  from posejax.geometry import Pinhole  # pylint: disable=g-import-not-at-top
+  shard = imaging.square_camera(Pinhole.from_dict(cam), 32).to_dict()
+  meta = {"pinhole": cam, "shard_size": 32, "shard_camera": shard}
+  (tmp_path / "scene.json").write_text(json.dumps(meta))
+  assert sd.SceneDir(tmp_path).shard_camera.fx == shard["fx"]
+  meta["shard_camera"] = {**shard, "fx": shard["fx"] * 1.1}
+  (tmp_path / "scene.json").write_text(json.dumps(meta))
+  with pytest.raises(sd.SceneError, match="disagrees with pinhole"):
+    sd.SceneDir(tmp_path).shard_camera  # pylint: disable=expression-not-assigned
+
+
+# --- full disks and read-only folders -----------------------------------------
+
+@pytest.fixture
+def tmpfs(tmp_path):
+  """mount(size, ro) -> a small tmpfs under tmp_path; unmounted after."""
+  import os  # pylint: disable=g-import-not-at-top
+  mounted = []
+
+  def mount(size: str = "3m", ro: bool = False):
+    point = tmp_path / f"fs{len(mounted)}"
+    point.mkdir()
+    opts = f"size={size}" + (",ro" if ro else "")
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs",
+                        str(point)], capture_output=True, text=True,
+                       check=False)
+    if r.returncode:
+      pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip()})")
+    mounted.append(point)
+    return point
+
+  if os.geteuid() != 0:
+    pytest.skip("mounting a small tmpfs needs root")
+  yield mount
+  for point in mounted:
+    subprocess.run(["umount", str(point)], check=False)
+
+
+def _one_error(r, code):
+  errors = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+  assert r.returncode == code and len(errors) == 1, (
+      r.returncode, r.stderr[-3000:])
+  assert "Traceback" not in r.stderr, r.stderr[-3000:]
+  return errors[0]
+
+
+def test_a_full_disk_stops_training_at_its_first_failed_save(tmp_path, tmpfs):
+  """Training into a full 3 MB tmpfs wrote thousands of lines of asyncio
+  tracebacks and trained on past the failed save."""
+  scene = make_scene(tmp_path / "scene", n_train=32, n_test=8)
+  work = tmpfs("3m") / "w"
+  r = run_train(["--config", f"configs/caffepose.py:preset=tiny,"
+                 f"scene_dir={scene}", "--workdir", str(work),
+                 "--config.total_steps=30", "--config.checkpoint_every_steps=5",
+                 "--no_progress"])
+  line = _one_error(r, 1)
+  assert str(work / "checkpoints") in line and "MB free" in line, line
+  assert len(r.stderr.splitlines()) < 40, r.stderr[-3000:]
+  steps = [json.loads(l)["step"] for l in
+           (work / "metrics.jsonl").read_text().splitlines()] if (
+               work / "metrics.jsonl").exists() else []
+  assert all(s <= 5 for s in steps), steps  # stopped at the first save
+
+
+def test_read_only_outputs_are_one_line_naming_the_path(tmp_path, tmpfs):
+  ro = tmpfs("1m", ro=True)
+  scene = make_scene(tmp_path / "scene", n_train=16, n_test=8)
+  r = run_train(["--config", f"configs/caffepose.py:preset=tiny,"
+                 f"scene_dir={scene}", "--workdir", str(ro / "w"),
+                 "--no_progress"], timeout=300)
+  assert "Read-only file system" in _one_error(r, 1)
+  r = subprocess.run([sys.executable, "-m", "posejax.prepare", "--scene",
+                      "stadium", "--preset", "tiny", "--out", str(ro / "s")],
+                     cwd=REPO, capture_output=True, text=True, timeout=300)
+  line = _one_error(r, 2)
+  assert str(ro) in line and "Read-only file system" in line, line
+
+
+def test_a_flipped_byte_in_a_frame_is_named_by_the_dense_build(tmp_path):
+  """A JPEG has no checksum of its own and decodes a flipped byte into a
+  silently wrong picture; prepare's frames.sha256.json catches it where
+  synthesize first reads the frames."""
+  from posejax.scene import scene_dir as sd  # pylint: disable=g-import-not-at-top
+  from posejax.synth import stereo  # pylint: disable=g-import-not-at-top
+  from test_dense import make_room_dir  # pylint: disable=g-import-not-at-top
+  scene = make_room_dir(tmp_path / "room")
+  sd.write_frame_sums(scene)
+  assert len(stereo.load_views(scene, 64).names) == 16
+  frame = scene / "frames" / "train_003.jpg"
+  _flip_byte(frame, frame.stat().st_size // 2)
+  with pytest.raises(stereo.DenseError, match="train_003.jpg: its checksum"):
+    stereo.load_views(scene, 64)
+
+
+def test_too_short_a_video_says_how_many_frames_posejax_needs(tmp_path):
+  from posejax.scene import video  # pylint: disable=g-import-not-at-top
+  import av  # pylint: disable=g-import-not-at-top
+  path = tmp_path / "short.mp4"
+  with av.open(str(path), "w") as c:
+    s = c.add_stream("mpeg4", rate=3)
+    s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
+    for i in range(2):  # under the decoder's own floor of 3
+      frame = av.VideoFrame.from_ndarray(
+          np.full((48, 64, 3), 40 * i, np.uint8), format="rgb24")
+      for packet in s.encode(frame):
+        c.mux(packet)
+    for packet in s.encode():
+      c.mux(packet)
+  r = subprocess.run([sys.executable, "-m", "posejax.prepare", "--video",
+                      str(path), "--fps", "3", "--preset", "tiny", "--out",
+                      str(tmp_path / "s")], cwd=REPO, capture_output=True,
+                     text=True, timeout=300)
+  line = _one_error(r, 2)
+  assert "posejax needs at least 10" in line and "only 2 frames" in line, line

@@ -251,8 +251,10 @@ def test_turns_need_one_camera(scene, tmp_path):
   other = tmp_path / "synth"
   shutil.copytree(sources["synth"].root, other)
   manifest = json.loads((other / "manifest.json").read_text())
-  manifest["camera"]["fx"] *= 1.1
-  (other / "manifest.json").write_text(json.dumps(manifest))
+  manifest["camera"]["fx"] *= 1.1  # another camera, its checksum redone
+  from posejax import atomic  # pylint: disable=g-import-not-at-top
+  (other / "manifest.json").write_text(json.dumps(
+      atomic.with_checksum(manifest)))
   mixed = {"real": sources["real"],
            "synth": input_pipeline.shards.ShardedSplit(other, "train")}
   with pytest.raises(input_pipeline.DataError, match="differs"):

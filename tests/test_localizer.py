@@ -292,3 +292,26 @@ def test_onnx_agrees_with_jax(trained, tmp_path):
   r_got, _ = geometry.pose_from_label(got.astype(np.float64))
   r_want, _ = geometry.pose_from_label(want[:7])
   assert geometry.rotation_error_deg(r_got, r_want).max() < 1e-2
+
+
+def test_a_corrupt_checkpoint_is_one_line_naming_its_file(trained, tmp_path):
+  """One flipped byte in the workdir's only checkpoint: predict and export
+  name the file (the sums recorded at save time), and write nothing."""
+  _, work, _ = trained
+  bad = tmp_path / "work"
+  shutil.copytree(work, bad)
+  files = [p for p in (bad / "checkpoints" / "1" / "params").rglob("*")
+           if p.is_file()]
+  big = max(files, key=lambda p: p.stat().st_size)
+  data = bytearray(big.read_bytes())
+  data[len(data) // 2] ^= 0x20
+  big.write_bytes(bytes(data))
+  img = tmp_path / "q.png"
+  Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(img)
+  out = tmp_path / "p.csv"
+  _one_line_error(_cli("posejax.predict", "--workdir", bad, img, "--out", out),
+                  big.name, "no intact checkpoint")
+  assert not out.exists()
+  _one_line_error(_cli("posejax.export", "--workdir", bad, "--out",
+                       tmp_path / "x.posejax"), big.name)
+  assert not (tmp_path / "x.posejax").exists()

@@ -448,6 +448,13 @@ def test_sigkill_during_sfm_leaves_no_orphan_and_a_clean_rerun(tmp_path):
 def _check_scene(out, min_registered=0.95):
   scene = sd.SceneDir(out)
   meta = scene.meta
+  # No path into the staging folder, which is gone once renamed.
+  assert ".partial-" not in scene.meta_path.read_text()
+  # Every frame's checksum is recorded, and holds.
+  sums = json.loads((out / sd.FRAME_SUMS).read_text())
+  assert sorted(sums) == sorted(p.name for p in (out / "frames").glob("*.jpg"))
+  for name in list(sums)[:5]:
+    scene.check_frame(out / "frames" / name)
   c = meta["counts"]
   assert c["train_registered"] >= min_registered * c["train"]
   split = scene.split

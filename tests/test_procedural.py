@@ -41,7 +41,8 @@ def tiny(tmp_path_factory):
 def test_capture_is_a_decodable_video_with_one_pose_per_frame(tiny):
   out, info = tiny
   assert sorted(p.name for p in out.iterdir()) == [
-      "camera.json", "poses_gt.csv", "video.mp4"]  # no temporaries left
+      "camera.json", "poses_gt.csv", "poses_gt.csv.sha256",
+      "video.mp4"]  # no temporaries left
   frames = _decode(out / "video.mp4")
   cam = geometry.Pinhole.from_dict(json.loads((out / "camera.json").read_text()))
   assert frames.shape == (FRAMES, cam.height, cam.width, 3) == (

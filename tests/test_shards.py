@@ -103,6 +103,7 @@ def test_labels_csv_round_trip_and_errors(tmp_path):
   r_back, p_back = geometry.pose_from_label(rows)
   np.testing.assert_allclose(p_back, p, atol=1e-7)
   assert np.all(geometry.rotation_error_deg(r_back, r_wc) < 1e-5)
+  labels.sums_path(path).unlink()  # hand-edited on purpose
   path.write_text(path.read_text().replace("frame_000003,", "frame_000003,x"))
   with pytest.raises(labels.LabelsError, match="train.csv:5"):
     labels.read(path)

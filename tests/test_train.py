@@ -264,6 +264,13 @@ def test_a_torn_metrics_line_does_not_stop_a_resume(tmp_path, capsys):
   assert [json.loads(l)["step"] for l in path.read_text().splitlines()] == \
       [25, 50]
   assert "dropped 1 unreadable line" in capsys.readouterr().err
+  # A complete line that no longer parses was not cut short: it is named,
+  # not deleted.
+  path.write_text('{"step": 25, "train/loss": 4.5}\n{"step": 5@, "tra"}\n'
+                  '{"step": 75, "train/loss": 2.0}\n')
+  with pytest.raises(logger.MetricsError, match=r"metrics.jsonl:2: not a "):
+    logger.MetricsLog(tmp_path, 50, True)
+  assert "5@" in path.read_text()
 
 
 def test_a_wrong_scene_dir_writes_nothing_and_names_the_folder(tmp_path):

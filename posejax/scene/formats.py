@@ -58,11 +58,40 @@ def _atomic_text(path: pathlib.Path, text: str) -> None:
 
 
 def _check_rotations(path, r, names):
+  _check_finite(path, names, r, "rotation")
   err = np.abs(np.swapaxes(r, -1, -2) @ r - np.eye(3)).max(axis=(-1, -2))
   bad = np.flatnonzero(err > 1e-3)
   if len(bad):
     raise FormatError(f"{path}: pose of {names[bad[0]]!r} is not a rotation "
                       f"(R^T R differs from I by {err[bad[0]]:.3g})")
+
+
+def _check_finite(path, names, values, what: str) -> None:
+  values = np.asarray(values, np.float64).reshape(len(names), -1)
+  bad = np.flatnonzero(~np.all(np.isfinite(values), axis=1))
+  if len(bad):
+    raise FormatError(f"{path}: the {what} of {names[bad[0]]!r} has a NaN or "
+                      f"infinite value ({len(bad)} of {len(names)} poses)")
+
+
+def _checked(path, poses: "Poses") -> "Poses":
+  """Every reader's result: names that stay inside the output folder,
+  finite rotations that are rotations, finite positions and intrinsics."""
+  for n in poses.names:
+    atomic.safe_name(n, path, FormatError)
+  _check_rotations(path, poses.r_wc, poses.names)
+  _check_finite(path, poses.names, poses.p, "position")
+  cam = poses.camera
+  if cam is not None:
+    params = np.asarray(cam.get("params", ()), np.float64)
+    if (not np.all(np.isfinite(params)) or len(params) < 3
+        or params[0] <= 0 or int(cam.get("width", 0)) <= 0
+        or int(cam.get("height", 0)) <= 0):
+      raise FormatError(f"{path}: camera {cam.get('model')} "
+                        f"{cam.get('width')}x{cam.get('height')} params "
+                        f"{params.tolist()}: not finite, positive "
+                        "intrinsics")
+  return poses
 
 
 # --- transforms.json (instant-ngp / nerfstudio) -----------------------------
@@ -120,9 +149,10 @@ def read_transforms(path) -> Poses:
                         f"{m.shape}, expected 4x4")
     mats.append(m[:3])
   mats = np.stack(mats)
+  _check_finite(path, names, mats, "transform_matrix")
   r_wc = geometry.opencv_from_opengl(mats[:, :, :3])
-  _check_rotations(path, r_wc, names)
-  return Poses(names, r_wc, mats[:, :, 3], _transforms_camera(d, path))
+  return _checked(path, Poses(names, r_wc, mats[:, :, 3],
+                              _transforms_camera(d, path)))
 
 
 def write_transforms(path, poses: Poses, image_dir: str = "images",
@@ -176,13 +206,15 @@ _MODEL_BY_ID = {i: (name, n) for name, (i, n) in CAMERA_MODELS.items()}
 
 def _colmap_poses(path, qt, cams, cam_ids, names, points=None, colors=None):
   qt = np.asarray(qt, np.float64).reshape(-1, 7)
+  _check_finite(path, names, qt, "quaternion and translation")
   r_cw = geometry.matrix_from_quat(qt[:, :4])
   p = geometry.center_from_colmap(r_cw, qt[:, 4:])
   camera = cams.get(cam_ids[0]) if cam_ids else None
   if len(set(cam_ids)) > 1:
     camera = None  # several cameras: no single intrinsics to report
   r_wc = np.swapaxes(r_cw, -1, -2)
-  return Poses([_stem(n) for n in names], r_wc, p, camera, points, colors)
+  return _checked(path, Poses([_stem(n) for n in names], r_wc, p, camera,
+                              points, colors))
 
 
 def read_colmap(model_dir) -> Poses:
@@ -364,8 +396,9 @@ def read_cambridge(path) -> Poses:
   if not names:
     raise FormatError(f"{path}: no poses (not a Cambridge dataset_*.txt?)")
   vals = np.asarray(vals)
+  _check_finite(path, names, vals, "pose")
   r_wc = np.swapaxes(geometry.matrix_from_quat(vals[:, 3:]), -1, -2)
-  return Poses(names, r_wc, vals[:, :3])
+  return _checked(path, Poses(names, r_wc, vals[:, :3]))
 
 
 def _is_float(s: str) -> bool:
@@ -409,8 +442,7 @@ def read_7scenes(folder) -> Poses:
     rel = f.relative_to(folder).as_posix()
     names.append(rel[:-len(_SEVEN_SUFFIX)])
   mats = np.stack(mats)
-  _check_rotations(folder, mats[:, :3, :3], names)
-  return Poses(names, mats[:, :3, :3], mats[:, :3, 3])
+  return _checked(folder, Poses(names, mats[:, :3, :3], mats[:, :3, 3]))
 
 
 def write_7scenes(folder, poses: Poses) -> None:
@@ -456,4 +488,4 @@ def read_labels(path) -> Poses:
   except labels.LabelsError as e:
     raise FormatError(str(e)) from None
   r_wc, p = geometry.pose_from_label(rows)
-  return Poses(names, r_wc, p)
+  return _checked(path, Poses(names, r_wc, p))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import pathlib
 import shutil
@@ -32,8 +33,19 @@ class SceneError(ValueError):
 
 @contextlib.contextmanager
 def staging(out, overwrite: bool = False):
-  """Yields a temporary sibling of `out`; renames it to `out` on success."""
+  """Yields a temporary sibling of `out`; renames it to `out` on success.
+
+  One prepare per `out` at a time: a second gets a SceneError naming the
+  first's pid (the lock, `<out>.partial.lock`, goes with its process)."""
   out = pathlib.Path(out)
+  with atomic.exclusive(out.with_name(f"{out.name}.partial.lock"),
+                        "posejax.prepare", error=SceneError):
+    with _staging(out, overwrite) as tmp:
+      yield tmp
+
+
+@contextlib.contextmanager
+def _staging(out: pathlib.Path, overwrite: bool):
   if out.exists() and any(out.iterdir()) and not overwrite:
     raise SceneError(f"{out}: exists and is not empty (pass --overwrite to "
                      "replace it)")
@@ -92,6 +104,18 @@ def write_json(path, data) -> None:
   shards.write_json_atomic(pathlib.Path(path), data)
 
 
+# SHA-256 of every stored frame, written by prepare: a frame JPEG has no
+# checksum of its own, and one flipped byte decodes to a silently wrong
+# picture (libjpeg warns about markers, not about entropy-coded data).
+FRAME_SUMS = "frames.sha256.json"
+
+
+def write_frame_sums(scene) -> None:
+  frames = pathlib.Path(scene) / "frames"
+  sums = {f.name: shards.file_sha256(f) for f in sorted(frames.glob("*.jpg"))}
+  write_json(pathlib.Path(scene) / FRAME_SUMS, sums)
+
+
 def write_labels(scene, split: str, names: list[str], rows) -> None:
   labels.write(pathlib.Path(scene) / "labels" / f"{split}.csv", names, rows)
 
@@ -115,13 +139,30 @@ class SceneDir:
                        "python -m posejax.prepare --overwrite") from None
     if not isinstance(self.meta, dict):
       raise SceneError(f"{self.meta_path}: not a JSON object")
+    self.meta = atomic.checked(self.meta, self.meta_path, SceneError)
+
+  def check_file(self, name: str) -> None:
+    """SceneError unless scene.json's recorded checksum of `name` (split.json,
+    points.ply) holds; scenes prepared before the record: unchecked."""
+    want = self.meta.get("files_sha256", {}).get(name)
+    path = self.path / name
+    if want is not None and path.exists() and shards.file_sha256(path) != want:
+      raise SceneError(f"{path}: its checksum differs from the one scene.json "
+                       "recorded (edited by hand or corrupt); rerun python -m "
+                       "posejax.prepare --overwrite")
 
   def _camera(self, key: str) -> Pinhole:
     try:
-      return Pinhole.from_dict(self.meta[key])
+      cam = Pinhole.from_dict(self.meta[key])
     except (KeyError, TypeError, ValueError) as e:
       raise SceneError(f"{self.meta_path}: no usable {key!r} entry "
                        f"({type(e).__name__}: {e})") from None
+    values = (cam.fx, cam.fy, cam.cx, cam.cy)
+    if (not all(math.isfinite(v) for v in values) or cam.fx <= 0
+        or cam.fy <= 0 or cam.width <= 0 or cam.height <= 0):
+      raise SceneError(f"{self.meta_path}: {key!r} {cam.to_dict()} is not a "
+                       "camera (finite, positive focal lengths and size)")
+    return cam
 
   @property
   def name(self) -> str:
@@ -134,16 +175,40 @@ class SceneDir:
 
   @property
   def shard_camera(self) -> Pinhole:
-    """The pinhole of every shard image (after imaging.square_camera)."""
-    return self._camera("shard_camera")
+    """The pinhole of every shard image (after imaging.square_camera),
+    checked against the pinhole and shard size it was made from and against
+    the shards' own record of it: an edited focal length in one of them is
+    named, not rendered with."""
+    cam = self._camera("shard_camera")
+    want = imaging.square_camera(self.pinhole, self.shard_size)
+    records = [("pinhole and shard_size", want.to_dict())]
+    manifest = self.path / "shards" / "manifest.json"
+    if manifest.exists():
+      try:
+        records.append((str(manifest), shards.read_manifest(
+            self.path / "shards").get("camera")))
+      except shards.ShardError as e:
+        raise SceneError(str(e)) from None
+    for source, other in records:
+      if other is None:
+        continue
+      if any(abs(float(other[k]) - v) > 1e-6 * max(1.0, abs(v))
+             for k, v in cam.to_dict().items()):
+        raise SceneError(f"{self.meta_path}: shard_camera {cam.to_dict()} "
+                         f"disagrees with {source} ({other}); edited by "
+                         "hand? rerun python -m posejax.prepare --overwrite")
+    return cam
 
   @property
   def shard_size(self) -> int:
     try:
-      return int(self.meta["shard_size"])
-    except (KeyError, TypeError, ValueError) as e:
+      size = int(self.meta["shard_size"])
+    except (KeyError, TypeError, ValueError, OverflowError) as e:
       raise SceneError(f"{self.meta_path}: no usable 'shard_size' "
                        f"({type(e).__name__}: {e})") from None
+    if size <= 0:
+      raise SceneError(f"{self.meta_path}: shard_size {size} is not a size")
+    return size
 
   @property
   def frame_camera(self) -> dict | None:
@@ -170,7 +235,24 @@ class SceneDir:
 
   @property
   def split(self) -> dict[str, list[str]]:
-    return json.loads((self.path / "split.json").read_text())
+    """split.json: {split: [frame names]}, each name checked to stay inside
+    the scene (atomic.safe_name)."""
+    path = self.path / "split.json"
+    try:
+      self.check_file("split.json")
+      split = json.loads(path.read_text())
+    except FileNotFoundError:
+      raise SceneError(f"{path}: missing (an incomplete scene; rerun "
+                       "python -m posejax.prepare --overwrite)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+      raise SceneError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(split, dict) or not all(
+        isinstance(v, list) for v in split.values()):
+      raise SceneError(f"{path}: not a {{split: [names]}} object")
+    for names in split.values():
+      for n in names:
+        atomic.safe_name(n, path, SceneError)
+    return split
 
   def labels(self, split: str) -> tuple[list[str], np.ndarray]:
     """labels/<split>.csv: split is train, testA, or e.g. testA_gt."""
@@ -185,13 +267,32 @@ class SceneDir:
 
   def points(self) -> tuple[np.ndarray, np.ndarray]:
     """points.ply in the world frame: (xyz [N, 3], rgb uint8 [N, 3])."""
+    self.check_file("points.ply")
     try:
       return ply.read(self.path / "points.ply")
     except ply.PlyError as e:
       raise SceneError(str(e)) from None
 
+  def check_frame(self, path) -> None:
+    """SceneError unless the frame file matches the checksum prepare
+    recorded for it (frames.sha256.json; scenes without one: unchecked)."""
+    if not hasattr(self, "_frame_sums"):
+      sums_path = self.path / FRAME_SUMS
+      try:
+        self._frame_sums = (json.loads(sums_path.read_text())
+                            if sums_path.exists() else {})
+      except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise SceneError(f"{sums_path}: not valid JSON ({e})") from None
+    path = pathlib.Path(path)
+    want = self._frame_sums.get(path.name)
+    if want is not None and shards.file_sha256(path) != want:
+      raise SceneError(f"{path}: its checksum differs from the one prepare "
+                       f"recorded in {FRAME_SUMS} (corrupt or replaced); "
+                       "rerun python -m posejax.prepare --overwrite")
+
   def frame_path(self, name: str) -> pathlib.Path:
-    return self.path / "frames" / f"{name}.jpg"
+    return atomic.inside(self.path / "frames", name, self.meta_path, ".jpg",
+                         SceneError)
 
   def synth_dir(self, name: str) -> pathlib.Path:
     return self.path / "synth" / name

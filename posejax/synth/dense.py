@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
-from posejax import atomic, configlib, ply
+from posejax import atomic, configlib, ply, shards
 from posejax.geometry import Pinhole
 from posejax.scene import labels
 from posejax.synth import fusion, stereo, texturing
@@ -282,8 +282,9 @@ class DenseModel:
     return dataclasses.replace(self, **packed)
 
   def texture(self, i: int) -> np.ndarray:
-    return np.asarray(Image.open(self.root / "textures" /
-                                 f"{self.names[i]}.jpg").convert("RGB"))
+    path = atomic.inside(self.root / "textures", str(self.names[i]),
+                         self.root / "model.npz", ".jpg", DenseError)
+    return np.asarray(Image.open(path).convert("RGB"))
 
   def atlas(self, max_side: int = 4096):
     """Textures packed into pages: ([page images], per-view (page, u0, v0,
@@ -415,7 +416,18 @@ def load(scene_dir) -> DenseModel:
   if not meta_path.exists():
     raise DenseError(f"{meta_path}: no complete dense model (run "
                      f"python -m posejax.synth.dense --scene_dir {scene_dir})")
-  meta = json.loads(meta_path.read_text())
+  try:
+    meta = atomic.checked(json.loads(meta_path.read_text()), meta_path,
+                          DenseError)
+  except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    raise DenseError(f"{meta_path}: not valid JSON ({e}); rebuild it with "
+                     "python -m posejax.synth.dense") from None
+  for name, want in meta.get("files_sha256", {}).items():
+    if shards.file_sha256(root / name) != want:
+      raise DenseError(f"{root / name}: its checksum differs from the one "
+                       f"{meta_path.name} recorded (corrupt); rebuild the "
+                       "dense model (delete the dense/ folder and rerun "
+                       "synthesize)")
   if meta.get("format") != FORMAT:
     raise DenseError(f"{meta_path}: format {meta.get('format')!r}, expected "
                      f"{FORMAT!r}")
@@ -490,7 +502,9 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
     if s < 1:
       im = im.resize((round(im.width * s), round(im.height * s)),
                      Image.Resampling.LANCZOS)
-    im.save(tmp / "textures" / f"{name}.jpg", quality=92)
+    im.save(atomic.inside(tmp / "textures", name,
+                          scene_dir / "labels" / "train.csv", ".jpg",
+                          DenseError), quality=92)
   packed = pack(meshes)
   vert_start, face_start = packed["vert_start"], packed["face_start"]
   np.savez(tmp / "model.npz", names=np.asarray(views.names, str),
@@ -533,7 +547,12 @@ def build(scene_dir, cfg: DenseConfig, progress=True) -> DenseModel:
                     "mesh": t_mesh - t_stereo, "write": t_end - t_mesh},
       "device": str(jax.devices()[0]),
   }
-  (tmp / "dense.json").write_text(json.dumps(meta, indent=2))
+  # np.load takes a flipped byte in model.npz as a wrong vertex: the
+  # arrays' checksums are recorded with the model and checked at load.
+  meta["files_sha256"] = {f: shards.file_sha256(tmp / f)
+                          for f in ("model.npz", "points.ply")}
+  (tmp / "dense.json").write_text(json.dumps(atomic.with_checksum(meta),
+                                             indent=2))
   final = dense_dir(scene_dir)
   if final.exists():
     shutil.rmtree(final)

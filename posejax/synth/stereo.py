@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
-from posejax import geometry, imaging
+from posejax import atomic, geometry, imaging
 from posejax.geometry import Pinhole
 from posejax.scene import labels
 from posejax.scene import scene_dir as sd
@@ -115,11 +115,17 @@ def load_views(scene_dir, long_side: int) -> Views:
                      "dense stereo needs at least 2")
   r_wc, p = geometry.pose_from_label(rows)
   work = cam.scaled(long_side / max(cam.width, cam.height))
+  scene = sd.SceneDir(scene_dir)  # frame_camera above: it exists
   grey, rgb, paths = [], [], []
   for name in names:
-    path = scene_dir / "frames" / f"{name}.jpg"
+    path = atomic.inside(scene_dir / "frames", name,
+                         scene_dir / "labels" / "train.csv", ".jpg", DenseError)
     if not path.exists():
       raise DenseError(f"{path}: frame listed in labels/train.csv is missing")
+    try:
+      scene.check_frame(path)
+    except sd.SceneError as e:
+      raise DenseError(str(e)) from None
     arr = read_frame(path, remap)
     if arr.shape[:2] != (cam.height, cam.width):
       raise DenseError(f"{path}: {arr.shape[1]}x{arr.shape[0]}, but "

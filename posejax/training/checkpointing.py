@@ -24,6 +24,8 @@ run resumes from the one before (posejax.train).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import pathlib
 import shutil
 
@@ -31,7 +33,36 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from posejax import atomic
+
 _POLICIES = ocp.checkpoint_managers
+
+
+# Beside checkpoints/: one JSON per saved step, {relative path: [bytes,
+# sha256]} of every file orbax wrote for it, recorded once the save is
+# complete. orbax checks no data checksum on restore: a flipped byte in a
+# parameter file restores as a wrong (or NaN) value without a word.
+SUMS_DIR = "checkpoint_sums"
+
+
+class CorruptCheckpoint(ValueError):
+  """A checkpoint whose files differ from what was saved; names the file."""
+
+
+class CheckpointSaveError(RuntimeError):
+  """A checkpoint that could not be written (full disk, read-only)."""
+
+
+def _file_sums(folder: pathlib.Path) -> dict[str, list]:
+  out = {}
+  for f in sorted(folder.rglob("*")):
+    if f.is_file():
+      h = hashlib.sha256()
+      with open(f, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+          h.update(chunk)
+      out[f.relative_to(folder).as_posix()] = [f.stat().st_size, h.hexdigest()]
+  return out
 
 
 class Checkpointer:
@@ -39,7 +70,9 @@ class Checkpointer:
   def __init__(self, directory, every_steps: int = 0, keep: int = 3,
                read_only: bool = False):
     self.directory = pathlib.Path(directory).absolute()
+    self.sums_dir = self.directory.parent / SUMS_DIR
     self._args = (every_steps, keep, read_only)
+    self._pending: list[int] = []  # saved, not yet summed
     self.manager = self._open(every_steps, keep, read_only)
 
   def _open(self, every_steps, keep, read_only):
@@ -62,6 +95,7 @@ class Checkpointer:
       shutil.rmtree(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     shutil.move(str(self.directory / str(step)), dest)
+    (self.sums_dir / f"{step}.json").unlink(missing_ok=True)
     self.manager = self._open(*self._args)
     return dest
 
@@ -79,14 +113,84 @@ class Checkpointer:
     if step in self.manager.all_steps():
       return False
     train = {str(i): leaf for i, leaf in enumerate(train_leaves)}
-    return self.manager.save(
-        step, force=force,
-        args=ocp.args.Composite(params=ocp.args.StandardSave(variables),
-                                train=ocp.args.StandardSave(train),
-                                data=ocp.args.JsonSave(data_state)))
+    if not self.manager.should_save(step) and not force:
+      return False
+    # A full disk made orbax's background writers print thousands of lines
+    # of asyncio tracebacks while training went on: the space is checked
+    # first, and the save is waited for, so a run stops at its first failed
+    # save with one message.
+    need = sum(np.asarray(x).nbytes for x in jax.tree.leaves(
+        (variables, train_leaves))) * 1.2 + 2**20
+    self.directory.mkdir(parents=True, exist_ok=True)
+    free = shutil.disk_usage(self.directory).free
+    if free < need:
+      raise CheckpointSaveError(
+          f"{self.directory}: {free / 2**20:.1f} MB free, the checkpoint of "
+          f"step {step} needs about {need / 2**20:.1f} MB; free some space "
+          f"(the last saved step is {self.latest_step()})")
+    try:
+      saved = self.manager.save(
+          step, force=force,
+          args=ocp.args.Composite(params=ocp.args.StandardSave(variables),
+                                  train=ocp.args.StandardSave(train),
+                                  data=ocp.args.JsonSave(data_state)))
+      self.manager.wait_until_finished()
+    except Exception as e:  # pylint: disable=broad-except
+      first = str(e).splitlines()[0][:300] if str(e) else type(e).__name__
+      raise CheckpointSaveError(
+          f"{self.directory}/{step}: cannot save ({first}); the last saved "
+          f"step is {self.latest_step()}") from None
+    if saved:
+      self._pending.append(step)
+      self._record_sums()
+    return saved
+
+  def _record_sums(self) -> None:
+    """Sums of the steps saved since the last call, once orbax finished."""
+    if jax.process_index() != 0:
+      return
+    for step in self._pending:
+      folder = self.directory / str(step)
+      if folder.is_dir():
+        atomic.write_text(self.sums_dir / f"{step}.json",
+                          json.dumps(_file_sums(folder)))
+    self._pending = []
+    kept = {str(s) for s in self.manager.all_steps()}
+    if self.sums_dir.is_dir():
+      for f in self.sums_dir.glob("*.json"):
+        if f.stem not in kept and not atomic.is_tmp(f):
+          f.unlink(missing_ok=True)  # a step LatestN deleted
+
+  def verify(self, step: int) -> bool:
+    """True when step's files match their recorded sums; False when none
+    were recorded (a run killed between the save and its sums, or trained
+    before they existed: only orbax's own checks then); CorruptCheckpoint
+    naming the first file that differs."""
+    path = self.sums_dir / f"{step}.json"
+    try:
+      want = json.loads(path.read_text())
+    except FileNotFoundError:
+      return False
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+      raise CorruptCheckpoint(f"{path}: not valid JSON ({e})") from None
+    folder = self.directory / str(step)
+    got = _file_sums(folder) if folder.is_dir() else {}
+    for rel, (size, digest) in sorted(want.items()):
+      f = folder / rel
+      if rel not in got:
+        raise CorruptCheckpoint(f"{f}: missing (saved with {size} bytes)")
+      if got[rel][0] != size:
+        raise CorruptCheckpoint(f"{f}: {got[rel][0]} bytes, saved with "
+                                f"{size} (truncated or overwritten)")
+      if got[rel][1] != digest:
+        raise CorruptCheckpoint(f"{f}: checksum differs from the one "
+                                "recorded when it was saved (corrupt)")
+    return True
 
   def restore(self, step: int, variables_like, train_leaves_like):
-    """(variables, train leaves, data state) with the targets' structure."""
+    """(variables, train leaves, data state) with the targets' structure;
+    CorruptCheckpoint if its files differ from their recorded sums."""
+    self.verify(step)
     train_like = {str(i): leaf for i, leaf in enumerate(train_leaves_like)}
     out = self.manager.restore(step, args=ocp.args.Composite(
         params=ocp.args.StandardRestore(_abstract(variables_like)),
@@ -103,6 +207,7 @@ class Checkpointer:
     if step not in self.all_steps():
       raise FileNotFoundError(f"{self.directory}: no checkpoint at step "
                               f"{step}; there are {self.all_steps()}")
+    self.verify(step)
     out = self.manager.restore(step, args=ocp.args.Composite(
         params=ocp.args.StandardRestore(self._local_target(step))))
     return jax.tree.map(np.asarray, out["params"]), step
@@ -120,8 +225,11 @@ class Checkpointer:
 
   def wait(self) -> None:
     self.manager.wait_until_finished()
+    self._record_sums()
 
   def close(self) -> None:
+    if self._pending:
+      self.wait()
     self.manager.close()
 
 

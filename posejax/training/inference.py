@@ -22,6 +22,7 @@ from posejax import atomic, configlib, geometry, models, shards
 from posejax.scene import scene_dir as sd
 from posejax.training import anchors as anchors_lib
 from posejax.training import input_pipeline, losses
+from posejax.training import checkpointing
 from posejax.training.checkpointing import Checkpointer
 
 
@@ -157,15 +158,29 @@ def read_workdir(workdir, step: int | None = None):
   except configlib.ConfigError as e:
     raise WorkdirError(str(e)) from None
   try:
-    stats = json.loads((workdir / "mean.json").read_text())
+    stats = atomic.checked(json.loads((workdir / "mean.json").read_text()),
+                           workdir / "mean.json")
   except (OSError, ValueError) as e:
     raise WorkdirError(f"{workdir / 'mean.json'}: cannot read ({e})") from None
   try:
     ckpt = Checkpointer(workdir / "checkpoints", read_only=True)
     try:
       variables, step = ckpt.restore_variables(step)
+    except checkpointing.CorruptCheckpoint as e:
+      intact = []
+      for s in sorted(ckpt.all_steps(), reverse=True):
+        try:
+          ckpt.verify(s)
+          intact.append(s)
+        except checkpointing.CorruptCheckpoint:
+          pass
+      raise WorkdirError(f"{e}; " + (f"intact steps: {intact}, pick one with "
+                                     "--step" if intact else
+                                     "no intact checkpoint")) from None
     finally:
       ckpt.close()
+  except WorkdirError:
+    raise
   except Exception as e:  # pylint: disable=broad-except
     # orbax and TensorStore raise many types; the first line names the file.
     raise WorkdirError(f"{workdir}/checkpoints: cannot restore "

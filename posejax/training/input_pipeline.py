@@ -33,6 +33,7 @@ import pathlib
 import grain
 import numpy as np
 
+from posejax import atomic
 from posejax import geometry
 from posejax import shards
 from posejax.training import anchors
@@ -166,7 +167,14 @@ def load_or_compute_stats(workdir: pathlib.Path, sources, kind: str,
   image_mean = [float(v) for v in image_mean]
   wanted = anchors.counts(model_config) if model_config is not None else {}
   if path.exists():
-    stats = json.loads(path.read_text())
+    try:
+      stats = atomic.checked(json.loads(path.read_text()), path)
+      if not isinstance(stats, dict) or "mean" not in stats:
+        raise ValueError("not a statistics object")
+    except (ValueError, UnicodeDecodeError) as e:
+      raise DataError(f"{path}: unreadable ({e}); it is computed from the "
+                      "train shards when missing: delete it, or use a new "
+                      "--workdir") from None
     for name, k in wanted.items():
       have = len(stats.get(anchors.FIELDS[name], ()))
       if have != k:
@@ -184,7 +192,7 @@ def load_or_compute_stats(workdir: pathlib.Path, sources, kind: str,
            "sources": {k: str(v.root) for k, v in sources.items()}}
   if wanted:
     stats.update(anchors.fit_sets(t, kind, model_config))
-  shards.write_json_atomic(path, stats)
+  shards.write_json_atomic(path, atomic.with_checksum(stats))
   return stats
 
 

@@ -14,6 +14,11 @@ import sys
 from posejax import atomic
 
 
+class MetricsError(ValueError):
+  """A metrics.jsonl line that was complete when written but does not
+  parse now; names the file and line."""
+
+
 class MetricsLog:
   """metrics.jsonl plus TensorBoard events; process 0 only."""
 
@@ -25,10 +30,19 @@ class MetricsLog:
       return
     if self.path.exists():  # drop lines logged after the checkpoint we resume
       kept, torn = [], 0
-      for line in self.path.read_text().splitlines():
+      text = self.path.read_text()
+      lines = text.splitlines()
+      for lineno, line in enumerate(lines, start=1):
         try:
           row = json.loads(line) if line.strip() else None
-        except json.JSONDecodeError:  # a write cut short (full disk, power)
+        except json.JSONDecodeError as e:
+          # Only a last line without its newline is a write cut short (a
+          # kill, a full disk); a complete line that does not parse was
+          # changed after it was written, and is not silently dropped.
+          if lineno != len(lines) or text.endswith("\n"):
+            raise MetricsError(f"{self.path}:{lineno}: not a metrics row "
+                             f"({e}); it was complete when written (edited "
+                             "or corrupt): fix or delete the line") from None
           row, torn = None, torn + 1
         if isinstance(row, dict) and row.get("step", resume_step + 1) <= \
             resume_step:

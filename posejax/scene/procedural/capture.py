@@ -237,10 +237,12 @@ def make_capture(scene: str, preset: str, out_dir, seed: int = 0,
                 note="true poses of every video frame are in poses_gt.csv")
     with open(tmp["camera"], "w") as f:
       json.dump(meta, f, indent=1)
+    # The poses' checksum sidecar (labels.write) goes with them.
+    os.replace(labels.sums_path(tmp["poses"]), labels.sums_path(final["poses"]))
     for k in ("poses", "camera", "video"):
       os.replace(tmp[k], final[k])
   finally:
-    for v in tmp.values():
+    for v in [*tmp.values(), labels.sums_path(tmp["poses"])]:
       if v.exists():
         v.unlink()
   return {"video": str(final["video"]), "poses": str(final["poses"]),
