@@ -24,6 +24,8 @@ from typing import Any, Sequence
 
 import ml_collections
 
+from posejax import atomic
+
 
 class ConfigError(ValueError):
   """A config spec, arg or override that cannot be applied."""
@@ -210,17 +212,18 @@ def to_json(config: ml_collections.ConfigDict) -> str:
 
 
 def from_json_file(path: str | pathlib.Path) -> ml_collections.ConfigDict:
-  """Reads a workdir's config.json back, locked."""
+  """Reads a workdir's config.json back, locked (its checksum checked:
+  posejax.train writes it with one)."""
   path = pathlib.Path(path)
   try:
-    return from_json_text(path.read_text())
+    return from_json_text(path.read_text(), path)
   except (OSError, ValueError) as e:
     raise ConfigError(f"cannot read config {path}: {e}") from None
 
 
-def from_json_text(text: str) -> ml_collections.ConfigDict:
+def from_json_text(text: str, source="config") -> ml_collections.ConfigDict:
   """to_json's text back as a locked config."""
-  data = json.loads(text)
+  data = atomic.checked(json.loads(text), source)
   if not isinstance(data, dict):
     raise ValueError("a config is a JSON object")
   config = ml_collections.ConfigDict(data)

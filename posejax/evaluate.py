@@ -164,9 +164,13 @@ def eval_dir(workdir, step: int | None = None) -> pathlib.Path:
 
 def evaluate(predictor, workdir, spec: str = "testA",
              batch_size: int | None = None, latency_runs: int = 0,
-             progress: bool = True, verify: bool = False,
+             progress: bool = True, verify: bool = True,
              out_dir=None) -> dict:
   """Scores `predictor` on split `spec`; writes and returns the summary.
+
+  verify: check the images' checksums too (a few ms per MB; a flipped byte
+  in a test image changed the score without a word). Sizes and the pose
+  and name arrays' checksums are always checked.
 
   batch_size defaults to the predictor's own (it pads every call to it, so a
   smaller one only wastes work). out_dir defaults to `eval_dir(workdir)`.
@@ -254,9 +258,9 @@ def main(argv=None) -> int:
                       help="default: the run's eval batch size")
   parser.add_argument("--latency_runs", type=int, default=0,
                       help="also time this many batch-1 calls (p50, p99)")
-  parser.add_argument("--verify", action="store_true",
-                      help="check every shard's checksum before scoring (the "
-                      "sizes are always checked)")
+  parser.add_argument("--no_verify", action="store_true",
+                      help="skip the shard images' checksums (sizes and the "
+                      "pose and name arrays' checksums are always checked)")
   args = parser.parse_args(argv)
   workdir = pathlib.Path(args.workdir)
   from posejax.training import inference  # pylint: disable=g-import-not-at-top
@@ -283,7 +287,7 @@ def main(argv=None) -> int:
   for spec in args.split or ["testA"]:
     try:
       summary = evaluate(predictor, workdir, spec, args.batch_size,
-                         args.latency_runs, verify=args.verify,
+                         args.latency_runs, verify=not args.no_verify,
                          out_dir=eval_dir(workdir, args.step))
     except (EvalError, shards.ShardError, ValueError) as e:
       print(f"error: {workdir}: split {spec}: {e}", file=sys.stderr)

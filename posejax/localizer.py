@@ -65,9 +65,11 @@ def _workdir_facts(workdir, config) -> dict:
   path = pathlib.Path(workdir) / inference.FACTS_FILE
   if path.exists():
     try:
-      return json.loads(path.read_text())
+      return inference.check_facts(json.loads(path.read_text()), path)
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
       raise LocalizerError(f"{path}: not valid JSON ({e})") from None
+    except inference.WorkdirError as e:
+      raise LocalizerError(str(e)) from None
   # Workdirs trained before the file existed: ask their scene directory.
   try:
     return inference.scene_facts(str(config.scene_dir))

@@ -194,7 +194,7 @@ class ShardedSplit:
         # Size always (a stat): a truncated file must not reach np.load,
         # whose error names no file. The checksum of the small pose and name
         # arrays always (a flipped byte in a pose is a silently wrong
-        # score), of the images on request (--verify).
+        # score), of the images on request (verify; evaluate's default).
         _check_file(path, record, key, verify or key != "images", advice)
         try:
           arrays.append(np.load(path, mmap_mode="r"))

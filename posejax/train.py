@@ -419,13 +419,16 @@ def _write_config(workdir: pathlib.Path, config, allow_change: bool) -> None:
   path = workdir / "config.json"
   new = json.loads(configlib.to_json(config))
   if path.exists() and not allow_change:
-    old = json.loads(path.read_text())
+    try:
+      old = atomic.checked(json.loads(path.read_text()), path, TrainError)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+      raise TrainError(f"{path}: not valid JSON ({e})") from None
     if old != new:
       diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
       raise TrainError(f"{path}: this workdir was started with a different "
                        f"config (fields {', '.join(diff)} differ); use a new "
                        "--workdir, or --config_changed_ok to resume anyway")
-  shards.write_json_atomic(path, new)
+  shards.write_json_atomic(path, atomic.with_checksum(new))
 
 
 def train(config, workdir, allow_config_change: bool = False,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
@@ -641,3 +642,259 @@ def test_too_short_a_video_says_how_many_frames_posejax_needs(tmp_path):
                      text=True, timeout=300)
   line = _one_error(r, 2)
   assert "posejax needs at least 10" in line and "only 2 frames" in line, line
+
+
+# --- the corruption matrix -------------------------------------------------------
+#
+# One flipped byte (XOR 0x01 at a third and, separately, at half of the file)
+# in each kind of file the pipeline writes, then the stage that reads it
+# next. Each run must end in an error naming the file or in the result an
+# intact run gives; a run that exits 0 with another result is a silent
+# wrong result, the one outcome not allowed. docs/reliability.md holds the
+# table this prints.
+
+def _largest(folder: pathlib.Path) -> pathlib.Path:
+  return max((p for p in folder.rglob("*") if p.is_file()),
+             key=lambda p: p.stat().st_size)
+
+
+# (kind, file in the tiny demo's folder, the stage run next)
+_MATRIX = [
+    ("scene.json", lambda d: d / "scene/scene.json", "synthesize"),
+    ("split.json", lambda d: d / "scene/split.json", "synthesize"),
+    ("labels CSV", lambda d: d / "scene/labels/train.csv", "synthesize"),
+    ("points.ply", lambda d: d / "scene/points.ply", "synthesize"),
+    ("frame JPEG", lambda d: d / "scene/frames/frame_000000.jpg",
+     "synthesize, dense model rebuilt"),
+    ("frames.sha256.json", lambda d: d / "scene/frames.sha256.json",
+     "synthesize, dense model rebuilt"),
+    ("dense model.npz", lambda d: d / "scene/dense/model.npz", "synthesize"),
+    ("dense.json", lambda d: d / "scene/dense/dense.json", "synthesize"),
+    ("shard images", lambda d: d / "scene/shards/testA/00000.images.npy",
+     "evaluate"),
+    ("shard poses", lambda d: d / "scene/shards/testA/00000.poses.npy",
+     "evaluate"),
+    ("shard names", lambda d: d / "scene/shards/testA/00000.names.npy",
+     "evaluate"),
+    ("shard manifest", lambda d: d / "scene/shards/manifest.json", "evaluate"),
+    ("synth shard record", lambda d: d / "scene/synth/tiny/train/00000.json",
+     "synthesize, resumed"),
+    ("synth manifest", lambda d: d / "scene/synth/tiny/manifest.json",
+     "evaluate testB"),
+    ("config.json", lambda d: d / "googlepose_dagger/config.json", "evaluate"),
+    ("mean.json", lambda d: d / "googlepose_dagger/mean.json", "evaluate"),
+    ("localizer.json", lambda d: d / "googlepose_dagger/localizer.json",
+     "predict --workdir"),
+    ("checkpoint data", lambda d: _largest(
+        d / "googlepose_dagger/checkpoints/30/params/d"), "evaluate"),
+    ("checkpoint metadata", lambda d: d /
+     "googlepose_dagger/checkpoints/30/params/_METADATA", "evaluate"),
+    ("checkpoint step metadata", lambda d: d /
+     "googlepose_dagger/checkpoints/30/_CHECKPOINT_METADATA", "evaluate"),
+    ("checkpoint sums", lambda d: d / "googlepose_dagger/checkpoint_sums/30.json",
+     "evaluate"),
+    ("metrics.jsonl", lambda d: d / "googlepose_dagger/metrics.jsonl",
+     "train, resumed"),
+    ("exported localizer", lambda d: d / "googlepose_dagger.posejax",
+     "predict --model"),
+]
+
+
+def _synth_sums(synth: pathlib.Path):
+  """Per shard: the poses' and names' checksums, and the images. Rendering
+  differs between processes in a few pixels by a few levels (Mesa llvmpipe,
+  also with LP_NUM_THREADS=0), so images are compared within that."""
+  m = json.loads((synth / "manifest.json").read_text())
+  return {s: [(r["sha256"]["poses"], r["sha256"]["names"],
+               np.load(synth / s / r["files"]["images"]))
+              for r in v["shards"]] for s, v in m["splits"].items()}
+
+
+def _same(a, b) -> bool:
+  if isinstance(a, dict) and isinstance(b, dict):
+    if a.keys() != b.keys():
+      return False
+    for split in a:
+      if len(a[split]) != len(b[split]):
+        return False
+      for (pa, na, ia), (pb, nb, ib) in zip(a[split], b[split]):
+        if pa != pb or na != nb or ia.shape != ib.shape:
+          return False
+        # Between intact runs: 0.01-0.02 % of the pixel values, by up to 7.
+        if (ia != ib).mean() > 2e-3:
+          return False
+    return True
+  return a == b
+
+
+class _Stages:
+  """Runs a stage on the demo and reduces what it gave to a comparable
+  value; `reference` is that value on intact files."""
+
+  def __init__(self, demo: pathlib.Path, tmp: pathlib.Path):
+    self.demo, self.tmp, self.n = demo, tmp, 0
+    self.queries = tmp / "queries"
+    self.queries.mkdir()
+    for name in sorted(p.name for p in (demo / "scene/frames").glob("*.jpg"))[:4]:
+      shutil.copy(demo / "scene/frames" / name, self.queries / name)
+    self.reference = {}
+
+  def _cli(self, *args):
+    return subprocess.run([sys.executable, "-m", *map(str, args)], cwd=REPO,
+                          capture_output=True, text=True, timeout=900)
+
+  def run(self, stage: str):
+    """(completed process, value or None)."""
+    self.n += 1
+    w = self.demo / "googlepose_dagger"
+    if stage.startswith("synthesize"):
+      scene = self.demo / "scene"
+      name = f"matrix{self.n}"
+      if "rebuilt" in stage:  # a copy without its dense model
+        scene = self.tmp / f"scene{self.n}"
+        shutil.copytree(self.demo / "scene", scene, ignore=shutil.ignore_patterns(
+            "dense", "dense.lock", "synth", "fidelity"))
+      if "resumed" in stage:
+        name = "tiny"
+      r = self._cli("posejax.synthesize", "--scene_dir", scene, "--preset",
+                    "tiny", "--name", name)
+      value = _synth_sums(scene / "synth" / name) if not r.returncode else None
+      if scene != self.demo / "scene":
+        shutil.rmtree(scene)
+      elif name != "tiny":
+        shutil.rmtree(scene / "synth" / name, ignore_errors=True)
+      return r, value
+    if stage.startswith("evaluate"):
+      split = "testB" if "testB" in stage else "testA"
+      out = w / "eval" / f"{split}.csv"
+      out.unlink(missing_ok=True)
+      r = self._cli("posejax.evaluate", "--workdir", w, "--split", split)
+      return r, (out.read_text() if not r.returncode else None)
+    if stage.startswith("predict"):
+      src = (["--workdir", w] if "workdir" in stage
+             else ["--model", self.demo / "googlepose_dagger.posejax"])
+      out = self.tmp / f"p{self.n}.csv"
+      r = self._cli("posejax.predict", *src, *sorted(self.queries.iterdir()),
+                    "--out", out)
+      return r, (out.read_text() if not r.returncode else None)
+    if stage.startswith("train"):
+      config = json.loads((w / "config.json").read_text())
+      spec = (f"configs/googlepose.py:preset=tiny,scene_dir={config['scene_dir']}"
+              ",real_fraction=0.5")
+      r = run_train(["--config", spec, "--workdir", str(w), "--no_progress"])
+      value = None
+      if not r.returncode:
+        params, step = _params(w)
+        import jax  # pylint: disable=g-import-not-at-top
+        value = (step, [np.asarray(x).tobytes() for x in
+                        jax.tree.leaves(params)])
+      return r, value
+    raise ValueError(stage)
+
+
+def _names(r, path: pathlib.Path) -> bool:
+  errors = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+  return (len(errors) == 1 and path.name in errors[0]
+          and "Traceback" not in r.stderr)
+
+
+@pytest.fixture(scope="module")
+def tiny_demo(tmp_path_factory):
+  out = tmp_path_factory.mktemp("matrix") / "demo"
+  r = subprocess.run([sys.executable, "-m", "posejax.demo", "--out", str(out),
+                      "--preset", "tiny"], cwd=REPO, capture_output=True,
+                     text=True, timeout=1200)
+  assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+  return out
+
+
+@pytest.mark.slow
+def test_one_flipped_byte_in_any_file_is_an_error_or_the_right_answer(
+    tiny_demo, tmp_path, capsys):
+  stages = _Stages(tiny_demo, tmp_path)
+  reference = {}
+  for stage in sorted({s for _, _, s in _MATRIX}):
+    r, value = stages.run(stage)
+    assert r.returncode == 0 and value is not None, (stage, r.stderr[-2000:])
+    reference[stage] = value
+  rows, silent = [], []
+  for kind, where, stage in _MATRIX:
+    path = where(tiny_demo)
+    original = path.read_bytes()
+    outcomes = []
+    for at in (len(original) // 3, len(original) // 2):
+      damaged = bytearray(original)
+      damaged[at] ^= 0x01
+      path.write_bytes(bytes(damaged))
+      try:
+        r, value = stages.run(stage)
+      finally:
+        path.write_bytes(original)
+      if r.returncode and _names(r, path):
+        line = [l for l in r.stderr.splitlines() if l.startswith("error:")][0]
+        said = line.split(path.name, 1)[-1].lstrip(":; ").replace("|", "/")
+        outcomes.append(f"error naming it: {said[:90]}")
+      elif not r.returncode and _same(value, reference[stage]):
+        outcomes.append("same result as intact")
+      else:
+        outcomes.append(f"SILENT WRONG (rc {r.returncode}): "
+                        f"{r.stderr.strip()[-200:]}")
+        silent.append((kind, at))
+    rows.append(f"| {kind} | `{path.relative_to(tiny_demo)}` | {stage} | "
+                + " | ".join(outcomes) + " |")
+  table = "\n".join(["| file | path (tiny demo) | next stage | byte at 1/3 | "
+                     "byte at 1/2 |", "|---|---|---|---|---|", *rows])
+  (tmp_path.parent / "corruption_matrix.md").write_text(table + "\n")
+  with capsys.disabled():
+    print("\n" + table)
+  assert not silent, table
+
+
+def test_prepare_refuses_non_finite_imported_poses_in_one_line(tmp_path):
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  images = tmp_path / "images"
+  images.mkdir()
+  frames = []
+  for i in range(12):
+    Image.fromarray(np.full((48, 64, 3), 10 * i, np.uint8)).save(
+        images / f"{i:04d}.jpg")
+    m = np.eye(4)
+    m[0, 3] = 0.3 * i
+    frames.append({"file_path": f"images/{i:04d}.jpg",
+                   "transform_matrix": m.tolist()})
+  frames[5]["transform_matrix"][1][3] = float("nan")
+  (tmp_path / "transforms.json").write_text(json.dumps(
+      {"fl_x": 60, "w": 64, "h": 48, "frames": frames}))
+  out = tmp_path / "scene"
+  r = subprocess.run([sys.executable, "-m", "posejax.prepare", "--images",
+                      str(images), "--poses", str(tmp_path / "transforms.json"),
+                      "--preset", "tiny", "--out", str(out)], cwd=REPO,
+                     capture_output=True, text=True, timeout=300)
+  line = _one_error(r, 2)
+  assert "transforms.json" in line and "'0005'" in line and "NaN" in line
+  assert not out.exists() and not list(tmp_path.glob("scene.partial*"))
+
+
+def test_evaluate_names_a_flipped_pose_shard_and_a_torn_mean(tmp_path):
+  """A flipped byte in a testA pose shard changed evaluate's score (1.060
+  -> 0.837 m) with rc 0; a torn mean.json was reported without its path."""
+  from test_localizer import make_workdir  # pylint: disable=g-import-not-at-top
+  scene = make_scene(tmp_path / "scene", n_train=16, n_test=8)
+  work = make_workdir(tmp_path, scene)
+  r = subprocess.run([sys.executable, "-m", "posejax.evaluate", "--workdir",
+                      str(work)], cwd=REPO, capture_output=True, text=True)
+  assert r.returncode == 0, r.stderr[-2000:]
+  poses = scene / "shards" / "testA" / "00000.poses.npy"
+  _flip_byte(poses, poses.stat().st_size - 10)
+  (work / "eval" / "testA.json").unlink()
+  r = subprocess.run([sys.executable, "-m", "posejax.evaluate", "--workdir",
+                      str(work)], cwd=REPO, capture_output=True, text=True)
+  line = _one_error(r, 2)
+  assert "00000.poses.npy" in line and "checksum" in line, line
+  assert not (work / "eval" / "testA.json").exists()
+  _flip_byte(poses, poses.stat().st_size - 10)  # repaired
+  mean = work / "mean.json"
+  mean.write_text(mean.read_text()[:40])
+  from posejax.training import input_pipeline  # pylint: disable=g-import-not-at-top
+  with pytest.raises(input_pipeline.DataError, match="mean.json: unreadable"):
+    input_pipeline.load_or_compute_stats(work, {}, "pose7sc")

@@ -451,7 +451,8 @@ def _check_scene(out, min_registered=0.95):
   # No path into the staging folder, which is gone once renamed.
   assert ".partial-" not in scene.meta_path.read_text()
   # Every frame's checksum is recorded, and holds.
-  sums = json.loads((out / sd.FRAME_SUMS).read_text())
+  from posejax import atomic  # pylint: disable=g-import-not-at-top
+  sums = atomic.checked(json.loads((out / sd.FRAME_SUMS).read_text()), out)
   assert sorted(sums) == sorted(p.name for p in (out / "frames").glob("*.jpg"))
   for name in list(sums)[:5]:
     scene.check_frame(out / "frames" / name)

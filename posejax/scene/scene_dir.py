@@ -113,7 +113,7 @@ FRAME_SUMS = "frames.sha256.json"
 def write_frame_sums(scene) -> None:
   frames = pathlib.Path(scene) / "frames"
   sums = {f.name: shards.file_sha256(f) for f in sorted(frames.glob("*.jpg"))}
-  write_json(pathlib.Path(scene) / FRAME_SUMS, sums)
+  write_json(pathlib.Path(scene) / FRAME_SUMS, atomic.with_checksum(sums))
 
 
 def write_labels(scene, split: str, names: list[str], rows) -> None:
@@ -279,7 +279,8 @@ class SceneDir:
     if not hasattr(self, "_frame_sums"):
       sums_path = self.path / FRAME_SUMS
       try:
-        self._frame_sums = (json.loads(sums_path.read_text())
+        self._frame_sums = (atomic.checked(json.loads(sums_path.read_text()),
+                                           sums_path, SceneError)
                             if sums_path.exists() else {})
       except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise SceneError(f"{sums_path}: not valid JSON ({e})") from None

@@ -152,8 +152,8 @@ class Checkpointer:
     for step in self._pending:
       folder = self.directory / str(step)
       if folder.is_dir():
-        atomic.write_text(self.sums_dir / f"{step}.json",
-                          json.dumps(_file_sums(folder)))
+        atomic.write_text(self.sums_dir / f"{step}.json", json.dumps(
+            atomic.with_checksum({"files": _file_sums(folder)})))
     self._pending = []
     kept = {str(s) for s in self.manager.all_steps()}
     if self.sums_dir.is_dir():
@@ -168,11 +168,14 @@ class Checkpointer:
     naming the first file that differs."""
     path = self.sums_dir / f"{step}.json"
     try:
-      want = json.loads(path.read_text())
+      record = atomic.checked(json.loads(path.read_text()), path,
+                              CorruptCheckpoint)
+      want = record["files"]
     except FileNotFoundError:
       return False
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-      raise CorruptCheckpoint(f"{path}: not valid JSON ({e})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError,
+            TypeError) as e:
+      raise CorruptCheckpoint(f"{path}: not a checksum record ({e})") from None
     folder = self.directory / str(step)
     got = _file_sums(folder) if folder.is_dir() else {}
     for rel, (size, digest) in sorted(want.items()):

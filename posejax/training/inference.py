@@ -142,7 +142,33 @@ def write_facts(workdir, scene_dir) -> None:
   """W/localizer.json, once (a resumed run keeps the facts it started with)."""
   path = pathlib.Path(workdir) / FACTS_FILE
   if not path.exists():
-    atomic.write_text(path, json.dumps(scene_facts(scene_dir), indent=2))
+    atomic.write_text(path, json.dumps(
+        atomic.with_checksum(scene_facts(scene_dir)), indent=2))
+
+
+def check_facts(facts, source) -> dict:
+  """Scene facts as a query uses them, or WorkdirError naming `source`."""
+  try:
+    facts = atomic.checked(facts, source, WorkdirError)
+    if not isinstance(facts, dict):
+      raise TypeError("not a JSON object")
+    size = facts["image_size"]
+    if not isinstance(size, int) or size <= 0:
+      raise ValueError(f"image_size {size!r}")
+    for key in ("camera", "pinhole"):
+      if facts.get(key) is not None and not isinstance(facts[key], dict):
+        raise TypeError(f"{key} is not an object")
+    if facts.get("camera"):
+      c = facts["camera"]
+      [float(v) for v in c["params"]]  # pylint: disable=expression-not-assigned
+      int(c["width"]), int(c["height"])  # pylint: disable=expression-not-assigned
+      geometry.Pinhole.from_dict(facts["pinhole"])
+  except (KeyError, TypeError, ValueError) as e:
+    if isinstance(e, WorkdirError):
+      raise
+    raise WorkdirError(f"{source}: not usable scene facts "
+                       f"({type(e).__name__}: {e})") from None
+  return facts
 
 
 def read_workdir(workdir, step: int | None = None):
