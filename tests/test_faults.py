@@ -898,3 +898,15 @@ def test_evaluate_names_a_flipped_pose_shard_and_a_torn_mean(tmp_path):
   from posejax.training import input_pipeline  # pylint: disable=g-import-not-at-top
   with pytest.raises(input_pipeline.DataError, match="mean.json: unreadable"):
     input_pipeline.load_or_compute_stats(work, {}, "pose7sc")
+
+
+def test_a_full_disk_under_sfm_is_said_in_the_last_line(tmp_path, tmpfs):
+  """COLMAP aborts its process on a full disk (SQLite "database or disk is
+  full"); prepare ended in a BrokenProcessPool traceback."""
+  out = tmpfs("2m") / "s"
+  r = subprocess.run([sys.executable, "-m", "posejax.prepare", "--scene",
+                      "stadium", "--preset", "tiny", "--out", str(out)],
+                     cwd=REPO, capture_output=True, text=True, timeout=300)
+  line = _one_error(r, 2)
+  assert "the disk is full" in line, line
+  assert not out.exists() and not list(out.parent.glob("s.partial-*"))

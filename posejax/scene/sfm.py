@@ -18,6 +18,7 @@ import dataclasses
 import multiprocessing
 import os
 import pathlib
+import shutil
 import time
 from typing import Any
 
@@ -102,12 +103,26 @@ def reconstruct(frames_dir, sfm_dir, train: list[str], test: list[str],
   # pycolmap's signal handler then prints a stack trace).
   # The child dies with this process: a killed prepare must not leave SfM
   # running, orphaned and blocked on the pipe back (issue 17.3).
-  with futures.ProcessPoolExecutor(
-      1, mp_context=ctx, initializer=atomic.die_with_parent,
-      initargs=(os.getpid(),)) as pool:
-    return pool.submit(_reconstruct, str(frames_dir), str(sfm_dir), train,
-                       test, camera, opts, order or train + test,
-                       poses).result()
+  try:
+    with futures.ProcessPoolExecutor(
+        1, mp_context=ctx, initializer=atomic.die_with_parent,
+        initargs=(os.getpid(),)) as pool:
+      return pool.submit(_reconstruct, str(frames_dir), str(sfm_dir), train,
+                         test, camera, opts, order or train + test,
+                         poses).result()
+  except futures.process.BrokenProcessPool:
+    # COLMAP aborts the child (a C++ terminate) on a full disk: its SQLite
+    # error is the line above; the cause is said here in one line.
+    where = pathlib.Path(sfm_dir)
+    while not where.exists() and where != where.parent:
+      where = where.parent
+    free = shutil.disk_usage(where).free
+    if free < 64 * 2**20:
+      raise SfMError(f"{sfm_dir}: SfM stopped: the disk is full "
+                     f"({free / 2**20:.1f} MB free); free some space and "
+                     "rerun") from None
+    raise SfMError(f"{sfm_dir}: the SfM process died (COLMAP's own message, "
+                   "if any, is above)") from None
 
 
 def _descriptors(pycolmap, db_path, seed: int):
