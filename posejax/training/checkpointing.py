@@ -119,8 +119,11 @@ class Checkpointer:
     # of asyncio tracebacks while training went on: the space is checked
     # first, and the save is waited for, so a run stops at its first failed
     # save with one message.
-    need = sum(np.asarray(x).nbytes for x in jax.tree.leaves(
-        (variables, train_leaves))) * 1.2 + 2**20
+    # .nbytes of a jax.Array is its global size, with no copy to the host
+    # (which a multi-host array would not allow).
+    need = sum(getattr(x, "nbytes", None) or np.asarray(x).nbytes
+               for x in jax.tree.leaves((variables, train_leaves))) * 1.2
+    need += 2**20
     self.directory.mkdir(parents=True, exist_ok=True)
     free = shutil.disk_usage(self.directory).free
     if free < need:
@@ -142,7 +145,7 @@ class Checkpointer:
           f"step is {self.latest_step()}") from None
     if saved:
       self._pending.append(step)
-      self._record_sums()
+      self._record_sums()  # complete: waited for above
     return saved
 
   def _record_sums(self) -> None:
