@@ -333,7 +333,10 @@ def test_tiny_demo_end_to_end(tmp_path):
   assert rot.max() < 1e-4, rot
   onnx_rows = np.load(tmp_path / "onnx.npy").astype(np.float64)
   np.testing.assert_allclose(onnx_rows[:, :3], got[:, :3], atol=1e-4)
-  assert metrics.errors(onnx_rows, got)[1].max() < 1e-4
+  # 30 tiny steps leave the yaw (sin, cos) head near (0, 0), where atan2
+  # turns float32 rounding into up to 1e-3 deg (CI saw 1.02e-3 once; the
+  # demo's trained model agrees to 1.3e-5 deg): tests/test_localizer.py.
+  assert metrics.errors(onnx_rows, got)[1].max() < 1e-2
   csv_out = tmp_path / "poses.csv"
   # The same with render and refine against the dense model.
   res = subprocess.run([sys.executable, "-m", "posejax.predict", "--workdir",
