@@ -43,7 +43,6 @@ from posejax import poses as poses_lib
 MAGIC = b"\x89POSEJAX-LOCALIZER\r\n\x1a\n"
 FORMAT_VERSION = 1
 _HEAD = struct.Struct("<IQ32s")  # format version, payload bytes, sha256
-SUFFIX = ".posejax"
 
 
 class LocalizerError(ValueError):
