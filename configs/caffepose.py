@@ -1,14 +1,10 @@
 """CaffePose: CaffeNet regressing [x, y, z, pitch, yaw, roll] (the paper).
 
-Command:
-  python -m posejax.train --config configs/caffepose.py:preset=demo,scene_dir=data/x \
+  python -m posejax.train --config configs/caffepose.py:preset=demo,scene_dir=SCENE \
       --workdir runs/caffepose
-Result with the old recipe (no norm, metres + degrees, 300 steps; demo
-preset, stadium demo scene, 2-core CPU, 2026-12-14,
-the table2 of that day): testA median 11.10 m / 44.46 deg, testB
-11.82 m / 38.72 deg (under-trained: docs/evaluation.md).
-Not rerun with the 2026-12-17 recipe (GroupNorm, standardized residuals,
-1000 steps): docs/training.md.
+
+Result: not measured with the current recipe (the 2026-12-14 recipe's, under-
+trained: docs/studies/2026-12-14-evaluation-old-recipe.md).
 """
 
 from configs import common

@@ -13,9 +13,12 @@ from posejax import presets
 
 def base_config(preset: str, scene_dir: str, synth_name: str,
                 model: str) -> ml_collections.ConfigDict:
-  """Fields every experiment config shares, at a preset's sizes (gpu: the
-  demo's recipe at the paper's sizes, full width and 224 px, on one
-  accelerator, sized for scripts/accelerator_run.sh, docs/accelerator.md)."""
+  """Fields every experiment config shares, at a preset's sizes, for the
+  model named `model` (config.model.name; its own choices are its config's).
+
+  gpu: the demo's recipe at the paper's sizes, full width and 224 px, on
+  one accelerator, sized for scripts/accelerator_run.sh (docs/accelerator.md).
+  """
   if preset not in presets.NAMES:
     raise configlib.ConfigError(f"preset {preset!r} is not known; use one of "
                                 f"{', '.join(presets.NAMES)}")
@@ -63,8 +66,8 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                 # how much synthesis is worth when the walk is sparse.
                 real_every=1,
                 # > 0: the last N steps train on the real train frames only
-                # (a fine-tune after the synthesized photos). At N = 200 of
-                # the demo's 1000 it left testA where it was, over 3 seeds
+                # (a fine-tune after the synthesized photos); 200 of the
+                # demo's 1000 left testA where it was, over 3 seeds
                 # (docs/training.md, "Real-frame tail").
                 real_tail_steps=0,
                 # Max |tilt, pan, roll| (degrees) of the label-consistent
@@ -73,10 +76,9 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                 rotate_deg=(0.0, 0.0, 0.0),
                 # > 0: the crop is resized to this side before the net (its
                 # field of view kept, its pixels per degree scaled); 0 = the
-                # crop as it is. An A/B of the input's angular resolution:
-                # 84 and 160 px left GoogLePose†'s testA rotation at
-                # 1.63 / 1.66 deg against 1.60 at the crop's 112 (3 seeds,
-                # docs/training.md "Input resolution"), so 0 stays.
+                # crop as it is: 84 and 160 px left GoogLePose†'s testA
+                # rotation where the crop's 112 had it, over 3 seeds
+                # (docs/training.md, "Input resolution").
                 input_size=0,
                 num_threads=8 if preset == "gpu" else 2)
   c.batch_size = {"tiny": 8, "demo": 32, "gpu": 64, "paper": 90}[preset]
@@ -99,33 +101,23 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
                 max_images={"tiny": 64, "demo": 500, "gpu": 0,
                             "paper": 0}[preset])
   if preset != "paper":
-    # From scratch (docs/training.md, "Making it learn"): GroupNorm after
-    # every conv; the loss on standardized residuals with yaw as (sin, cos)
-    # (in metres and degrees with w = 1 the angles outweighed position ~50x,
-    # and yaw's seam at +-180 sat in the middle of the walk's headings);
-    # a warm-up and a cosine decay. The paper's form stays selectable:
-    # --config.model.norm=none --config.loss.units=raw
+    # From scratch (docs/training.md, "Making the method learn"): GroupNorm
+    # after every conv; the loss on standardized residuals with yaw as
+    # (sin, cos) (in metres and degrees with w = 1 the angles outweighed
+    # position ~50x, and yaw's seam at +-180 sat among the walk's headings);
+    # Adam with a warm-up and a cosine decay. The paper's form stays
+    # selectable: --config.model.norm=none --config.loss.units=raw
     # --config.loss.rotation=euler --config.optim.decay=step
     # --config.model.rotation_anchors=0.
     c.model.norm = "group"
     c.loss.units, c.loss.rotation = "standardized", "yaw_sincos"
-    # Roll's w stays 1. Weighted 3x (--config.loss.w=1,1,1,1,1,3), over 3
-    # seeds GoogLePose-dagger's testA rotation went from 1.60 to 1.48 deg
-    # and from 1.55 to 1.28 deg on two stadium preparations, but from 2.45
-    # to 3.08 deg on the courtyard, whose walk looks around the whole
-    # circle: yaw paid for roll there (docs/training.md, "Roll's weight").
+    c.optim.name = "adam"
     c.optim.decay, c.optim.warmup_steps = "cosine", {"tiny": 3, "demo": 30,
                                                       "gpu": 100}[preset]
     c.eval_every_steps = {"tiny": 20, "demo": 100, "gpu": 500}[preset]
-    c.optim.name = "adam"
-    # 3e-3 for the GoogLeNet family at demo: over 3 seeds on one scene
-    # GoogLePose-dagger's testB rotation fell from 3.90 to 3.35 deg (ranges
-    # apart) and PoseNet*'s testA from 1.17 m / 1.66 deg to 0.87 m /
-    # 1.45 deg (medians; ranges overlap); 1e-2 lost position in both
-    # (docs/training.md, "Learning rate"). The other families, tiny and gpu
-    # keep 1e-3 (not measured).
-    c.optim.base_lr = 3e-3 if preset == "demo" and model in (
-        "googlenet", "posenet") else 1e-3
+    # A model's config sets its own rate (configs/googlepose.py: 3e-3 at
+    # demo, measured; 1e-3 elsewhere, not measured).
+    c.optim.base_lr = 1e-3
     c.optim.weight_decay = 0.0
     c.optim.lr_mults = ()
     c.optim.decay_epochs = 0.0
@@ -133,32 +125,17 @@ def base_config(preset: str, scene_dir: str, synth_name: str,
     # (0-255 inputs made the first outputs ~20 std off); Caffe's ImageNet
     # models expect plain mean subtraction, which the paper preset keeps.
     c.data.std = (58.395, 57.12, 57.375)
-    # CoordConv (each pixel's column and row beside the image before conv1)
-    # for the GoogLeNet family: GoogLePose-dagger's testA rotation fell
-    # from 2.00 to 1.76 deg at 1000 steps, beyond the seed spread, at no
-    # measurable cost (docs/training.md, "CoordConv"). PoseNet* was measured
-    # with it too and gained nothing (configs/posenet.py turns it off).
-    c.model.coords = model in ("googlenet", "posenet")
-    # Position as 64 anchor classes plus an offset (posejax.training.anchors)
-    # for every model: with the sampler's photos spread over their grid
-    # cells (sampler.position_jitter), GoogLePose-dagger's testA position
-    # fell from 0.77 to 0.38 m over 3 seeds (ranges apart; rotation 1.58 to
-    # 1.78 deg, within the spread), and PoseNet*'s from 1.27 to 1.14 m
-    # (docs/training.md, "Position anchors").
+    # Position as 64 anchor classes plus an offset and the heading (yaw's
+    # (sin, cos), or PoseNet's quaternion) as 16 (posejax.training.anchors):
+    # with them GoogLePose-dagger's testA position fell from 0.77 to 0.38 m
+    # on the stadium, and its rotation from 5.82 to 3.16 deg on the
+    # courtyard, over 3 seeds each (docs/training.md, "Position anchors",
+    # "Heading anchors").
     c.model.anchors = {"tiny": 8, "demo": 64, "gpu": 64}[preset]
-    # The heading as 16 anchor classes plus an offset as well, for every
-    # model (yaw's (sin, cos), PoseNet's quaternion): on the courtyard, whose
-    # walk looks through the whole circle, GoogLePose-dagger's testA
-    # rotation fell from 5.82 to 3.16 deg over 3 seeds (ranges apart) and
-    # PoseNet*'s from 5.65 to 3.78 deg (two seeds); on the stadium 2.02 to
-    # 1.70 deg, within the spread, with testB position 1.48 to 1.79 m
-    # (docs/training.md, "Heading anchors").
     c.model.rotation_anchors = {"tiny": 4, "demo": 16, "gpu": 16}[preset]
     c.total_epochs = 0.0
-    # demo: GoogLeNet at width 0.25, crop 112, GroupNorm took 213-238 s for
-    # 1000 x 32 images on the 2-core CPU (docs/training.md); at 300 steps
-    # GoogLePose-dagger was still at 2.3 m on testA, at 1000 0.75 m.
-    # gpu: 3000 x 64 images, ~10 epochs of its 20k photos as the demo's
-    # 1000 x 32 are of its 3k (docs/accelerator.md sizes it).
+    # demo: at 300 steps GoogLePose-dagger was still at 2.3 m on testA, at
+    # 1000 0.75 m; gpu: 3000 x 64 images, as many epochs of its photos as
+    # the demo's 1000 x 32 (docs/accelerator.md sizes it).
     c.total_steps = {"tiny": 30, "demo": 1000, "gpu": 3000}[preset]
   return c

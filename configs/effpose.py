@@ -1,13 +1,11 @@
 """EffPose: EfficientNet-Lite0 from its ImageNet weights, regressing
 [x, y, z, pitch, yaw, roll] through the paper's head.
 
-Command:
-  python -m posejax.train --config configs/effpose.py:preset=demo,scene_dir=data/x \
-      --workdir runs/effpose
-Result (demo preset, stadium, 3 seeds, experiments/results/pretrained.md):
-300 steps in 176 s (GoogLePose-dagger's 1000 take 116 s) give EffPose-dagger
-0.80 m / 2.30 deg on testA and 3.97 m / 6.56 deg on testC, against
-GoogLePose-dagger's 0.39 m / 1.55 deg and 4.16 m / 6.93 deg.
+  python -m posejax.train --config configs/effpose.py:preset=demo,scene_dir=SCENE,real_fraction=0.5 \
+      --workdir runs/effpose_dagger --config.total_steps=300
+
+Result (demo, 300 steps, the stadium, 3 seeds; experiments/results/pretrained.md):
+testA 0.80 m / 2.30 deg, testC (off the path) 3.97 m / 6.56 deg.
 """
 
 from configs import common

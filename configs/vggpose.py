@@ -1,14 +1,10 @@
 """VGGPose: VGG16 with a middle auxiliary head, regressing the 6-DOF pose.
 
-Command:
-  python -m posejax.train --config configs/vggpose.py:preset=demo,scene_dir=data/x \
+  python -m posejax.train --config configs/vggpose.py:preset=demo,scene_dir=SCENE \
       --workdir runs/vggpose
-Result with the old recipe (no norm, metres + degrees, 300 steps; demo
-preset, stadium demo scene, 2-core CPU, 2026-12-14,
-the table2 of that day): testA median 11.40 m / 25.49 deg, testB
-12.15 m / 30.63 deg (under-trained: docs/evaluation.md).
-Not rerun with the 2026-12-17 recipe (GroupNorm, standardized residuals,
-1000 steps): docs/training.md.
+
+Result: not measured with the current recipe (the 2026-12-14 recipe's, under-
+trained: docs/studies/2026-12-14-evaluation-old-recipe.md).
 """
 
 from configs import common
