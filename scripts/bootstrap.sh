@@ -3,7 +3,9 @@
 # Debian packages headless EGL rendering needs. Run by the Makefile.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-extras="${1:-test}"
+# The extras to install ("" for posejax alone, as `make demo` needs; e.g.
+# test,bench,onnx for `make test`).
+extras="${1-test}"
 
 debs=(libegl1 libegl-mesa0 libgl1-mesa-dri)
 missing=()
@@ -29,7 +31,9 @@ if [ ! -x .venv/bin/python ]; then
   "$python" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -c requirements.lock -e ".[${extras}]"
+target="."
+[ -n "$extras" ] && target=".[${extras}]"
+.venv/bin/python -m pip install -q -c requirements.lock -e "$target"
 if [[ ",${extras}," == *",onnx,"* ]]; then
   # jax2onnx declares orbax-checkpoint<0.11.37 (posejax pins 0.12) and
   # equinox, dm-pix, netron, huggingface-hub, none of which converting
