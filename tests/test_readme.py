@@ -68,3 +68,43 @@ def test_every_readme_flag_exists(module):
     missing += [f for f in flags if not re.search(rf"{re.escape(f)}\b", text)]
   assert not missing, f"README gives python -m {module} {sorted(set(missing))}"\
                       ", which its --help does not list"
+
+
+# A commit hash: 7-40 hex digits, letters and digits both (a decimal number
+# or a word is not one).
+COMMIT = re.compile(r"\b(?=[0-9a-f]*[a-f])(?=[0-9a-f]*[0-9])[0-9a-f]{7,40}\b")
+
+
+def test_the_readme_is_a_guide():
+  """At most 160 lines, no commit hash, every method named in its table
+  defined, and its table the current experiments/results/table2.md
+  (scripts/readme_table.py writes it)."""
+  text = README.read_text()
+  assert len(text.splitlines()) <= 160
+  assert not COMMIT.findall(text), COMMIT.findall(text)
+  for name in ("**PoseNet\\***", "**GoogLePose**", "**GoogLePose†**",
+               "**Retrieval**", "**+ render-and-refine**"):
+    assert name in text, f"README does not define {name}"
+  r = subprocess.run([sys.executable, "scripts/readme_table.py", "--check"],
+                     cwd=REPO, capture_output=True, text=True)
+  assert r.returncode == 0, r.stderr
+  assert "| GoogLePose† |" in text
+
+
+def test_the_docs_are_reference_pages():
+  """docs/*.md (the studies aside) and configs/ hold no commit hash, and no
+  reference page is over 300 lines: history goes to docs/studies/."""
+  pages = sorted((REPO / "docs").glob("*.md"))
+  assert len(pages) >= 9
+  for f in pages + sorted((REPO / "configs").glob("*.py")):
+    text = f.read_text()
+    assert not COMMIT.findall(text), (f.name, COMMIT.findall(text))
+    if f.suffix == ".md":
+      assert len(text.splitlines()) <= 300, f"{f.name} is over 300 lines"
+
+
+def test_the_hash_check_sees_a_hash():
+  assert COMMIT.findall("at c8d128c's demo (17f6ca3)") == ["c8d128c",
+                                                          "17f6ca3"]
+  assert not COMMIT.findall("180.00000000000003, 2026-12-24, 1234567, "
+                            "deadbeef, accepted")
