@@ -40,8 +40,8 @@ FAMILIES = ("posenet", "googlepose", "caffepose", "vggpose", "effpose")
 def random_localizer(family: str, preset: str):
   """A Localizer of configs/<family>.py at `preset`, freshly initialized."""
   from posejax import configlib, geometry, localizer, models, presets  # pylint: disable=g-import-not-at-top,multiple-imports
-  from posejax.models import layers  # pylint: disable=g-import-not-at-top
-  from posejax.training import anchors, input_pipeline, losses  # pylint: disable=g-import-not-at-top,multiple-imports
+  from posejax.models import xla_cpu  # pylint: disable=g-import-not-at-top
+  from posejax.training import anchors, losses, preprocessing  # pylint: disable=g-import-not-at-top,multiple-imports
   config = configlib.load(f"configs/{family}.py:preset={preset}")
   kind = losses.target_kind(config.loss)
   rng = np.random.default_rng(0)
@@ -52,8 +52,8 @@ def random_localizer(family: str, preset: str):
            "target_mean": targets.mean(0).tolist(),
            "target_std": targets.std(0).tolist(),
            **anchors.fit_sets(targets, kind, config.model)}
-  side = input_pipeline.net_side(config)
-  variables = layers.init_params(models.build(config.model, kind),
+  side = preprocessing.net_side(config)
+  variables = xla_cpu.init_variables(models.build(config.model, kind),
                                  (1, side, side, 3), 0)
   size = presets.SHARD_SIZE[preset]
   facts = {"scene": "random", "image_size": size, "camera": None,

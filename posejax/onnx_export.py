@@ -15,8 +15,8 @@ or posejax.localizer.Localizer.prepare, which also undistorts) and the
 batch size is fixed at export (1 by default). Its metadata "posejax.localizer" is the localizer
 file's meta (camera, units, frame) as JSON.
 
-Converted with jax2onnx from the plain forms of every layer
-(xla_cpu.plain_forms): the XLA:CPU workarounds are JAX-side speed only.
+Converted with jax2onnx from the plain forms of every layer (layers.PLAIN):
+the XLA:CPU forms (posejax.models.backends) are JAX-side speed only.
 jax2onnx is installed without its declared dependencies (scripts/
 bootstrap.sh): they pin orbax-checkpoint below the version posejax uses
 and pull equinox, dm-pix, netron and huggingface-hub, none of which the
@@ -32,9 +32,9 @@ import types
 
 import numpy as np
 
-from posejax import atomic, geometry
-from posejax.models import xla_cpu
-from posejax.training import input_pipeline
+from posejax import atomic, geometry, models
+from posejax.models import layers
+from posejax.training import preprocessing
 
 INPUT_NAME, OUTPUT_NAME = "pixels", "pose"
 
@@ -64,17 +64,18 @@ def graph_function(loc):
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   pred = loc.predictor
   crop = int(pred.config.data.crop)
-  side = input_pipeline.net_side(pred.config)
+  side = preprocessing.net_side(pred.config)
   variables = loc.variables
   mean, std = np.asarray(pred.mean), np.asarray(pred.std)
+  plain = models.build(pred.config.model, pred.kind, layers.PLAIN)
 
   def query(pixels):
-    x = input_pipeline.center_crop(pixels, crop).astype(jnp.float32)
+    x = preprocessing.center_crop(pixels, crop).astype(jnp.float32)
     if side != crop:
-      x = input_pipeline.resize_square(x, side, xp=jnp)
+      x = preprocessing.resize_square(x, side, xp=jnp)
     x = (x - mean) / std
-    r_wc, p = geometry.matrix_from_target(pred.forward(variables, x),
-                                          pred.kind)
+    r_wc, p = geometry.matrix_from_target(
+        pred.forward(variables, x, model=plain), pred.kind)
     return geometry.label_from_pose(r_wc, p)
 
   return query
@@ -95,7 +96,7 @@ def export(loc, path, batch: int = 1) -> int:
   # fails on a symbolic one.
   spec = types.SimpleNamespace(shape=(int(batch), s, s, 3),
                                dtype=np.dtype(np.uint8))
-  with xla_cpu.plain_forms(), _quiet():
+  with _quiet():
     model = jax2onnx.to_onnx(graph_function(loc), [spec],
                              model_name="posejax_localizer",
                              input_names=[INPUT_NAME],

@@ -9,7 +9,7 @@ torch = pytest.importorskip("torch")
 
 from benchmarks import torch_models  # pylint: disable=wrong-import-position
 from posejax.models import convert_torch  # pylint: disable=wrong-import-position
-from posejax.models import layers  # pylint: disable=wrong-import-position
+from posejax.models import xla_cpu  # pylint: disable=wrong-import-position
 from posejax.models import get_model_cls  # pylint: disable=wrong-import-position
 
 
@@ -44,7 +44,7 @@ def _check(name: str, size: int):
   arrays = convert_torch.convert(name, sd)
   jax_model = get_model_cls(convert_torch.MODELS[name])(variant="torchvision",
                                                         dropout=False)
-  variables = layers.init_params(jax_model, (1, size, size, 3), 0)
+  variables = xla_cpu.init_variables(jax_model, (1, size, size, 3), 0)
   import tempfile, pathlib  # pylint: disable=g-import-not-at-top,multiple-imports
   with tempfile.TemporaryDirectory() as d:
     path = pathlib.Path(d) / "w.npz"
@@ -96,6 +96,6 @@ def test_shape_mismatch_names_the_array(tmp_path):
   arrays = {"params/conv1/kernel": np.zeros((3, 3, 3, 3), np.float32)}
   convert_torch.save_npz(arrays, tmp_path / "w.npz")
   model = get_model_cls("caffenet")(variant="torchvision", width=0.125)
-  variables = layers.init_params(model, (1, 64, 64, 3), 0)
+  variables = xla_cpu.init_variables(model, (1, 64, 64, 3), 0)
   with pytest.raises(ValueError, match="params/conv1/kernel"):
     convert_torch.load_into(variables, tmp_path / "w.npz")

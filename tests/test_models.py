@@ -10,8 +10,8 @@ import jax
 import jax.numpy as jnp
 
 from posejax import configlib, geometry
-from posejax.models import get_model_cls, layers, xla_cpu
-from posejax.training import inference, input_pipeline, losses
+from posejax.models import backends, get_model_cls, layers, xla_cpu
+from posejax.training import inference, losses, preprocessing
 
 torch = pytest.importorskip("torch")
 
@@ -21,7 +21,7 @@ torch = pytest.importorskip("torch")
     ("vgg16", {"aux1"}), ("posenet", {"aux1", "aux2"})])
 def test_models_return_pose_and_named_aux_heads(name, extras):
   model = get_model_cls(name)(width=0.125)
-  variables = layers.init_params(model, (1, 56, 56, 3), 0)
+  variables = xla_cpu.init_variables(model, (1, 56, 56, 3), 0)
   pose, out = model.apply(variables, jnp.ones((2, 56, 56, 3)))
   assert pose.shape == (2, 7 if name == "posenet" else 6)
   assert set(out) == extras | {"pre_logits"}
@@ -38,7 +38,7 @@ def test_spatial_pool_head_sees_where_things_are():
       name="googlenet", width=0.125, head_dim=64, dropout=False,
       variant="caffe", norm="group", pool=2))
   model = models.build(config, "pose6")
-  variables = layers.init_params(model, (1, 64, 64, 3), 0)
+  variables = xla_cpu.init_variables(model, (1, 64, 64, 3), 0)
   image = jax.random.normal(jax.random.key(0), (1, 64, 64, 3))
   _, out = model.apply(variables, image)
   # The same weights with the head cut to the global mean's width.
@@ -71,7 +71,7 @@ def test_coords_channels_say_where_each_pixel_is():
       name="googlenet", width=0.125, head_dim=64, dropout=False,
       variant="caffe", norm="group", coords=True))
   model = models.build(config, "pose6")
-  variables = layers.init_params(model, (1, 64, 64, 3), 0)
+  variables = xla_cpu.init_variables(model, (1, 64, 64, 3), 0)
   kernel = variables["params"]["conv1"]["conv"]["kernel"]
   assert kernel.shape[2] == 5
   image = jax.random.normal(jax.random.key(0), (1, 64, 64, 3))
@@ -96,7 +96,7 @@ def test_group_norm_variant_normalizes_every_conv(name):
   """norm="group": a GroupNorm after every conv (no conv bias, no LRN), so
   a batch of wildly scaled inputs still gives O(1) features."""
   model = get_model_cls(name)(width=0.125, norm="group")
-  variables = layers.init_params(model, (1, 64, 64, 3), 0)
+  variables = xla_cpu.init_variables(model, (1, 64, 64, 3), 0)
   flat = {"/".join(str(getattr(k, "key", k)) for k in path): v
           for path, v in jax.tree_util.tree_leaves_with_path(
               variables["params"])}
@@ -142,9 +142,10 @@ def test_ceil_mode_pool_matches_torch(size, window, stride, pad):
   x = np.random.default_rng(1).normal(size=(1, size, size, 4)).astype(np.float32)
   ref = torch.nn.MaxPool2d(window, stride, pad, ceil_mode=True)(
       torch.from_numpy(x.transpose(0, 3, 1, 2))).numpy().transpose(0, 2, 3, 1)
-  out = np.asarray(layers.max_pool(jnp.asarray(x), window, stride, pad))
-  assert out.shape == ref.shape
-  np.testing.assert_array_equal(out, ref)
+  for pool in (layers.max_pool, xla_cpu.max_pool):
+    out = np.asarray(pool(jnp.asarray(x), window, stride, pad))
+    assert out.shape == ref.shape
+    np.testing.assert_array_equal(out, ref)
 
 
 @pytest.mark.parametrize("size,window,stride,ceil,pad", [
@@ -152,10 +153,10 @@ def test_ceil_mode_pool_matches_torch(size, window, stride, pad):
     (13, 3, 2, False, 0), (9, 3, 1, True, 1), (14, 3, 2, True, 0),
     (7, 2, 2, True, 0)])
 def test_pool_gradient_matches_reduce_window(size, window, stride, ceil, pad):
-  """layers.max_pool (strided slices, custom gradient) gives reduce_window's
+  """xla_cpu.max_pool (strided slices, custom gradient) gives reduce_window's
   forward and gradient, ties included: the ReLU before every pool in the
   models makes zeros tie, and select_and_scatter gives a tie's gradient to
-  the window's first maximum, as layers.max_pool does."""
+  the window's first maximum, as xla_cpu.max_pool does."""
   import flax.linen as nn  # pylint: disable=g-import-not-at-top
   rng = np.random.default_rng(2)
   x = jnp.asarray(rng.normal(size=(2, size, size, 3)), jnp.float32)
@@ -169,7 +170,7 @@ def test_pool_gradient_matches_reduce_window(size, window, stride, ceil, pad):
     y = pool(y)
     return jnp.sum(y * jnp.cos(jnp.arange(y.size).reshape(y.shape))), y
 
-  fast = lambda y: layers.max_pool(y, window, stride, pad, ceil=ceil)
+  fast = lambda y: xla_cpu.max_pool(y, window, stride, pad, ceil=ceil)
   ref = lambda y: nn.max_pool(y, (window, window), (stride, stride), pads)
   (_, y_fast), g_fast = jax.value_and_grad(loss, has_aux=True)(kernel, fast)
   (_, y_ref), g_ref = jax.value_and_grad(loss, has_aux=True)(kernel, ref)
@@ -189,8 +190,8 @@ def test_pool_gradient_matches_reduce_window(size, window, stride, ceil, pad):
 
 
 def test_stored_relu_is_relu_behind_a_conditional():
-  """layers.relu (xla_cpu.relu on CPU) gives ReLU's values and gradients, NaN included; on CPU,
-  under differentiation, its output and gradient come out of conditionals
+  """xla_cpu.relu gives ReLU's values and gradients, NaN included; under
+  differentiation its output and gradient come out of conditionals
   (what keeps XLA from recomputing them in every consumer; jax would inline
   a cond whose branches were the same), and inference has none."""
   rng = np.random.default_rng(3)
@@ -201,15 +202,15 @@ def test_stored_relu_is_relu_behind_a_conditional():
     weights = jnp.cos(jnp.arange(v.size, dtype=jnp.float32)).reshape(v.shape)
     f = lambda relu: jax.value_and_grad(lambda u: jnp.sum(relu(u) * weights))
     ref_out, ref_grad = f(jax.nn.relu)(v)
-    out, grad = f(layers.relu)(v)
+    out, grad = f(xla_cpu.relu)(v)
     np.testing.assert_array_equal(np.asarray(out), np.asarray(ref_out))
     np.testing.assert_array_equal(np.asarray(grad), np.asarray(ref_grad))
-    np.testing.assert_array_equal(np.asarray(layers.relu(v)),
+    np.testing.assert_array_equal(np.asarray(xla_cpu.relu(v)),
                                   np.asarray(jax.nn.relu(v)))
   conds = lambda f: (lambda t: t.count("stablehlo.case") + t.count(
       "stablehlo.if"))(jax.jit(f).lower(jnp.asarray(x)).as_text())
-  assert conds(jax.grad(lambda u: jnp.sum(layers.relu(u)))) == 2
-  assert conds(layers.relu) == 0  # inference: plain ReLU
+  assert conds(jax.grad(lambda u: jnp.sum(xla_cpu.relu(u)))) == 2
+  assert conds(xla_cpu.relu) == 0  # inference: plain ReLU
 
 
 def test_after_is_x_behind_a_conditional_on_the_tree():
@@ -265,7 +266,7 @@ def _fit(config_name: str, steps: int, n: int = 32, size: int = 32,
   stats = {"mean": mean.tolist(), "target_mean": t.mean(0).tolist(),
            "target_std": np.maximum(t.std(0), 1e-2).tolist()}
   state, step, data = tt._state_and_step(config, jax.devices()[:1], stats)
-  batch = {"image": input_pipeline.normalize(images, mean, config.data.std),
+  batch = {"image": preprocessing.normalize(images, mean, config.data.std),
            "pose": rows.astype(np.float32)}
   batch = {k: jax.device_put(v, data) for k, v in batch.items()}
   key = jax.random.key_data(jax.random.key(0))
@@ -303,7 +304,7 @@ def test_each_model_fits_32_images(config_name):
 
 @pytest.mark.parametrize("shape", [(2, 7, 9, 5), (3, 32, 32, 4), (1, 1, 1, 3)])
 def test_conv_bias_gradient_is_the_sum_over_rows(shape):
-  """layers.Conv's bias gradient (xla_cpu.sum_rows, padded folds of 32) equals a
+  """xla_cpu.Conv's bias gradient (sum_rows, padded folds of 32) equals a
   float64 sum of the incoming gradient, for row counts that are and are not
   multiples of 32."""
   rng = np.random.default_rng(3)
@@ -312,7 +313,7 @@ def test_conv_bias_gradient_is_the_sum_over_rows(shape):
                              g.astype(np.float64).sum((0, 1, 2)),
                              rtol=1e-5, atol=1e-5)
   y = jnp.zeros(shape, jnp.float32)
-  _, vjp = jax.vjp(layers.add_bias, y, jnp.zeros(shape[-1], jnp.float32))
+  _, vjp = jax.vjp(xla_cpu.add_bias, y, jnp.zeros(shape[-1], jnp.float32))
   dy, db = vjp(jnp.asarray(g))
   np.testing.assert_array_equal(np.asarray(dy), g)
   np.testing.assert_allclose(np.asarray(db),
@@ -320,22 +321,25 @@ def test_conv_bias_gradient_is_the_sum_over_rows(shape):
                              rtol=1e-5, atol=1e-5)
 
 
-def test_conv_module_matches_flax_conv():
-  """Same parameter tree and forward as nn.Conv (grouped, strided, padded)."""
+@pytest.mark.parametrize("features,groups", [(4, 2), (6, 6)])
+def test_conv_modules_match_flax_conv(features, groups):
+  """Both forms of Conv (plain, and XLA:CPU's, whose depthwise conv is
+  strided slices) have nn.Conv's parameter tree and forward: grouped or
+  depthwise, strided, padded."""
   import flax.linen as nn  # pylint: disable=g-import-not-at-top
   x = jnp.asarray(np.random.default_rng(4).normal(size=(2, 11, 11, 6)),
                   jnp.float32)
-  kw = dict(features=4, kernel_size=(3, 3), strides=(2, 2),
-            padding=((1, 1), (1, 1)), feature_group_count=2)
-  ours = layers.Conv(**kw)
-  params = ours.init(jax.random.key(0), x)
-  params = jax.tree.map(lambda p: p + 0.1, params)  # a non-zero bias
+  kw = dict(features=features, kernel_size=(3, 3), strides=(2, 2),
+            padding=((1, 1), (1, 1)), feature_group_count=groups)
   ref = nn.Conv(**kw)
-  assert (jax.tree.map(jnp.shape, params) ==
-          jax.tree.map(jnp.shape, ref.init(jax.random.key(0), x)))
-  np.testing.assert_allclose(np.asarray(ours.apply(params, x)),
-                             np.asarray(ref.apply(params, x)),
-                             rtol=1e-5, atol=1e-5)
+  params = ref.init(jax.random.key(0), x)
+  params = jax.tree.map(lambda p: p + 0.1, params)  # a non-zero bias
+  for ours in (layers.Conv(**kw), xla_cpu.Conv(**kw)):
+    assert (jax.tree.map(jnp.shape, ours.init(jax.random.key(0), x)) ==
+            jax.tree.map(jnp.shape, params))
+    np.testing.assert_allclose(np.asarray(ours.apply(params, x)),
+                               np.asarray(ref.apply(params, x)),
+                               rtol=1e-5, atol=1e-5)
 
 
 def test_folded_frozen_batchnorm_matches_flax_batchnorm():
@@ -388,31 +392,31 @@ def test_folded_frozen_batchnorm_matches_flax_batchnorm():
 
 @pytest.mark.parametrize("name,norm", [("caffenet", "none"),
                                        ("googlenet", "group"),
-                                       ("vgg16", "none")])
-def test_plain_path_computes_what_the_cpu_tricks_do(name, norm, monkeypatch):
-  """Off XLA:CPU (a GPU) the layers take their plain forms (xla_cpu.enabled):
-  reduce_window pools, jnp.sum, nn.relu, no conditionals. Forced here with
-  POSEJAX_PLAIN_XLA=1, that path gives the loss and every gradient of the
-  CPU path, and its lowered step has none of the CPU path's conditionals."""
-  model = get_model_cls(name)(width=0.125, norm=norm)
-  variables = layers.init_params(model, (1, 56, 56, 3), 0)
+                                       ("googlenet", "none"),
+                                       ("vgg16", "none"),
+                                       ("efficientnet_lite0", "none")])
+def test_plain_forms_compute_what_the_cpu_forms_do(name, norm):
+  """A model built with the plain forms (layers.PLAIN, a GPU's: reduce_window
+  pools, grouped convs, nn.relu, y + bias, no conditionals) gives the loss
+  and every gradient of the same model built with XLA:CPU's (xla_cpu.OPS),
+  and its lowered step has none of their conditionals."""
+  variant = "lite" if name == "efficientnet_lite0" else "caffe"
+  model = get_model_cls(name)(width=0.125, norm=norm, variant=variant)
+  variables = xla_cpu.init_variables(model, (1, 56, 56, 3), 0)
   rng = np.random.default_rng(0)
   x = jnp.asarray(rng.normal(size=(2, 56, 56, 3)), jnp.float32)
 
-  def loss(params):
-    pose, _ = model.apply({**variables, "params": params}, x)
+  def loss(params, ops):
+    pose, _ = model.clone(ops=ops).apply({**variables, "params": params}, x)
     return jnp.sum(jnp.square(pose - 1.0))
 
-  step = lambda: jax.jit(jax.value_and_grad(loss))
-  conds = lambda: (lambda t: t.count("stablehlo.case") + t.count(
-      "stablehlo.if"))(step().lower(variables["params"]).as_text())
-  assert xla_cpu.enabled()
-  tricks_loss, tricks_grad = step()(variables["params"])
-  assert conds() > 0
-  monkeypatch.setenv("POSEJAX_PLAIN_XLA", "1")
-  assert not xla_cpu.enabled()
-  plain_loss, plain_grad = step()(variables["params"])
-  assert conds() == 0
+  step = lambda ops: jax.jit(jax.value_and_grad(lambda p: loss(p, ops)))
+  conds = lambda ops: (lambda t: t.count("stablehlo.case") + t.count(
+      "stablehlo.if"))(step(ops).lower(variables["params"]).as_text())
+  tricks_loss, tricks_grad = step(xla_cpu.OPS)(variables["params"])
+  assert conds(xla_cpu.OPS) > 0
+  plain_loss, plain_grad = step(layers.PLAIN)(variables["params"])
+  assert conds(layers.PLAIN) == 0
   np.testing.assert_allclose(float(plain_loss), float(tricks_loss), rtol=1e-5)
   for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(plain_grad),
                           jax.tree.leaves(tricks_grad)):
@@ -422,11 +426,12 @@ def test_plain_path_computes_what_the_cpu_tricks_do(name, norm, monkeypatch):
 
 
 def test_init_params_draws_what_the_modules_declare():
-  """layers.init_params (numpy, leaf by leaf) and model.init (the modules'
-  own initializers) give every leaf the same shape and scale."""
+  """xla_cpu.init_variables (numpy, leaf by leaf) and model.init (the
+  modules' own initializers, the plain backend's) give every leaf the same
+  shape and scale."""
   model = get_model_cls("caffenet")(num_outputs=6, width=0.125, head_dim=64)
   shape = (1, 56, 56, 3)
-  ours = layers.init_params(model, shape, seed=0)
+  ours = xla_cpu.init_variables(model, shape, seed=0)
   theirs = model.init(jax.random.key(0), jnp.zeros(shape, jnp.float32))
   flat_ours = dict(jax.tree_util.tree_leaves_with_path(ours))
   flat_theirs = dict(jax.tree_util.tree_leaves_with_path(theirs))
@@ -439,3 +444,17 @@ def test_init_params_draws_what_the_modules_declare():
       assert sa == pytest.approx(sb, rel=0.15), (jax.tree_util.keystr(path), sa, sb)
     else:
       assert (sa == 0) == (sb == 0), jax.tree_util.keystr(path)
+
+
+def test_the_backend_is_chosen_by_platform(monkeypatch):
+  """XLA:CPU's forms on the CPU, the plain ones elsewhere; POSEJAX_PLAIN_XLA=1
+  gives the CPU the plain layer forms but numpy's init (compiling
+  GoogLeNet's model.init takes minutes there)."""
+  monkeypatch.delenv("POSEJAX_PLAIN_XLA", raising=False)
+  assert backends.for_platform("cpu") is backends.XLA_CPU
+  assert backends.for_platform("gpu") is backends.PLAIN
+  assert backends.for_platform("tpu").ops is layers.PLAIN
+  monkeypatch.setenv("POSEJAX_PLAIN_XLA", "1")
+  plain_cpu = backends.for_platform("cpu")
+  assert plain_cpu.ops is layers.PLAIN and not plain_cpu.conditional_update
+  assert plain_cpu.init_variables is xla_cpu.init_variables

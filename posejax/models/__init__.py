@@ -15,6 +15,7 @@ import ml_collections
 import numpy as np
 
 from posejax import geometry
+from posejax.models import layers
 
 FAMILIES = {"caffenet": "caffenet", "googlenet": "googlenet", "vgg16": "vgg",
             "posenet": "posenet", "efficientnet_lite0": "efficientnet"}
@@ -29,10 +30,12 @@ def get_model_cls(name: str):
   return importlib.import_module(f"posejax.models.{FAMILIES[name]}").Model
 
 
-def build(model_config: ml_collections.ConfigDict, target: str):
-  """The Flax module for config.model and the loss's target kind."""
+def build(model_config: ml_collections.ConfigDict, target: str,
+          ops: layers.Ops = layers.PLAIN):
+  """The Flax module for config.model and the loss's target kind, its
+  layers in the forms `ops` (a backends.Backend's; plain by default)."""
   cls = get_model_cls(model_config.name)
-  kwargs = {}
+  kwargs = {"ops": ops}
   pool = model_config.get("pool", 1)  # workdirs from before have none
   if pool != 1:
     if not hasattr(cls, "pool"):

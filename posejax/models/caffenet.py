@@ -27,6 +27,8 @@ class Model(nn.Module):
   dropout: bool = True
   variant: str = "caffe"
   norm: str = "none"
+  # The forms of its convs, ReLUs and max pools (posejax.models.backends).
+  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x, train: bool = False):
@@ -35,16 +37,16 @@ class Model(nn.Module):
     caffe = self.variant == "caffe"
     gn = self.norm == "group"
     drop = 0.5 if self.dropout else 0.0
+    ops = self.ops
     for i, (c, k, s, p, g) in enumerate(_CAFFE if caffe else _TORCHVISION):
-      x = layers.Conv(layers.scaled(c, self.width, g), (k, k), (s, s),
-                      padding=((p, p), (p, p)), feature_group_count=g,
-                      use_bias=not gn, kernel_init=layers.he_normal,
-                      name=f"conv{i + 1}")(x)
+      x = ops.conv(layers.scaled(c, self.width, g), (k, k), (s, s),
+                   padding=((p, p), (p, p)), feature_group_count=g,
+                   use_bias=not gn, name=f"conv{i + 1}")(x)
       if gn:
         x = layers.group_norm(x, f"gn{i + 1}")
-      x = layers.relu(x)
+      x = ops.relu(x)
       if i in (0, 1, 4):
-        x = layers.max_pool(x, 3, 2, ceil=caffe)
+        x = ops.max_pool(x, 3, 2, ceil=caffe)
         if caffe and i < 2 and not gn:  # GroupNorm takes LRN's place
           x = layers.lrn(x)
     if not caffe:

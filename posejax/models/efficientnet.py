@@ -24,10 +24,9 @@ after every conv instead, for training from scratch.
 from __future__ import annotations
 
 import flax.linen as nn
-import jax
 import jax.numpy as jnp
 
-from posejax.models import layers, xla_cpu
+from posejax.models import layers
 
 # What the TF Lite checkpoints were trained on: (x - 127) / 128 on 0-255 RGB
 # ("inception-style" scaling, chosen there for int8 quantization), not
@@ -55,66 +54,6 @@ def same_pads(size: int, kernel: int, stride: int) -> tuple[int, int]:
   return total // 2, total - total // 2
 
 
-def relu6(x):
-  """min(ReLU(x), 6). The ReLU is layers.relu, so on XLA:CPU the stored
-  activation and gradient its custom VJP keeps apply here too."""
-  return jnp.minimum(layers.relu(x), 6.0)
-
-
-def depthwise_taps(x, kernel, stride: int, pads):
-  """Depthwise conv (HWIO kernel [k, k, 1, C]) as k*k strided slices of the
-  padded input, each scaled by its tap's per-channel weights and summed.
-
-  Why: XLA:CPU runs a convolution with feature_group_count = C as a slow
-  generic loop: 365 ms for a 3x3/2 one on [32, 56, 56, 96] against 25 ms
-  here, fwd + bwd 1106 against 116 (the slices' multiply-adds fuse); the
-  demo's train step (batch 32, 112 px) 6.0 -> 1.1 s. Its gradient is
-  autodiff's: a custom VJP (the input gradient as taps over the dilated
-  output gradient, the kernel's through xla_cpu.sum_rows) gained nothing
-  in that step.
-  """
-  k = kernel.shape[0]
-  x = jnp.pad(x, ((0, 0), pads[0], pads[1], (0, 0)))
-  n, h, w, c = x.shape
-  oh, ow = (h - k) // stride + 1, (w - k) // stride + 1
-  out = None
-  for i in range(k):
-    for j in range(k):
-      tap = jax.lax.slice(x, (0, i, j, 0),
-                          (n, i + stride * (oh - 1) + 1,
-                           j + stride * (ow - 1) + 1, c),
-                          (1, stride, stride, 1)) * kernel[i, j, 0]
-      out = tap if out is None else out + tap
-  return out
-
-
-class DepthwiseConv(nn.Module):
-  """layers.Conv's parameters (kernel [k, k, 1, C]) and out_affine for a
-  depthwise conv: depthwise_taps on XLA:CPU, elsewhere the grouped
-  convolution (feature_group_count = C), which cuDNN runs well."""
-  kernel: int
-  stride: int
-  padding: tuple
-
-  @nn.compact
-  def __call__(self, x, out_affine=None):
-    c = x.shape[-1]
-    kernel = self.param("kernel", layers.he_normal,
-                        (self.kernel, self.kernel, 1, c))
-    if out_affine is not None:
-      kernel = kernel * out_affine[0]
-    kernel = kernel.astype(x.dtype)
-    if xla_cpu.enabled():
-      y = depthwise_taps(x, kernel, self.stride, self.padding)
-    else:
-      y = jax.lax.conv_general_dilated(
-          x, kernel, (self.stride,) * 2, self.padding,
-          dimension_numbers=("NHWC", "HWIO", "NHWC"), feature_group_count=c)
-    if out_affine is not None:
-      y = layers.add_bias(y, out_affine[1].astype(y.dtype))
-    return y
-
-
 class ConvBN(nn.Module):
   """conv without bias + frozen BN (+ ReLU6), or + GroupNorm (norm="group");
   depthwise: one kxk filter per channel (features = the input's)."""
@@ -124,6 +63,7 @@ class ConvBN(nn.Module):
   depthwise: bool = False
   act: bool = True
   norm: str = "none"
+  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x):
@@ -131,16 +71,16 @@ class ConvBN(nn.Module):
     if self.norm == "none":
       affine = layers.FrozenBatchNorm(epsilon=BN_EPS, name="bn")(self.features)
     pads = tuple(same_pads(s, self.kernel, self.stride) for s in x.shape[1:3])
-    if self.depthwise:
-      x = DepthwiseConv(self.kernel, self.stride, pads, name="conv")(
-          x, out_affine=affine)
-    else:
-      x = layers.Conv(self.features, (self.kernel, self.kernel),
+    # Depthwise: as many groups as channels, one k x k filter each.
+    groups = x.shape[-1] if self.depthwise else 1
+    x = self.ops.conv(self.features, (self.kernel, self.kernel),
                       (self.stride, self.stride), padding=pads,
-                      use_bias=False, name="conv")(x, out_affine=affine)
+                      feature_group_count=groups, use_bias=False,
+                      name="conv")(x, out_affine=affine)
     if self.norm == "group":
       x = layers.group_norm(x, "gn")
-    return relu6(x) if self.act else x
+    # ReLU6: min(ReLU(x), 6), the ReLU the ops' own.
+    return jnp.minimum(self.ops.relu(x), 6.0) if self.act else x
 
 
 class MBConv(nn.Module):
@@ -155,17 +95,19 @@ class MBConv(nn.Module):
   stride: int
   expand: int
   norm: str = "none"
+  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x):
     y = x
     if self.expand != 1:
-      y = ConvBN(x.shape[-1] * self.expand, 1, norm=self.norm,
+      y = ConvBN(x.shape[-1] * self.expand, 1, norm=self.norm, ops=self.ops,
                  name="expand")(y)
     c = y.shape[-1]
     y = ConvBN(c, self.kernel, self.stride, depthwise=True, norm=self.norm,
-               name="depthwise")(y)
-    y = ConvBN(self.features, 1, act=False, norm=self.norm, name="project")(y)
+               ops=self.ops, name="depthwise")(y)
+    y = ConvBN(self.features, 1, act=False, norm=self.norm, ops=self.ops,
+               name="project")(y)
     if self.stride == 1 and x.shape[-1] == self.features:
       y = y + x
     return y
@@ -179,6 +121,8 @@ class Model(nn.Module):
   dropout: bool = True
   variant: str = "lite"
   norm: str = "none"
+  # The forms of its convs and ReLUs (posejax.models.backends).
+  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x, train: bool = False):
@@ -189,14 +133,15 @@ class Model(nn.Module):
     # Multiples of 8, as EfficientNet's round_filters (the same at width 1,
     # where the weights load); the width is for small from-scratch runs.
     ch = lambda c: c if self.width == 1.0 else layers.scaled(c, self.width, 8)
-    x = ConvBN(ch(STEM), 3, 2, norm=self.norm, name="stem")(x)
+    x = ConvBN(ch(STEM), 3, 2, norm=self.norm, ops=self.ops, name="stem")(x)
     i = 0
     for kernel, stride, expand, channels, repeats in STAGES:
       for r in range(repeats):
         x = MBConv(ch(channels), kernel, stride if r == 0 else 1, expand,
-                   self.norm, name=f"block{i}")(x)
+                   self.norm, self.ops, name=f"block{i}")(x)
         i += 1
-    x = ConvBN(ch(HEAD), 1, norm=self.norm, name="conv_head")(x)
+    x = ConvBN(ch(HEAD), 1, norm=self.norm, ops=self.ops,
+               name="conv_head")(x)
     x = jnp.mean(x, axis=(1, 2))
     extras = {"pre_logits": x}
     # Lite0's own classifier dropout (0.2), where the preset asks for one.

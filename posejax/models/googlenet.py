@@ -41,6 +41,7 @@ class ConvBlock(nn.Module):
   stride: int = 1
   bn: bool = False
   norm: str = "none"
+  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x):
@@ -48,14 +49,13 @@ class ConvBlock(nn.Module):
     affine = None
     if self.bn and self.norm == "none":
       affine = layers.FrozenBatchNorm(epsilon=1e-3, name="bn")(self.features)
-    x = layers.Conv(self.features, (self.kernel, self.kernel),
-                    (self.stride, self.stride), padding=((p, p), (p, p)),
-                    use_bias=not self.bn and self.norm == "none",
-                    kernel_init=layers.he_normal,
-                    name="conv")(x, out_affine=affine)
+    x = self.ops.conv(self.features, (self.kernel, self.kernel),
+                      (self.stride, self.stride), padding=((p, p), (p, p)),
+                      use_bias=not self.bn and self.norm == "none",
+                      name="conv")(x, out_affine=affine)
     if self.norm == "group":
       x = layers.group_norm(x, "gn")
-    return layers.relu(x)
+    return self.ops.relu(x)
 
 
 class Inception(nn.Module):
@@ -63,12 +63,14 @@ class Inception(nn.Module):
   width: float
   bn: bool
   norm: str = "none"
+  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x):
     c1, c3r, c3, c5r, c5, cp = (layers.scaled(c, self.width)
                                 for c in self.channels)
-    block = lambda *a, **k: ConvBlock(*a, bn=self.bn, norm=self.norm, **k)
+    block = lambda *a, **k: ConvBlock(*a, bn=self.bn, norm=self.norm,
+                                      ops=self.ops, **k)
     b1 = block(c1, 1, name="branch1")(x)
     b2 = block(c3r, 1, name="branch2_0")(x)
     b2 = block(c3, 3, name="branch2_1")(b2)
@@ -76,7 +78,7 @@ class Inception(nn.Module):
     # torchvision's GoogLeNet has a 3x3 here (a known deviation it keeps
     # for its released weights); BVLC's is 5x5.
     b3 = block(c5, 3 if self.bn else 5, name="branch3_1")(b3)
-    b4 = layers.max_pool(x, 3, 1, pad=1)
+    b4 = self.ops.max_pool(x, 3, 1, pad=1)
     b4 = block(cp, 1, name="branch4_1")(b4)
     return jnp.concatenate([b1, b2, b3, b4], axis=-1)
 
@@ -88,6 +90,7 @@ class AuxHead(nn.Module):
   dropout: float
   bn: bool
   norm: str = "none"
+  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x, train: bool):
@@ -96,7 +99,7 @@ class AuxHead(nn.Module):
     else:
       x = layers.avg_pool(x, 5, 3)
     x = ConvBlock(layers.scaled(128, self.width), 1, bn=self.bn,
-                  norm=self.norm, name="conv")(x)
+                  norm=self.norm, ops=self.ops, name="conv")(x)
     x = nn.relu(nn.Dense(layers.scaled(1024, self.width),
                          kernel_init=layers.he_normal,
                          name="fc1")(layers.flatten_chw(x)))
@@ -124,6 +127,8 @@ class Model(nn.Module):
   # pan, which only shifts the image, is not lost to the convolutions'
   # shift invariance and the global mean.
   coords: bool = False
+  # The forms of its convs, ReLUs and max pools (posejax.models.backends).
+  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x, train: bool = False):
@@ -135,28 +140,30 @@ class Model(nn.Module):
     lrn = not bn and self.norm == "none"  # GroupNorm takes LRN's place
     w = self.width
     head_dim = layers.scaled(self.head_dim, w)
-    block = lambda *a, **k: ConvBlock(*a, bn=bn, norm=self.norm, **k)
+    ops = self.ops
+    block = lambda *a, **k: ConvBlock(*a, bn=bn, norm=self.norm, ops=ops, **k)
     if self.coords:
       x = layers.add_coords(x)
     x = block(layers.scaled(64, w), 7, 2, name="conv1")(x)
-    x = layers.max_pool(x, 3, 2)
+    x = ops.max_pool(x, 3, 2)
     if lrn:
       x = layers.lrn(x)
     x = block(layers.scaled(64, w), 1, name="conv2")(x)
     x = block(layers.scaled(192, w), 3, name="conv3")(x)
     if lrn:
       x = layers.lrn(x)
-    x = layers.max_pool(x, 3, 2)
+    x = ops.max_pool(x, 3, 2)
     extras = {}
     for name, channels in _INCEPTION.items():
       if name in ("4a", "5a"):
-        x = layers.max_pool(x, 2 if (bn and name == "5a") else 3, 2)
-      x = Inception(channels, w, bn, self.norm, name=f"inception{name}")(x)
+        x = ops.max_pool(x, 2 if (bn and name == "5a") else 3, 2)
+      x = Inception(channels, w, bn, self.norm, ops,
+                    name=f"inception{name}")(x)
       if name in ("4a", "4d"):
         aux = "aux1" if name == "4a" else "aux2"
         extras[aux] = AuxHead(self.num_outputs, w, head_dim,
                               0.7 if self.dropout else 0.0, bn, self.norm,
-                              name=aux)(x, train)
+                              ops, name=aux)(x, train)
     if self.pool == 1:
       x = jnp.mean(x, axis=(1, 2))
     else:

@@ -1,19 +1,24 @@
 """Building blocks the model families share: Caffe's LRN and ceil-mode
-pooling, torchvision's adaptive average pooling, and the paper's pose head.
+pooling, torchvision's adaptive average pooling, the paper's pose head, and
+`Ops`, the forms of the layers a backend may run differently.
+
+Everything here is the plain flax/lax form. A model takes its convolutions,
+ReLUs and max pools from its `ops` field (PLAIN by default), so the trainer
+can hand it XLA:CPU's forms (posejax.models.backends) without the model
+knowing; the numbers and the parameter tree are the same either way.
 
 Layouts are NHWC; converters (posejax.models.convert_torch) handle torch's NCHW.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-
-from posejax.models import xla_cpu
 
 # He init keeps activations from shrinking through 8-22 ReLU layers when a
 # model trains from scratch (flax's default lecun_normal halves variance per
@@ -54,8 +59,10 @@ def _ceil_pads(size: int, window: int, stride: int, pad: int):
   return (pad, pad + extra)
 
 
-def max_pool(x, window: int, stride: int, pad: int = 0, ceil: bool = True):
-  """Max pooling as Caffe (ceil_mode) or floor mode, padding with -inf."""
+def pool_padding(x, window: int, stride: int, pad: int = 0,
+                 ceil: bool = True):
+  """x padded with -inf for Caffe's ceil-mode (or floor-mode) max pooling,
+  so that a VALID pool over the result is the layer's pool."""
   if ceil:
     pads = (_ceil_pads(x.shape[1], window, stride, pad),
             _ceil_pads(x.shape[2], window, stride, pad))
@@ -65,24 +72,17 @@ def max_pool(x, window: int, stride: int, pad: int = 0, ceil: bool = True):
   if top or bottom or left or right:
     x = jnp.pad(x, ((0, 0), (top, bottom), (left, right), (0, 0)),
                 constant_values=-jnp.inf)
-  if xla_cpu.enabled():
-    return xla_cpu.max_pool_valid(x, window, stride)
-  # nn.max_pool is this reduce_window. By keyword, as ONNX converters that
-  # patch flax.linen's pooling (jax2onnx) call it, and then emit one MaxPool
-  # (their generic reduce_window is a 4-D pool ONNX Runtime lacks).
+  return x
+
+
+def max_pool(x, window: int, stride: int, pad: int = 0, ceil: bool = True):
+  """Max pooling as Caffe (ceil_mode) or floor mode, padding with -inf."""
+  x = pool_padding(x, window, stride, pad, ceil)
+  # By keyword, as ONNX converters that patch flax.linen's pooling
+  # (jax2onnx) call it, and then emit one MaxPool (their generic
+  # reduce_window is a 4-D pool ONNX Runtime lacks).
   return nn.max_pool(x, window_shape=(window, window),
                      strides=(stride, stride), padding="VALID")
-
-
-def relu(x: jax.Array) -> jax.Array:
-  """nn.relu; on XLA:CPU its stored form (xla_cpu.relu)."""
-  return xla_cpu.relu(x) if xla_cpu.enabled() else nn.relu(x)
-
-
-def add_bias(y: jax.Array, bias: jax.Array) -> jax.Array:
-  """y + bias over the last axis; on XLA:CPU its bias gradient is
-  xla_cpu.sum_rows's."""
-  return xla_cpu.add_bias(y, bias) if xla_cpu.enabled() else y + bias
 
 
 def avg_pool(x, window: int, stride: int):
@@ -132,8 +132,10 @@ def flatten_chw(x):
 class Conv(nn.Module):
   """nn.Conv's parameters (HWIO `kernel`, `bias`) and forward, NHWC.
 
-  Its own module only so the bias add is add_bias: the same parameter tree
-  as nn.Conv (checkpoints and posejax.models.convert_torch are unchanged).
+  Its own module for out_affine (a frozen BatchNorm folded in) and so a
+  backend can replace `convolve` and `add_bias` (posejax.models.xla_cpu.Conv)
+  keeping nn.Conv's parameter tree (checkpoints and convert_torch load as
+  they are). feature_group_count = the input's channels is a depthwise conv.
   """
   features: int
   kernel_size: Sequence[int]
@@ -148,28 +150,32 @@ class Conv(nn.Module):
     """conv(x) [+ bias]; with out_affine=(scale, shift), conv(x) * scale + shift.
 
     The per-output-channel affine is folded into the kernel (kernel * scale)
-    and the shift added with add_bias, so a frozen BatchNorm after the conv
+    and the shift added as a bias, so a frozen BatchNorm after the conv
     costs no pass over the activations, and its parameters' gradients come
-    from weight-sized products and one xla_cpu.sum_rows instead of two
-    reductions
-    over N*H*W (XLA:CPU's slowest ops in GoogLeNet's step).
+    from weight-sized products and one bias-gradient sum instead of two
+    reductions over N*H*W (XLA:CPU's slowest ops in GoogLeNet's step).
     """
     in_features = x.shape[-1] // self.feature_group_count
     kernel = self.param("kernel", self.kernel_init,
                         (*self.kernel_size, in_features, self.features))
     if out_affine is not None:
       kernel = kernel * out_affine[0]
-    y = jax.lax.conv_general_dilated(
-        x, kernel.astype(x.dtype), tuple(self.strides),
-        [tuple(p) for p in self.padding],
-        dimension_numbers=("NHWC", "HWIO", "NHWC"),
-        feature_group_count=self.feature_group_count)
+    y = self.convolve(x, kernel.astype(x.dtype))
     if self.use_bias:
       bias = self.param("bias", nn.initializers.zeros, (self.features,))
-      y = add_bias(y, bias.astype(y.dtype))
+      y = self.add_bias(y, bias.astype(y.dtype))
     if out_affine is not None:
-      y = add_bias(y, out_affine[1].astype(y.dtype))
+      y = self.add_bias(y, out_affine[1].astype(y.dtype))
     return y
+
+  def convolve(self, x, kernel):
+    return jax.lax.conv_general_dilated(
+        x, kernel, tuple(self.strides), [tuple(p) for p in self.padding],
+        dimension_numbers=("NHWC", "HWIO", "NHWC"),
+        feature_group_count=self.feature_group_count)
+
+  def add_bias(self, y, bias):
+    return y + bias
 
 
 class FrozenBatchNorm(nn.Module):
@@ -209,39 +215,6 @@ class PoseHead(nn.Module):
     return nn.Dense(self.num_outputs, kernel_init=out_init, name="fc_out")(x)
 
 
-def init_params(model: nn.Module, input_shape, seed: int):
-  """Variables for `model` drawn with numpy, leaf by leaf.
-
-  Same distributions as the modules declare (He-normal kernels, N(0, 0.01)
-  for fc_out, zero biases, unit BN scale/variance), but without running
-  `model.init` through XLA: on this 2-core CPU jit-compiling GoogLeNet's
-  init took 4 minutes and running it eagerly 1-2 (one small compile per
-  parameter shape). Each leaf's generator is seeded by (seed, its path), so
-  adding a layer does not change the others' initial values.
-  """
-  import zlib  # pylint: disable=g-import-not-at-top
-  import numpy as np  # pylint: disable=g-import-not-at-top
-  shapes = jax.eval_shape(
-      lambda: model.init(jax.random.key(0), jnp.zeros(input_shape, jnp.float32)))
-
-  def leaf(path, spec):
-    keys = [getattr(k, "key", str(k)) for k in path]
-    name = "/".join(keys)
-    rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
-    shape = spec.shape
-    if keys[-1] == "kernel":
-      fan_in = int(np.prod(shape[:-1]))
-      std = 0.01 if "fc_out" in keys else np.sqrt(2.0 / fan_in)
-      value = rng.normal(0.0, std, shape)
-    elif keys[-1] in ("scale", "var"):
-      value = np.ones(shape)
-    else:  # bias, BN bias and mean
-      value = np.zeros(shape)
-    return jnp.asarray(value.astype(spec.dtype))
-
-  return jax.tree_util.tree_map_with_path(leaf, shapes)
-
-
 VARIANTS = ("caffe", "torchvision")
 # config.model.norm: "none" keeps the variant's own layout (Caffe's LRN,
 # torchvision's frozen BN); "group" puts a GroupNorm after every conv, for
@@ -270,3 +243,17 @@ def check_variant(family: str, variant: str) -> None:
   """Every family has Caffe's layout and torchvision's (for its weights)."""
   if variant not in VARIANTS:
     raise ValueError(f"{family} variant {variant!r}: use caffe or torchvision")
+
+
+@dataclasses.dataclass(frozen=True)
+class Ops:
+  """The layers a backend may run in another form: a model builds its
+  convolutions (`conv`, a module with Conv's parameters and arguments), its
+  conv activations (`relu`) and its max pools (`max_pool(x, window, stride,
+  pad=0, ceil=True)`) from these. posejax.models.backends picks them."""
+  conv: type = Conv
+  relu: Callable = nn.relu
+  max_pool: Callable = max_pool
+
+
+PLAIN = Ops()

@@ -27,6 +27,8 @@ class Model(nn.Module):
   dropout: bool = True
   variant: str = "caffe"
   norm: str = "none"
+  # The forms of its convs, ReLUs and max pools (posejax.models.backends).
+  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x, train: bool = False):
@@ -36,20 +38,20 @@ class Model(nn.Module):
     drop = 0.5 if self.dropout else 0.0
     head_dim = layers.scaled(self.head_dim, self.width)
     extras = {}
+    ops = self.ops
     for b, block in enumerate(BLOCKS):
       for i, c in enumerate(block):
-        x = layers.Conv(layers.scaled(c, self.width), (3, 3),
-                        padding=((1, 1), (1, 1)), use_bias=not gn,
-                        kernel_init=layers.he_normal,
-                        name=f"conv{b + 1}_{i + 1}")(x)
+        x = ops.conv(layers.scaled(c, self.width), (3, 3),
+                     padding=((1, 1), (1, 1)), use_bias=not gn,
+                     name=f"conv{b + 1}_{i + 1}")(x)
         if gn:
           x = layers.group_norm(x, f"gn{b + 1}_{i + 1}")
-        x = layers.relu(x)
-      x = layers.max_pool(x, 2, 2, ceil=False)
+        x = ops.relu(x)
+      x = ops.max_pool(x, 2, 2, ceil=False)
       if b == 3:
         extras["aux1"] = AuxHead(self.num_outputs, self.width, head_dim,
                                  0.7 if self.dropout else 0.0, False,
-                                 self.norm, name="aux1")(x, train)
+                                 self.norm, ops, name="aux1")(x, train)
     if self.variant == "torchvision":
       x = layers.adaptive_avg_pool(x, (7, 7))
     x = layers.flatten_chw(x)

@@ -1,52 +1,28 @@
-"""XLA:CPU workarounds, behind one switch (`enabled`).
+"""XLA:CPU's forms of the layers and of the train step's sums.
 
 XLA's CPU backend runs some ops far slower than their arithmetic needs:
 reduce_window's gradient, long sums, cheap producers fused into every
-consumer, independent micro-batches scheduled side by side. Each function
-here is the same computation in a form it runs well; each says why and what
-it measured (docs/performance.md). The models call them through
-posejax.models.layers (`max_pool`, `relu`, `add_bias`), which take the
-plain op when `enabled()` is false; tests/test_models.py checks that both
-paths give the same outputs and gradients.
+consumer, independent micro-batches scheduled side by side, grouped
+convolutions, compiling an init. Each function here is the same
+computation in a form it runs well; each says why and what it measured
+(docs/performance.md). Nothing in posejax.models' families imports this
+module: posejax.models.backends hands its forms (OPS, and the step's
+sum_rows, after and init_variables) to the trainer and the predictor on
+the CPU, and the plain ones elsewhere. tests/test_models.py checks that
+both give the same outputs and gradients.
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
-import os
+import zlib
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-
-_PLAIN = [False]
-
-
-@contextlib.contextmanager
-def plain_forms():
-  """Traces inside it take the plain forms on any backend: what a graph
-  exported for another runtime (ONNX) must hold."""
-  before, _PLAIN[0] = _PLAIN[0], True
-  try:
-    yield
-  finally:
-    _PLAIN[0] = before
-
-
-def enabled() -> bool:
-  """Whether the workarounds apply (read at trace time).
-
-  They exist for XLA's CPU backend alone (each says why below). On a GPU or
-  TPU every one of them is its plain form: nn.max_pool's reduce_window,
-  jnp.sum, nn.relu, y + bias and no conditional, because a conditional
-  there syncs with the host and cuDNN and XLA:GPU fuse the plain ops well.
-  POSEJAX_PLAIN_XLA=1 takes the plain path on the CPU too, so a test can
-  check that both paths compute the same thing.
-  """
-  return (jax.default_backend() == "cpu" and not _PLAIN[0]
-          and os.environ.get("POSEJAX_PLAIN_XLA", "") != "1")
+from posejax.models import layers
 
 
 def _pool_taps(x, window: int, stride: int, out_hw):
@@ -157,8 +133,6 @@ def sum_rows(x: jax.Array) -> jax.Array:
   float64 sum (docs/performance.md).
   """
   x = x.reshape(-1, x.shape[-1])
-  if not enabled():
-    return x.sum(0)
   while x.shape[0] > 32:
     if x.shape[0] % 32:
       x = jnp.pad(x, ((0, -x.shape[0] % 32), (0, 0)))
@@ -175,16 +149,13 @@ def _plus_zero(v):  # x again; a different jaxpr, or jax inlines the cond
 
 
 def _through_conditional(x: jax.Array, token) -> jax.Array:
-  """x out of a conditional on `token() == token()`, on CPU only.
+  """x out of a conditional on `token() == token()`.
 
   Both branches return x (x + 0 in the other, as jax inlines a cond whose
   branches are the same), so the predicate, false only when the token is
   NaN, changes nothing but a zero's sign; it only has to be unknown at
-  compile time. Other backends get x: a GPU conditional would sync with
-  the host.
+  compile time. CPU only: a GPU conditional would sync with the host.
   """
-  if not enabled():
-    return x
   value = token()
   return jax.lax.cond(value == value, _same, _plus_zero, x)
 
@@ -264,3 +235,82 @@ def _add_bias_bwd(bias_like, g):
 
 
 add_bias.defvjp(_add_bias_fwd, _add_bias_bwd)
+
+
+def max_pool(x, window: int, stride: int, pad: int = 0, ceil: bool = True):
+  """layers.max_pool, its VALID pool as max_pool_valid."""
+  return max_pool_valid(layers.pool_padding(x, window, stride, pad, ceil),
+                        window, stride)
+
+
+def depthwise_taps(x, kernel, stride: int, padding):
+  """Depthwise conv (HWIO kernel [k, k, 1, C]) as k*k strided slices of the
+  padded input, each scaled by its tap's per-channel weights and summed.
+
+  Why: XLA:CPU runs a convolution with feature_group_count = C as a slow
+  generic loop: 365 ms for a 3x3/2 one on [32, 56, 56, 96] against 25 ms
+  here, fwd + bwd 1106 against 116 (the slices' multiply-adds fuse);
+  EffPose's demo train step (batch 32, 112 px) 6.0 -> 1.1 s. Its gradient
+  is autodiff's: a custom VJP (the input gradient as taps over the dilated
+  output gradient) gained nothing in that step.
+  """
+  k = kernel.shape[0]
+  x = jnp.pad(x, ((0, 0), tuple(padding[0]), tuple(padding[1]), (0, 0)))
+  n, h, w, c = x.shape
+  oh, ow = (h - k) // stride + 1, (w - k) // stride + 1
+  out = None
+  for i in range(k):
+    for j in range(k):
+      tap = jax.lax.slice(x, (0, i, j, 0),
+                          (n, i + stride * (oh - 1) + 1,
+                           j + stride * (ow - 1) + 1, c),
+                          (1, stride, stride, 1)) * kernel[i, j, 0]
+      out = tap if out is None else out + tap
+  return out
+
+
+class Conv(layers.Conv):
+  """layers.Conv with its bias gradient summed by sum_rows (add_bias) and a
+  depthwise conv (one filter per input channel) as depthwise_taps."""
+
+  def convolve(self, x, kernel):
+    c = x.shape[-1]
+    if self.feature_group_count == c > 1 and self.strides[0] == self.strides[1]:
+      return depthwise_taps(x, kernel, self.strides[0], self.padding)
+    return super().convolve(x, kernel)
+
+  def add_bias(self, y, bias):
+    return add_bias(y, bias)
+
+
+OPS = layers.Ops(conv=Conv, relu=relu, max_pool=max_pool)
+
+
+def init_variables(model: nn.Module, input_shape, seed: int):
+  """Variables for `model` drawn with numpy, leaf by leaf.
+
+  Same distributions as the modules declare (He-normal kernels, N(0, 0.01)
+  for fc_out, zero biases, unit BN scale/variance), but without running
+  `model.init` through XLA: on this 2-core CPU jit-compiling GoogLeNet's
+  init took 4 minutes and running it eagerly 1-2 (one small compile per
+  parameter shape). Each leaf's generator is seeded by (seed, its path), so
+  adding a layer does not change the others' initial values.
+  """
+  shapes = jax.eval_shape(
+      lambda: model.init(jax.random.key(0), jnp.zeros(input_shape, jnp.float32)))
+
+  def leaf(path, spec):
+    keys = [getattr(k, "key", str(k)) for k in path]
+    rng = np.random.default_rng([seed, zlib.crc32("/".join(keys).encode())])
+    shape = spec.shape
+    if keys[-1] == "kernel":
+      fan_in = int(np.prod(shape[:-1]))
+      std = 0.01 if "fc_out" in keys else np.sqrt(2.0 / fan_in)
+      value = rng.normal(0.0, std, shape)
+    elif keys[-1] in ("scale", "var"):
+      value = np.ones(shape)
+    else:  # bias, BN bias and mean
+      value = np.zeros(shape)
+    return jnp.asarray(value.astype(spec.dtype))
+
+  return jax.tree_util.tree_map_with_path(leaf, shapes)
