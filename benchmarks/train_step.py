@@ -8,10 +8,10 @@
 One step = forward + backward + optimizer update of a full batch (`--batch`
 images, split into `--accum` micro-batches whose gradients are summed before
 the one update, as config.accum_steps does). The JAX side is the project's
-own step: posejax.train.make_train_step over the experiment config
+own step: posejax.training.step.make_train_step over the experiment config
 (configs/<model>pose.py, paper preset: SGD + momentum, weight decay,
 per-layer rate multipliers, aux heads, non-finite guard), jitted as
-train.compile_step does (the state donated). The PyTorch side is
+step.compile_step does (the state donated). The PyTorch side is
 benchmarks/torch_models.py's torchvision-layout network with the same pose
 heads, SGD + momentum and weight decay, BatchNorm frozen as posejax
 freezes it. Both run the models' variant="torchvision" layer layout, so the
@@ -88,7 +88,9 @@ def jax_step(args):
   import jax.numpy as jnp
   import numpy as np
   from posejax import geometry, models, train
+  from posejax.models import backends
   from posejax.training import losses, optim
+  from posejax.training import step as step_lib
 
   path = (pathlib.Path(__file__).resolve().parents[1] / "configs" /
           f"{_CONFIGS[args.model]}.py")
@@ -104,17 +106,19 @@ def jax_step(args):
   config.batch_size = args.batch
   config.accum_steps = args.accum
 
-  model = models.build(config.model, losses.target_kind(config.loss))
-  state, tx, sched = train.init_state(
-      config, model,
-      lambda p: optim.make(config.optim, p, 1000, max(config.total_steps, 1000)),
-      1000)
-  step_fn = train.make_train_step(config, model, tx, sched)
+  kind = losses.target_kind(config.loss)
+  backend = backends.for_platform()
+  model = models.build(config.model, kind, backend.ops)
+  state, tx, sched = step_lib.init_state(
+      config, model, backend,
+      lambda p: optim.make(config.optim, p, 1000, max(config.total_steps, 1000)))
+  step_fn = step_lib.make_train_step(config, kind, model, backend, tx, sched)
   if args.dtype == "bfloat16":
     step = jax.jit(_bf16_step(step_fn), donate_argnums=(0,))
   else:  # exactly what posejax.train runs
     mesh = jax.make_mesh((1,), ("data",), devices=jax.devices()[:1])
-    step = train.compile_step(config, model, tx, sched, mesh)[0]
+    step = step_lib.compile_step(config, kind, model, backend, tx, sched,
+                                 mesh)[0]
 
   rng = np.random.default_rng(0)
   # Unit-scale inputs: at mean-subtracted pixel scale (std ~50) a from-

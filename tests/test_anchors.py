@@ -143,23 +143,25 @@ def test_total_loss_adds_each_heads_anchor_cross_entropy():
   pose = jnp.asarray(losses.targets(labels, "pose6"))
   uniform = {"main": {"position": jnp.zeros((4, 2))},
              "aux1": {"position": jnp.zeros((4, 2))}}
-  plain, _ = losses.total_loss(pose, {"aux1": pose}, labels, _loss_config())
+  plain, _ = losses.total_loss(pose, {"aux1": pose}, labels, _loss_config(),
+                               "pose6")
   total, parts = losses.total_loss(pose, {"aux1": pose}, labels,
-                                   _loss_config(), None, None, uniform, a)
+                                   _loss_config(), "pose6", None, None,
+                                   uniform, a)
   np.testing.assert_allclose(parts["main_anchor"], np.log(2), rtol=1e-6)
   np.testing.assert_allclose(total - plain, (1 + 0.3) * np.log(2), rtol=1e-5)
   # Logits that pick each label's nearest anchor cost ~0; the wrong ones a lot.
   right = jnp.asarray([[9.0, -9], [-9, 9], [-9, 9], [9, -9]])
   _, parts = losses.total_loss(pose, {"aux1": pose}, labels, _loss_config(),
-                               None, None, {"main": {"position": right}}, a)
+                               "pose6", None, None, {"main": {"position": right}}, a)
   assert float(parts["main_anchor"]) < 1e-6
   _, parts = losses.total_loss(pose, {"aux1": pose}, labels, _loss_config(),
-                               None, None, {"main": {"position": -right}}, a)
+                               "pose6", None, None, {"main": {"position": -right}}, a)
   assert float(parts["main_anchor"]) > 17
   # anchor_weight 0 keeps the parts but adds nothing.
   zero, _ = losses.total_loss(pose, {"aux1": pose}, labels,
-                              _loss_config(anchor_weight=0.0), None, None,
-                              uniform, a)
+                              _loss_config(anchor_weight=0.0), "pose6", None,
+                              None, uniform, a)
   np.testing.assert_allclose(zero, plain, rtol=1e-6)
 
 
@@ -172,12 +174,12 @@ def test_total_loss_scores_the_heading_against_its_nearest_rotation_anchor():
   a = (anchors.AnchorSet("rotation", (4, 5), centres),)
   pose = jnp.asarray(losses.targets(labels, "pose7sc"))
   right = jnp.asarray([[9.0, -9], [-9, 9]])
-  _, parts = losses.total_loss(pose, {}, labels, config, None, None,
-                               {"main": {"rotation": right}}, a)
+  _, parts = losses.total_loss(pose, {}, labels, config, "pose7sc", None,
+                               None, {"main": {"rotation": right}}, a)
   assert float(parts["main_rotation_anchor"]) < 1e-6
   assert "main_anchor" not in parts
-  _, parts = losses.total_loss(pose, {}, labels, config, None, None,
-                               {"main": {"rotation": -right}}, a)
+  _, parts = losses.total_loss(pose, {}, labels, config, "pose7sc", None,
+                               None, {"main": {"rotation": -right}}, a)
   assert float(parts["main_rotation_anchor"]) > 17
 
 
@@ -229,14 +231,15 @@ def test_build_widens_every_head_by_the_anchor_count():
 
 
 def test_rotation_anchors_with_the_euler_target_are_refused_with_the_fix():
-  from posejax import configlib, train  # pylint: disable=g-import-not-at-top
+  from posejax import configlib  # pylint: disable=g-import-not-at-top
+  from posejax.training import validation  # pylint: disable=g-import-not-at-top
   config = configlib.load("configs/googlepose.py:preset=demo,scene_dir=x",
                           [("loss.rotation", "euler")])
   with pytest.raises(configlib.ConfigError,
                      match=r"rotation_anchors=16 .* pose6 .* "
                            r"--config.model.rotation_anchors=0"):
-    train._check_config(config, 1, 1)
+    validation.check_config(config, 1, 1)
   config = configlib.load("configs/googlepose.py:preset=demo,scene_dir=x",
                           [("loss.rotation", "euler"),
                            ("model.rotation_anchors", "0")])
-  train._check_config(config, 1, 1)
+  validation.check_config(config, 1, 1)

@@ -13,7 +13,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).parent))
 import test_train as tt  # pylint: disable=wrong-import-position
 
 from posejax import configlib  # pylint: disable=wrong-import-position
-from posejax.training import input_pipeline  # pylint: disable=wrong-import-position
+from posejax.training import input_pipeline, preprocessing  # pylint: disable=wrong-import-position
 
 
 @pytest.fixture(scope="module")
@@ -138,12 +138,12 @@ def test_process_parts_assemble_the_one_process_batch(scene):
 
 def test_center_crop_and_mean_subtraction():
   img = np.arange(6 * 6 * 3, dtype=np.uint8).reshape(6, 6, 3)
-  crop = input_pipeline.center_crop(img, 4)
+  crop = preprocessing.center_crop(img, 4)
   np.testing.assert_array_equal(crop, img[1:5, 1:5])
-  x = input_pipeline.normalize(crop, [1.0, 2.0, 3.0], (2.0, 2.0, 2.0))
+  x = preprocessing.normalize(crop, [1.0, 2.0, 3.0], (2.0, 2.0, 2.0))
   np.testing.assert_allclose(x[0, 0], (crop[0, 0] - [1, 2, 3]) / 2)
   with pytest.raises(input_pipeline.DataError, match="larger"):
-    input_pipeline.center_crop(img, 8)
+    preprocessing.center_crop(img, 8)
 
 
 def test_resize_is_pils_antialiased_bilinear():
@@ -151,11 +151,11 @@ def test_resize_is_pils_antialiased_bilinear():
   rng = np.random.default_rng(0)
   img = rng.uniform(0, 255, (112, 112, 3)).astype(np.float32)
   for side in (84, 56, 150):
-    ours = input_pipeline.resize_square(img, side)
+    ours = preprocessing.resize_square(img, side)
     pil = np.stack([np.asarray(Image.fromarray(img[..., c], mode="F").resize(
         (side, side), Image.Resampling.BILINEAR)) for c in range(3)], -1)
     np.testing.assert_allclose(ours, pil, atol=1e-3)
-  w = input_pipeline.resize_weights(112, 84)
+  w = preprocessing.resize_weights(112, 84)
   np.testing.assert_allclose(w.sum(axis=1), 1, rtol=1e-6)
 
 
@@ -167,10 +167,10 @@ def test_input_size_resizes_the_crop_the_net_sees(scene):
   plain = input_pipeline.train_dataset(_config(scene, **{
       "data.real_fraction": 1.0}), sources, [0.0, 0.0, 0.0])[0]
   np.testing.assert_allclose(
-      batch["image"], input_pipeline.resize_square(plain["image"], 40),
+      batch["image"], preprocessing.resize_square(plain["image"], 40),
       atol=1e-4)
   with pytest.raises(input_pipeline.DataError, match="input_size"):
-    input_pipeline.net_side(_config(scene, **{"data.input_size": -1}))
+    preprocessing.net_side(_config(scene, **{"data.input_size": -1}))
 
 
 def test_missing_shards_name_the_file(tmp_path):
@@ -196,17 +196,17 @@ def _textured_room():
 
 
 def test_turned_crop_is_what_the_turned_camera_renders():
-  from posejax import geometry, render  # pylint: disable=g-import-not-at-top
-  cam = geometry.Pinhole(128, 128, 134.2, 133.9, 64.5, 64.0)
+  from posejax import camera, geometry, render  # pylint: disable=g-import-not-at-top
+  cam = camera.Pinhole(128, 128, 134.2, 133.9, 64.5, 64.0)
   r_wc, p = geometry.matrix_from_euler([4.0, 30.0, 1.0]), np.array([1.0, 2, 1])
   turn = geometry.camera_turn(np.array([1.5, -2.5, 2.0]))
   scene = _textured_room()
   with render.Renderer(cam) as renderer:
     seen, _ = renderer.render(scene, r_wc, p, flat=True)
     truth, _ = renderer.render(scene, r_wc @ turn, p, flat=True)
-  warped = input_pipeline.turned_crop(seen, cam.K, turn, 112)
-  target = input_pipeline.center_crop(truth, 112).astype(np.float32)
-  unturned = input_pipeline.center_crop(seen, 112).astype(np.float32)
+  warped = preprocessing.turned_crop(seen, cam.K, turn, 112)
+  target = preprocessing.center_crop(truth, 112).astype(np.float32)
+  unturned = preprocessing.center_crop(seen, 112).astype(np.float32)
   err = np.abs(warped - target).mean()
   # Bilinear resampling of a rendered image: a few levels of 255, against
   # tens for the same crop not turned.
@@ -214,7 +214,7 @@ def test_turned_crop_is_what_the_turned_camera_renders():
   assert np.abs(unturned - target).mean() > 8 * err
   # The identity turn is the plain centre crop.
   np.testing.assert_allclose(
-      input_pipeline.turned_crop(seen, cam.K, np.eye(3), 112), unturned,
+      preprocessing.turned_crop(seen, cam.K, np.eye(3), 112), unturned,
       atol=1e-3)
 
 

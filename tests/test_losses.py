@@ -59,11 +59,12 @@ def test_learned_weighting_is_kendall_2017():
   params = {"s_x": jnp.asarray(0.5), "s_q": jnp.asarray(-1.0)}
   pred = jnp.asarray([[0.0, 0, 0, 1, 0, 0, 0]])
   target = jnp.asarray([[3.0, 4, 0, 0, 1, 0, 0]])
-  got = losses.head_loss(pred, target, c, params)[0]
+  kind = losses.target_kind(c)
+  got = losses.head_loss(pred, target, c, kind, params)[0]
   lq = np.sqrt(2.0)
   assert float(got) == pytest.approx(5 * np.exp(-0.5) + 0.5 + lq * np.exp(1.0) - 1.0,
                                      rel=1e-5)
-  g = jax.grad(lambda p: losses.head_loss(pred, target, c, p)[0])(params)
+  g = jax.grad(lambda p: losses.head_loss(pred, target, c, kind, p)[0])(params)
   assert float(g["s_x"]) != 0 and float(g["s_q"]) != 0
 
 
@@ -73,12 +74,12 @@ def test_aux_heads_are_weighted_by_key_and_a_typo_is_an_error():
   pose = jnp.zeros((2, 6))
   extras = {"aux1": jnp.ones((2, 6)), "pre_logits": jnp.ones((2, 8))}
   total, parts = losses.total_loss(pose, extras, jnp.asarray(labels),
-                                   _cfg(aux_weights={"aux1": 0.3}))
+                                   _cfg(aux_weights={"aux1": 0.3}), "pose6")
   assert float(parts["main"]) == pytest.approx(0.0, abs=1e-6)
   assert float(total) == pytest.approx(0.3 * 6 / 2, rel=1e-5)
   with pytest.raises(KeyError, match="aux3"):
     losses.total_loss(pose, extras, jnp.asarray(labels),
-                      _cfg(aux_weights={"aux3": 0.3}))
+                      _cfg(aux_weights={"aux3": 0.3}), "pose6")
 
 
 def test_standardized_units_share_a_scale_within_each_unit_group():

@@ -65,7 +65,7 @@ def make_scene(root: pathlib.Path, n_train=32, n_test=16, size=64,
   real = root / "shards"
   counts = {"train": write_split(real, "train", n_train, size, 1),
             "testA": write_split(real, "testA", n_test, size, 2)}
-  # As prepare writes it: the square shard camera (geometry.Pinhole fields).
+  # As prepare writes it: the square shard camera (camera.Pinhole fields).
   camera = {"width": size, "height": size, "fx": 1.05 * size,
             "fy": 1.05 * size, "cx": size / 2, "cy": size / 2}
   shards.write_manifest(real, counts, {"image_size": size, "seed": 1,
@@ -235,12 +235,12 @@ def test_nan_stops_with_message_and_keeps_last_good(scene, tmp_path, every):
 
 
 def test_divergence_guard_names_the_step_and_the_growth():
-  from posejax import train  # pylint: disable=g-import-not-at-top
-  train.check_divergence(99.0, 10.0, 10.0, 50, "ckpts")  # under 10x: runs on
-  train.check_divergence(1e9, 10.0, 0.0, 50, "ckpts")  # 0: the guard is off
-  with pytest.raises(train.TrainError, match=r"2\.6e\+06 at step 50 is over "
+  from posejax.training import trainer  # pylint: disable=g-import-not-at-top
+  trainer.check_divergence(99.0, 10.0, 10.0, 50, "ckpts")  # under 10x: runs on
+  trainer.check_divergence(1e9, 10.0, 0.0, 50, "ckpts")  # 0: the guard is off
+  with pytest.raises(trainer.TrainError, match=r"2\.6e\+06 at step 50 is over "
                      r"10x its first logged value 8500.*diverging"):
-    train.check_divergence(2.6e6, 8500.0, 10.0, 50, "ckpts")
+    trainer.check_divergence(2.6e6, 8500.0, 10.0, 50, "ckpts")
 
 
 def test_first_logged_loss_survives_a_resume_and_a_torn_line(tmp_path):
@@ -276,15 +276,15 @@ def test_a_torn_metrics_line_does_not_stop_a_resume(tmp_path, capsys):
 def test_a_wrong_scene_dir_writes_nothing_and_names_the_folder(tmp_path):
   """A failed start must not poison the workdir (issue 17.4): no
   config.json, so the corrected rerun is not refused."""
-  from posejax import configlib, train  # pylint: disable=g-import-not-at-top
-  from posejax.training import input_pipeline  # pylint: disable=g-import-not-at-top
+  from posejax import configlib  # pylint: disable=g-import-not-at-top
+  from posejax.training import input_pipeline, trainer  # pylint: disable=g-import-not-at-top
   missing = tmp_path / "no_such_scene"
   config = configlib.load(
       str(REPO / f"configs/googlepose.py:preset=tiny,scene_dir={missing}"))
   work = tmp_path / "work"
   with pytest.raises(input_pipeline.DataError,
                      match=f"{missing}: no such directory.*posejax.prepare"):
-    train.train(config, work, progress=False)
+    trainer.train(config, work, progress=False)
   assert not (work / "config.json").exists()
 
 
@@ -304,21 +304,26 @@ def test_a_diverging_run_stops_with_a_clear_message(scene, tmp_path):
 
 def _state_and_step(config, mesh_devices, stats=None):
   import jax  # pylint: disable=g-import-not-at-top
-  from posejax import models, train  # pylint: disable=g-import-not-at-top
+  from posejax import models  # pylint: disable=g-import-not-at-top
+  from posejax.models import backends  # pylint: disable=g-import-not-at-top
   from posejax.training import losses, optim  # pylint: disable=g-import-not-at-top
+  from posejax.training import step as step_lib  # pylint: disable=g-import-not-at-top
   if stats is None:  # no label statistics: raw outputs, raw residuals
     config.unlock()
     config.model.normalize_targets = False
     config.model.anchors = config.model.rotation_anchors = 0
     config.loss.units = "raw"
     config.lock()
-  model = models.build(config.model, losses.target_kind(config.loss))
-  state, tx, sched = train.init_state(
-      config, model,
-      lambda p: optim.make(config.optim, p, 1, config.total_steps), 1)
+  kind = losses.target_kind(config.loss)
+  backend = backends.for_platform()
+  model = models.build(config.model, kind, backend.ops)
+  state, tx, sched = step_lib.init_state(
+      config, model, backend,
+      lambda p: optim.make(config.optim, p, 1, config.total_steps))
   mesh = jax.make_mesh((len(mesh_devices),), ("data",), devices=mesh_devices,
                        axis_types=(jax.sharding.AxisType.Auto,))
-  step, repl, data = train.compile_step(config, model, tx, sched, mesh, stats)
+  step, repl, data = step_lib.compile_step(config, kind, model, backend, tx,
+                                           sched, mesh, stats)
   return jax.device_put(state, repl), step, data
 
 
@@ -396,21 +401,24 @@ def test_two_host_devices_give_the_same_loss_as_one():
 
 
 def test_global_norm_matches_optax():
-  """train.global_norm (folded sums, for XLA CPU's speed) is optax's norm."""
+  """step.global_norm is optax's norm, with either backend's sums (XLA:CPU's
+  folded ones, for its speed, and the plain ones)."""
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   import optax  # pylint: disable=g-import-not-at-top
-  from posejax import train  # pylint: disable=g-import-not-at-top
+  from posejax.models import backends  # pylint: disable=g-import-not-at-top
+  from posejax.training import step  # pylint: disable=g-import-not-at-top
   rng = np.random.default_rng(0)
   tree = {"a": jnp.asarray(rng.normal(size=(33, 65)), jnp.float32),
           "b": [jnp.asarray(rng.normal(size=(7,)), jnp.float32),
                 jnp.asarray(rng.normal(size=(2, 3, 32, 4)), jnp.float32)],
           "c": jnp.asarray(3.0, jnp.float32)}
-  np.testing.assert_allclose(float(train.global_norm(tree)),
-                             float(optax.tree.norm(tree)), rtol=1e-6)
+  for backend in (backends.XLA_CPU, backends.PLAIN):
+    np.testing.assert_allclose(float(step.global_norm(tree, backend.sum_rows)),
+                               float(optax.tree.norm(tree)), rtol=1e-6)
 
 
 def test_update_if_steps_or_keeps_the_state_in_place():
-  """train.update_if gives tx's step where good and the old state bit for
+  """step.update_if gives tx's step where good and the old state bit for
   bit where not, in both its forms; as the conditional (CPU's), jitted with
   the state donated, XLA copies no parameter or momentum buffer (as wheres
   it copied both: the copy check fails on that form)."""
@@ -418,8 +426,8 @@ def test_update_if_steps_or_keeps_the_state_in_place():
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   import optax  # pylint: disable=g-import-not-at-top
-  from posejax import configlib, train  # pylint: disable=g-import-not-at-top
-  from posejax.training import optim  # pylint: disable=g-import-not-at-top
+  from posejax import configlib  # pylint: disable=g-import-not-at-top
+  from posejax.training import optim, step as step_lib  # pylint: disable=g-import-not-at-top
   # The paper preset: SGD + momentum, weight decay on kernels, and a 10x
   # rate on fc_new, so every optax group is in the update.
   optim_config = configlib.load("configs/caffepose.py:preset=paper", []).optim
@@ -441,7 +449,7 @@ def test_update_if_steps_or_keeps_the_state_in_place():
   # donating it
   before = host(jax.tree.map(jnp.copy, (params, opt_state)))
   for conditional in (True, False):  # CPU's form, and other backends' wheres
-    step = jax.jit(lambda good, p, o, g, c=conditional: train.update_if(
+    step = jax.jit(lambda good, p, o, g, c=conditional: step_lib.update_if(
         good, tx, g, p, o, conditional=c), donate_argnums=(1, 2))
     if conditional:
       hlo = step.lower(True, params, opt_state, grads).compile().as_text()

@@ -18,10 +18,11 @@ import pathlib
 import jax
 import numpy as np
 
-from posejax import atomic, configlib, geometry, models, shards
+from posejax import atomic, camera, configlib, geometry, models, shards
+from posejax.models import backends
 from posejax.scene import scene_dir as sd
 from posejax.training import anchors as anchors_lib
-from posejax.training import input_pipeline, losses
+from posejax.training import losses, preprocessing
 from posejax.training import checkpointing
 from posejax.training.checkpointing import Checkpointer
 
@@ -35,13 +36,16 @@ def rows_from_prediction(pred: np.ndarray, kind: str) -> np.ndarray:
 class Predictor:
   """Callable: uint8 images [N, S, S, 3] -> float64 label rows [N, 10]."""
 
-  def __init__(self, config, variables, stats: dict, step: int | None = None):
+  def __init__(self, config, variables, stats: dict, step: int | None = None,
+               ops=None):
     """stats: the workdir's mean.json ({"mean", "target_mean", "target_std"},
-    and the anchors config.model asks for)."""
+    and the anchors config.model asks for). ops: the model's layer forms
+    (backends.for_platform()'s by default)."""
     self.config = config
     self.step = step
     self.kind = losses.target_kind(config.loss)
-    self.model = models.build(config.model, self.kind)
+    ops = backends.for_platform().ops if ops is None else ops
+    self.model = models.build(config.model, self.kind, ops)
     self.variables = variables
     self.mean = np.asarray(stats["mean"], np.float32)
     self.std = np.asarray(tuple(config.data.std), np.float32)
@@ -57,11 +61,12 @@ class Predictor:
                         anchors_lib.from_stats(config.model, stats, self.kind))
     self._apply = jax.jit(self.forward)
 
-  def forward(self, variables, x):
-    """The model's main-head target for normalized crops x (traceable; the
-    ONNX export traces this, not the jitted form, whose cache it would
-    share)."""
-    return models.decode_outputs(*self.model.apply(variables, x, train=False),
+  def forward(self, variables, x, model=None):
+    """The main-head target of `model` (this predictor's by default) for
+    normalized crops x (traceable; the ONNX export traces this with the
+    plain model, not the jitted form, whose cache it would share)."""
+    model = self.model if model is None else model
+    return models.decode_outputs(*model.apply(variables, x, train=False),
                                  *self.decode_args)[0]
 
   def predict_raw(self, images) -> np.ndarray:
@@ -71,15 +76,15 @@ class Predictor:
       raise ValueError(f"images must be uint8 [N, S, S, 3], got "
                        f"{images.dtype} {images.shape}")
     crop = self.config.data.crop
-    side = input_pipeline.net_side(self.config)
+    side = preprocessing.net_side(self.config)
     out = []
     for start in range(0, len(images), self.batch_size):
       chunk = images[start:start + self.batch_size]
       n = len(chunk)
-      x = input_pipeline.center_crop(chunk, crop)
+      x = preprocessing.center_crop(chunk, crop)
       if side != crop:
-        x = input_pipeline.resize_square(x, side)
-      x = input_pipeline.normalize(x, self.mean, self.std)
+        x = preprocessing.resize_square(x, side)
+      x = preprocessing.normalize(x, self.mean, self.std)
       # Padded to a power of two: a few compiled shapes serve every call,
       # and one photo costs a batch of one, not of eval.batch_size.
       pad = min(self.batch_size, 1 << (n - 1).bit_length()) - n
@@ -162,7 +167,7 @@ def check_facts(facts, source) -> dict:
       c = facts["camera"]
       [float(v) for v in c["params"]]  # pylint: disable=expression-not-assigned
       int(c["width"]), int(c["height"])  # pylint: disable=expression-not-assigned
-      geometry.Pinhole.from_dict(facts["pinhole"])
+      camera.Pinhole.from_dict(facts["pinhole"])
   except (KeyError, TypeError, ValueError) as e:
     if isinstance(e, WorkdirError):
       raise

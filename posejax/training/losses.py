@@ -152,13 +152,13 @@ def init_loss_params(loss_config) -> dict:
           "s_q": jnp.asarray(loss_config.init_s_q, jnp.float32)}
 
 
-def head_loss(pred, target, loss_config, loss_params, scale=None):
-  """(loss, position part, rotation part) of one head."""
+def head_loss(pred, target, loss_config, kind: str, loss_params, scale=None):
+  """(loss, position part, rotation part) of one head; kind: the target
+  kind (target_kind(loss_config), computed once by the caller)."""
   if loss_config.name == "euclidean":
     loss, lx, lq = euclidean(pred, target, tuple(loss_config.w),
                              loss_config.kind, loss_config.wrap_angles,
-                             target_kind(loss_config),
-                             loss_config.get("units", "raw"), scale)
+                             kind, loss_config.get("units", "raw"), scale)
   else:
     loss, lx, lq = posenet(pred, target, loss_config.beta, loss_config.kind)
   if loss_params:
@@ -167,8 +167,8 @@ def head_loss(pred, target, loss_config, loss_params, scale=None):
   return loss, lx, lq
 
 
-def total_loss(pose, extras, labels, loss_config, loss_params=None,
-               scale=None, anchor_logits=None, anchors=()):
+def total_loss(pose, extras, labels, loss_config, kind: str,
+               loss_params=None, scale=None, anchor_logits=None, anchors=()):
   """Weighted sum over the main head (weight 1) and the aux heads by key.
 
   Returns (loss, parts): parts["main"] and parts[<aux head>] are each head's
@@ -178,8 +178,9 @@ def total_loss(pose, extras, labels, loss_config, loss_params=None,
   std (loss.units "standardized"). anchor_logits: {head: {set name: [N, K]}}
   (models.decode_outputs) for the run's anchors.AnchorSet's.
   """
-  target = targets(labels, target_kind(loss_config))
-  main, lx, lq = head_loss(pose, target, loss_config, loss_params, scale)
+  target = targets(labels, kind)
+  main, lx, lq = head_loss(pose, target, loss_config, kind, loss_params,
+                           scale)
   parts = {"main": main, "main_position": lx, "main_rotation": lq}
   total = main
   for name, weight in dict(loss_config.aux_weights).items():
@@ -188,8 +189,8 @@ def total_loss(pose, extras, labels, loss_config, loss_params=None,
     if name not in extras:
       raise KeyError(f"config.loss.aux_weights names head {name!r} but the "
                      f"model returns {sorted(k for k in extras if k != 'pre_logits')}")
-    parts[name] = head_loss(extras[name], target, loss_config, loss_params,
-                            scale)[0]
+    parts[name] = head_loss(extras[name], target, loss_config, kind,
+                            loss_params, scale)[0]
     total = total + weight * parts[name]
   if anchor_logits:
     head_weights = {"main": 1.0, **dict(loss_config.aux_weights)}
