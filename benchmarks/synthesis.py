@@ -32,10 +32,10 @@ import time
 
 import numpy as np
 
-from posejax import geometry, imaging, shards, synthesize
-from posejax.geometry import Pinhole
+from posejax import geometry, imaging, shards
+from posejax.camera import Pinhole
 from posejax.render import Renderer
-from posejax.synth import dense, sampler, shaders
+from posejax.synth import dense, dense_model, photos, sampler, scenes, shaders
 
 PAPER_PHOTOS = 100_000 + 18_000  # train + testB at the paper preset's scale
 GOAL_IMG_S = 40.0
@@ -66,7 +66,7 @@ def measure(renderer, gl_scene, cam, rows, unit, variants, warmup=5):
   t0, cpu0 = time.perf_counter(), time.process_time()
   for i, (r_wc, p) in enumerate(poses):
     t = time.perf_counter()
-    dense.cull(gl_scene, cam, r_wc, p)
+    dense_model.cull(gl_scene, cam, r_wc, p)
     rgb, depth = renderer.render(gl_scene, r_wc, p, flat=True)
     t1 = time.perf_counter()
     images[i] = shaders.shade(variants[i % len(variants)], rgb, depth, cam,
@@ -121,21 +121,21 @@ def main(argv=None) -> int:
   parser.add_argument("--no_msaa_compare", action="store_true")
   args = parser.parse_args(argv)
   try:
-    scene = synthesize.load_scene(args.scene_dir)
+    scene = scenes.load_scene(args.scene_dir)
     model = dense.ensure(scene.root, "demo")
     pinhole = Pinhole.from_dict(scene.meta["pinhole"])
     poses = sampler.sample(scene.train_labels, sampler.PRESETS["demo"], 0,
                            model.points, scene.metric)["train"].labels
-  except (synthesize.SynthError, dense.DenseError, sampler.SamplerError,
+  except (scenes.SynthError, dense.DenseError, sampler.SamplerError,
           KeyError) as e:
     print(f"error: {args.scene_dir}: {e}", file=sys.stderr)
     return 1
   cam = imaging.square_camera(pinhole, args.size)
   rows = poses[np.linspace(0, len(poses) - 1, args.images).astype(int)]
-  variants = list(synthesize.DEFAULT_VARIANTS)
+  variants = list(photos.DEFAULT_VARIANTS)
   gl_scene = model.pyrender_scene()
   runs = {}
-  r = synthesize.single_sample_renderer(cam, scene.unit)
+  r = scenes.single_sample_renderer(cam, scene.unit)
   runs["dense"] = measure(r, gl_scene, cam, rows, scene.unit, variants)
   r.close()
   if not args.no_msaa_compare:
@@ -144,8 +144,8 @@ def main(argv=None) -> int:
                                      scene.unit, variants)
     r.close()
   if (scene.root / "points.ply").exists():
-    sparse = synthesize.sparse_scene(scene.root)
-    r = synthesize.single_sample_renderer(cam, scene.unit, point_size=2.0)
+    sparse = scenes.sparse_scene(scene.root)
+    r = scenes.single_sample_renderer(cam, scene.unit, point_size=2.0)
     runs["sparse cloud"] = measure(r, sparse, cam, rows[:100], scene.unit,
                                    variants)
     r.close()

@@ -65,6 +65,26 @@ def read(path) -> tuple[np.ndarray, np.ndarray]:
   return _read_any(path)
 
 
+def read_points(path, max_points: int | None = None, seed: int = 0,
+                error=PlyError) -> tuple[np.ndarray, np.ndarray]:
+  """A cloud to compute with or draw: (xyz float64 [N, 3], rgb uint8 [N, 3]).
+
+  With max_points, a random subset of at most that many (seeded, so a
+  figure redraws the same); a file that cannot be read raises `error`, the
+  caller's own error class, naming it.
+  """
+  try:
+    xyz, rgb = read(path)
+  except PlyError as e:
+    raise error(str(e)) from None
+  xyz = xyz.astype(np.float64)
+  if max_points is not None and len(xyz) > max_points:
+    keep = np.random.default_rng(seed).choice(len(xyz), max_points,
+                                              replace=False)
+    xyz, rgb = xyz[keep], rgb[keep]
+  return xyz, rgb
+
+
 def _read_any(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
   import trimesh  # pylint: disable=g-import-not-at-top
   try:

@@ -12,6 +12,7 @@ Formats:
   camera centre and world-to-camera quaternion, after three header lines.
 - colmap: a COLMAP images.txt (IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME
   and an empty points line), t = -R_CW c; all images use CAMERA_ID 1.
+  pycolmap writes it (posejax.scene.colmap_model).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 
 from posejax import atomic
 from posejax import geometry
-from posejax.scene import labels
+from posejax.scene import colmap_model, labels
 
 FORMATS = ("csv", "cambridge", "colmap")
 
@@ -88,21 +89,14 @@ def write_rows(path, names, rows: np.ndarray, fmt: str) -> None:
   if fmt not in FORMATS:
     raise ValueError(f"unknown format {fmt!r}; use one of {FORMATS}")
   q = geometry.canonical_quat(rows[:, 3:7])
-  lines = []
-  if fmt == "cambridge":
-    lines += ["Visual Landmark Dataset V1",
-              "ImageFile, Camera Position [X Y Z W P Q R]", ""]
-    for name, row, qi in zip(names, rows, q):
-      lines.append(" ".join([name] + [f"{v:.9g}" for v in (*row[:3], *qi)]))
-  else:
+  if fmt == "colmap":
     t = geometry.colmap_t_from_center(geometry.matrix_from_quat(q), rows[:, :3])
-    lines += ["# Image list with two lines of data per image:",
-              "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
-              "#   POINTS2D[] as (X, Y, POINT3D_ID)",
-              f"# Number of images: {len(names)}, predicted by posejax"]
-    for i, (name, qi, ti) in enumerate(zip(names, q, t), start=1):
-      values = " ".join(f"{v:.9g}" for v in (*qi, *ti))
-      lines += [f"{i} {values} 1 {name}", ""]
+    colmap_model.write_images_text(path, names, q, t)
+    return
+  lines = ["Visual Landmark Dataset V1",
+           "ImageFile, Camera Position [X Y Z W P Q R]", ""]
+  for name, row, qi in zip(names, rows, q):
+    lines.append(" ".join([name] + [f"{v:.9g}" for v in (*row[:3], *qi)]))
   atomic.write_text(path, "\n".join(lines) + "\n")
 
 

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from posejax import geometry, imaging, ply, shards
-from posejax.geometry import Pinhole
+from posejax.camera import Pinhole
 from posejax.render import Renderer
 from posejax.scene import labels
-from posejax.synth import dense, stereo
+from posejax.synth import dense, dense_model, depth_fill, meshing, stereo
 
 FRAME = Pinhole(96, 72, 70.0, 70.0, 48.0, 36.0)
 SIZE = 64  # the tiny shard size
@@ -206,7 +206,7 @@ def render_at_testa(gl, root):
     for i in range(len(real)):
       item = real[i]
       r_wc, p = geometry.pose_from_label(item["pose"].astype(np.float64))
-      dense.cull(gl, cam, r_wc, p)
+      dense_model.cull(gl, cam, r_wc, p)
       rgb, depth = r.render(gl, r_wc, p, flat=True)
       out.append((rgb, depth, item))
   return out
@@ -223,7 +223,7 @@ def test_frustum_culling_never_changes_a_photo(room):
       .astype(np.float64))
   with Renderer(cam) as r:
     for rr, pp in zip(r_wc, p):
-      visible = dense.cull(gl, cam, rr, pp)
+      visible = dense_model.cull(gl, cam, rr, pp)
       culled = r.render(gl, rr, pp, flat=True)
       for mesh, _ in gl.posejax_clusters:
         mesh.is_visible = True
@@ -287,7 +287,7 @@ def test_planar_fill_closes_an_enclosed_hole_in_a_plane():
   truth = _plane_depth()
   depth = truth.copy()
   depth[20:35, 30:55] = 0.0  # 375 px of plaster the NCC rejected
-  out = stereo.fill_planar(depth, tol=0.03, max_fraction=0.3)
+  out = depth_fill.fill_planar(depth, tol=0.03, max_fraction=0.3)
   np.testing.assert_allclose(out[20:35, 30:55], truth[20:35, 30:55],
                              rtol=1e-4)
   np.testing.assert_array_equal(out[depth > 0], depth[depth > 0])
@@ -297,29 +297,29 @@ def test_planar_fill_leaves_sky_corners_and_large_holes():
   truth = _plane_depth()
   sky = truth.copy()
   sky[:10, 20:60] = 0.0  # touches the border: may be sky
-  np.testing.assert_array_equal(stereo.fill_planar(sky, 0.03, 0.3), sky)
+  np.testing.assert_array_equal(depth_fill.fill_planar(sky, 0.03, 0.3), sky)
   corner = truth.copy()
   corner[:, 40:] *= 3.0  # two surfaces; the hole's rim spans both
   corner[20:35, 30:50] = 0.0
-  out = stereo.fill_planar(corner, 0.03, 0.3)
+  out = depth_fill.fill_planar(corner, 0.03, 0.3)
   assert (out[20:35, 30:50] == 0).all()
   big = truth.copy()
   big[5:55, 5:75] = 0.0  # 73 % of the map
-  np.testing.assert_array_equal(stereo.fill_planar(big, 0.03, 0.3), big)
+  np.testing.assert_array_equal(depth_fill.fill_planar(big, 0.03, 0.3), big)
   hole = truth.copy()
   hole[20:35, 30:55] = 0.0
-  np.testing.assert_array_equal(stereo.fill_planar(hole, 0.0, 0.3), hole)
+  np.testing.assert_array_equal(depth_fill.fill_planar(hole, 0.0, 0.3), hole)
 
 
 def test_mesh_cover_is_what_the_grid_mesh_draws():
   keep = np.ones((12, 16), bool)
-  cover = dense.mesh_cover(keep, 3)
+  cover = meshing.mesh_cover(keep, 3)
   assert cover[:9, :15].all() and not cover[9:].any()  # last grid row is 9
   # Kept pixels off the grid's corners close no quad, so draw nothing.
   scatter = np.zeros((12, 16), bool)
   scatter[1::3, 1::3] = True
-  assert not dense.mesh_cover(scatter, 3).any()
-  assert dense.mesh_cover(scatter, 1) is scatter
+  assert not meshing.mesh_cover(scatter, 3).any()
+  assert meshing.mesh_cover(scatter, 1) is scatter
 
 
 def test_dense_cli_overrides_name_the_bad_setting(tmp_path, capsys):
@@ -356,6 +356,6 @@ def test_dedupe_against_drawn_meshes_covers_at_least_as_much(
       for i in range(len(real)):
         r_wc, p = geometry.pose_from_label(
             real[i]["pose"].astype(np.float64))
-        dense.cull(gl, cam, r_wc, p)
+        dense_model.cull(gl, cam, r_wc, p)
         cover[name].append((r.render(gl, r_wc, p, flat=True)[1] > 0).mean())
   assert np.mean(cover["drawn"]) >= np.mean(cover["default"]) - 0.01

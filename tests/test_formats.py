@@ -1,12 +1,14 @@
 """Pose file formats: every writer's output reads back to the same poses."""
 
 import json
+import re
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
+from posejax import camera
 from posejax import geometry
 from posejax.scene import formats
 
@@ -40,7 +42,7 @@ def test_transforms_json_round_trip(tmp_path):
 
 def test_transforms_json_is_opengl_camera_to_world(tmp_path):
   # A camera at (1, 2, 3) looking along world +y: OpenGL's -z is forward.
-  r_wc = geometry.look_at([1.0, 2.0, 3.0], [1.0, 5.0, 3.0])
+  r_wc = camera.look_at([1.0, 2.0, 3.0], [1.0, 5.0, 3.0])
   poses = formats.Poses(["a"], r_wc[None], np.array([[1.0, 2.0, 3.0]]))
   formats.write_transforms(tmp_path / "t.json", poses)
   m = np.array(json.loads((tmp_path / "t.json").read_text())
@@ -59,6 +61,40 @@ def test_colmap_model_round_trip(tmp_path, binary):
   assert back.camera == poses.camera
   np.testing.assert_allclose(back.points, poses.points)
   np.testing.assert_array_equal(back.colors, poses.colors)
+
+
+def test_colmap_files_keep_qw_non_negative_and_poses_alone_read(tmp_path):
+  """Files carry geometry's quaternion, qw >= 0 (docs/conventions.md), and
+  a model without points3D (poses only) still reads."""
+  poses = _poses(n=40)
+  formats.write_colmap(tmp_path / "model", poses)
+  text = (tmp_path / "model" / "images.txt").read_text()
+  rows = [ln.split() for ln in text.splitlines()
+          if ln and not ln.startswith("#")]
+  assert len(rows) == 40 and min(float(r[1]) for r in rows) >= 0
+  (tmp_path / "model" / "points3D.txt").unlink()
+  back = formats.read_colmap(tmp_path / "model")
+  _same(poses, back, 1e-9)
+  assert back.points is None
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_a_broken_colmap_model_names_its_file_or_folder(tmp_path, binary):
+  model = tmp_path / "model"
+  formats.write_colmap(model, _poses(), binary=binary)
+  ext = ".bin" if binary else ".txt"
+  images = model / f"images{ext}"
+  if binary:
+    images.write_bytes(images.read_bytes()[:60])  # torn mid-record
+  else:
+    images.write_text(images.read_text().replace("\n1 ", "\n1 x ", 1))
+  with pytest.raises(formats.FormatError, match=re.escape(
+      f"{model}: corrupt or unsupported COLMAP")):
+    formats.read_colmap(model)
+  (model / f"cameras{ext}").unlink()
+  with pytest.raises(formats.FormatError,
+                     match=re.escape(f"{model / ('cameras' + ext)}: no such")):
+    formats.read_colmap(model)
 
 
 _PYCOLMAP_READ = """

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from posejax import geometry
-from posejax.geometry import Pinhole
-from posejax.synth import dense, fusion, stereo, texturing
+from posejax.camera import Pinhole
+from posejax.synth import dense, fusion, meshing, stereo_views, texturing
 
 from test_dense import room_with_dense  # pylint: disable=g-bad-import-order
 
@@ -16,11 +16,11 @@ CAM = Pinhole(48, 36, 40.0, 40.0, 24.0, 18.0)
 
 def _views(r_wc, p, cam=CAM):
   n = len(p)
-  return stereo.Views([f"v{i}" for i in range(n)], cam,
-                      np.zeros((n, cam.height, cam.width), np.float32),
-                      np.zeros((n, cam.height, cam.width, 3), np.uint8),
-                      np.asarray(r_wc, np.float64), np.asarray(p, np.float64),
-                      [], None)
+  return stereo_views.Views([f"v{i}" for i in range(n)], cam,
+                            np.zeros((n, cam.height, cam.width), np.float32),
+                            np.zeros((n, cam.height, cam.width, 3), np.uint8),
+                            np.asarray(r_wc, np.float64),
+                            np.asarray(p, np.float64), [], None)
 
 
 def _wall_views(n=5):
@@ -73,7 +73,7 @@ def test_free_space_carves_one_views_wrong_depth():
   assert fin.sum() == 0, f"{fin.sum()} vertices of the wrong depth survive"
   # Per-view meshes keep the fin: that is what fusion is for.
   keep = np.ones(depths.shape[1:], bool)
-  v3, _, _ = dense.grid_mesh(depths[3], keep, CAM, r_wc[3], p[3], 1, 0.1)
+  v3, _, _ = meshing.grid_mesh(depths[3], keep, CAM, r_wc[3], p[3], 1, 0.1)
   assert (v3[:, 1] < 2.5).sum() > 50
 
 

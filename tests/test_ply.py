@@ -59,3 +59,25 @@ def test_a_truncated_file_is_named(tmp_path):
   (tmp_path / "p.ply").write_bytes(data[:-10])
   with pytest.raises(ply.PlyError, match="truncated"):
     ply.read(tmp_path / "p.ply")
+
+
+def test_read_points_subsamples_the_same_way_and_names_the_callers_error(
+    tmp_path):
+  xyz, rgb = _cloud(n=500)
+  ply.write(tmp_path / "p.ply", xyz, rgb)
+  full, colours = ply.read_points(tmp_path / "p.ply")
+  assert full.dtype == np.float64 and colours.dtype == np.uint8
+  np.testing.assert_array_equal(full, xyz)
+  a, ca = ply.read_points(tmp_path / "p.ply", max_points=100)
+  b, _ = ply.read_points(tmp_path / "p.ply", max_points=100)
+  assert a.shape == (100, 3) and ca.shape == (100, 3)
+  np.testing.assert_array_equal(a, b)  # a figure redraws the same points
+  # Each point keeps its own colour.
+  rows = {tuple(x): tuple(c) for x, c in zip(full, colours)}
+  assert all(rows[tuple(x)] == tuple(c) for x, c in zip(a, ca))
+
+  class MineError(ValueError):
+    pass
+
+  with pytest.raises(MineError, match="missing.ply: no such file"):
+    ply.read_points(tmp_path / "missing.ply", error=MineError)

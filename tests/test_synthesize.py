@@ -9,9 +9,9 @@ import pytest
 from PIL import Image
 
 from posejax import geometry, shards, synthesize
-from posejax.geometry import Pinhole
+from posejax.camera import Pinhole
 from posejax.scene import labels
-from posejax.synth import shaders
+from posejax.synth import photos, scenes, shaders
 from test_dense import room_with_dense  # pylint: disable=g-bad-import-order
 
 
@@ -22,7 +22,7 @@ def room(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def tiny_run(room):
-  return synthesize.run(room, "tiny", progress=False)
+  return photos.run(room, "tiny", progress=False)
 
 
 def test_tiny_run_writes_train_and_testb_shards_the_loader_reads(room,
@@ -43,12 +43,12 @@ def test_tiny_run_writes_train_and_testb_shards_the_loader_reads(room,
   assert manifest["camera"] == cam
   assert manifest["splits"]["train"]["count"] == 48
   assert set(manifest["variants"]["train"]) == set(
-      synthesize.DEFAULT_VARIANTS)
+      photos.DEFAULT_VARIANTS)
 
 
 def test_rerun_skips_complete_shards_and_redoes_a_missing_one(room, tiny_run):
   out = room / "synth" / "tiny"
-  again = synthesize.run(room, "tiny", progress=False)
+  again = photos.run(room, "tiny", progress=False)
   assert again["rendered"] == 0 and again["skipped_shards"] == 3
   before = np.load(out / "train" / "00001.images.npy")
   # A killed writer leaves the shard without its JSON: it is not complete.
@@ -56,19 +56,19 @@ def test_rerun_skips_complete_shards_and_redoes_a_missing_one(room, tiny_run):
   (out / "manifest.json").unlink()
   with pytest.raises(shards.ShardError):
     shards.ShardedSplit(out, "train")
-  redo = synthesize.run(room, "tiny", progress=False)
+  redo = photos.run(room, "tiny", progress=False)
   assert redo["skipped_shards"] == 2 and redo["rendered"] == 16
   np.testing.assert_array_equal(np.load(out / "train" / "00001.images.npy"),
                                 before)  # deterministic per photo
 
 
 def test_split_over_processes_writes_the_manifest_when_all_are_done(room):
-  first = synthesize.run(room, "tiny", name="split", num_shards=2, shard=0,
-                         progress=False)
+  first = photos.run(room, "tiny", name="split", num_shards=2, shard=0,
+                     progress=False)
   assert not first["manifest"] and first["shards_left"] == 1
   assert not (room / "synth" / "split" / "manifest.json").exists()
-  second = synthesize.run(room, "tiny", name="split", num_shards=2, shard=1,
-                          progress=False)
+  second = photos.run(room, "tiny", name="split", num_shards=2, shard=1,
+                      progress=False)
   assert second["manifest"]
   a = shards.ShardedSplit(room / "synth" / "split", "train")
   b = shards.ShardedSplit(room / "synth" / "tiny", "train")
@@ -102,8 +102,8 @@ def test_shard_processes_at_once_and_the_same_shard_twice(room, tiny_run):
   assert unnamed(m_race) == unnamed(m_one)
 
 def test_changed_config_is_refused_not_mixed(room, tiny_run):
-  with pytest.raises(synthesize.SynthError, match="another config"):
-    synthesize.run(room, "tiny", variants=["plain"], progress=False)
+  with pytest.raises(scenes.SynthError, match="another config"):
+    photos.run(room, "tiny", variants=["plain"], progress=False)
 
 
 def test_render_poses_refuses_names_that_leave_out(room, tmp_path, capsys):
@@ -149,8 +149,8 @@ def test_bad_scene_dir_exits_nonzero_naming_the_file(tmp_path, capsys):
 
 def test_unknown_variant_is_refused(room):
   with pytest.raises(shaders.ShaderError, match="sepia"):
-    synthesize.run(room, "tiny", name="bad", variants=["sepia"],
-                   progress=False)
+    photos.run(room, "tiny", name="bad", variants=["sepia"],
+               progress=False)
 
 
 def test_shaders_fill_sky_only_where_nothing_was_drawn():
@@ -217,22 +217,22 @@ def test_enclosed_holes_count_background_inside_the_model_not_sky():
   depth = np.ones((20, 30), np.float32)
   depth[:4] = 0.0  # sky above a roof line: reaches the border
   depth[10:14, 10:15] = 0.0  # a hole in the wall: 20 px of 600
-  assert synthesize.coverage(depth) == pytest.approx(1 - 140 / 600)
-  assert synthesize.enclosed_holes(depth) == pytest.approx(20 / 600)
-  assert synthesize.enclosed_holes(np.ones((5, 5))) == 0.0
+  assert photos.coverage(depth) == pytest.approx(1 - 140 / 600)
+  assert photos.enclosed_holes(depth) == pytest.approx(20 / 600)
+  assert photos.enclosed_holes(np.ones((5, 5))) == 0.0
 
 
 def test_photos_under_the_coverage_bar_are_redrawn(room, monkeypatch):
   from posejax.synth import sampler  # pylint: disable=g-import-not-at-top
   from posejax.synth import coverage  # pylint: disable=g-import-not-at-top
-  plain = synthesize.run(room, "tiny", name="cov_plain", variants=["plain"],
-                         progress=False)
+  plain = photos.run(room, "tiny", name="cov_plain", variants=["plain"],
+                     progress=False)
   assert plain["manifest"]
   # An unreachable bar: every photo is re-drawn, and the best try is kept.
   monkeypatch.setitem(sampler.PRESETS, "tiny", dataclasses.replace(
       sampler.PRESETS["tiny"], min_coverage=1.01, redraws=3))
-  synthesize.run(room, "tiny", name="cov_redrawn", variants=["plain"],
-                 progress=False)
+  photos.run(room, "tiny", name="cov_redrawn", variants=["plain"],
+             progress=False)
   base = shards.read_manifest(room / "synth" / "cov_plain")
   redo = shards.read_manifest(room / "synth" / "cov_redrawn")
   first = coverage.recorded(base, "train")

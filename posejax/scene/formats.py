@@ -2,7 +2,8 @@
 
 - instant-ngp / nerfstudio `transforms.json`: camera-to-world 4x4 in OpenGL
   camera axes, shared (or per-frame) intrinsics.
-- COLMAP models (text and binary): R_CW quaternion (wxyz) and t per image.
+- COLMAP models (text and binary): R_CW quaternion (wxyz) and t per image,
+  read and written by pycolmap (posejax.scene.colmap_model).
 - Cambridge Landmarks `dataset_*.txt`: image, camera centre, R_CW wxyz.
 - 7-Scenes `frame-XXXXXX.pose.txt`: camera-to-world 4x4, OpenCV axes.
 
@@ -18,12 +19,11 @@ import dataclasses
 import json
 import os
 import pathlib
-import struct
 
 import numpy as np
 
 from posejax import atomic, geometry
-from posejax.scene import labels
+from posejax.scene import colmap_model, labels
 
 
 class FormatError(ValueError):
@@ -191,30 +191,7 @@ def write_transforms(path, poses: Poses, image_dir: str = "images",
   _atomic_text(pathlib.Path(path), json.dumps(d, indent=2))
 
 
-# --- COLMAP models -----------------------------------------------------------
-
-# model name -> (id, number of params), as in colmap/sensor/models.h
-CAMERA_MODELS = {
-    "SIMPLE_PINHOLE": (0, 3), "PINHOLE": (1, 4), "SIMPLE_RADIAL": (2, 4),
-    "RADIAL": (3, 5), "OPENCV": (4, 8), "OPENCV_FISHEYE": (5, 8),
-    "FULL_OPENCV": (6, 12), "FOV": (7, 5), "SIMPLE_RADIAL_FISHEYE": (8, 4),
-    "RADIAL_FISHEYE": (9, 5), "THIN_PRISM_FISHEYE": (10, 12),
-    "RAD_TAN_THIN_PRISM_FISHEYE": (11, 16),
-}
-_MODEL_BY_ID = {i: (name, n) for name, (i, n) in CAMERA_MODELS.items()}
-
-
-def _colmap_poses(path, qt, cams, cam_ids, names, points=None, colors=None):
-  qt = np.asarray(qt, np.float64).reshape(-1, 7)
-  _check_finite(path, names, qt, "quaternion and translation")
-  r_cw = geometry.matrix_from_quat(qt[:, :4])
-  p = geometry.center_from_colmap(r_cw, qt[:, 4:])
-  camera = cams.get(cam_ids[0]) if cam_ids else None
-  if len(set(cam_ids)) > 1:
-    camera = None  # several cameras: no single intrinsics to report
-  r_wc = np.swapaxes(r_cw, -1, -2)
-  return _checked(path, Poses([_stem(n) for n in names], r_wc, p, camera,
-                              points, colors))
+# --- COLMAP models (read and written by pycolmap: scene.colmap_model) -------
 
 
 def read_colmap(model_dir) -> Poses:
@@ -222,104 +199,23 @@ def read_colmap(model_dir) -> Poses:
   d = pathlib.Path(model_dir)
   if not d.is_dir():
     raise FormatError(f"{d}: no such COLMAP model directory")
-  if (d / "images.bin").exists():
-    return _read_colmap_bin(d)
-  if (d / "images.txt").exists():
-    return _read_colmap_txt(d)
-  raise FormatError(f"{d}: has neither images.txt nor images.bin (not a "
-                    "COLMAP model)")
-
-
-def _lines(path):
-  if not path.exists():
-    raise FormatError(f"{path}: no such file")
-  for k, line in enumerate(path.read_text().splitlines(), 1):
-    if line.strip() and not line.startswith("#"):
-      yield k, line.split()
-
-
-def _read_colmap_txt(d: pathlib.Path) -> Poses:
-  cams = {}
-  for k, f in _lines(d / "cameras.txt"):
-    try:
-      cams[int(f[0])] = {"model": f[1], "width": int(f[2]),
-                         "height": int(f[3]),
-                         "params": [float(v) for v in f[4:]]}
-    except (ValueError, IndexError) as e:
-      raise FormatError(f"{d / 'cameras.txt'}:{k}: {e}") from None
-  qt, cam_ids, names = [], [], []
-  # images.txt alternates a pose line and a (possibly empty) points line;
-  # empty lines are dropped by _lines, so read the raw lines here.
-  path = d / "images.txt"
-  raw = [ln for ln in path.read_text().splitlines() if not ln.startswith("#")]
-  k = 0
-  while k < len(raw):
-    f = raw[k].split()
-    if not f:
-      k += 1
-      continue
-    try:
-      qt.append([float(v) for v in f[1:8]])
-      cam_ids.append(int(f[8]))
-      names.append(" ".join(f[9:]))
-    except (ValueError, IndexError) as e:
-      raise FormatError(f"{path}: image line {raw[k]!r}: {e}") from None
-    k += 2
-  pts, cols = None, None
-  if (d / "points3D.txt").exists():
-    rows = [f[1:7] for _, f in _lines(d / "points3D.txt")]
-    arr = np.asarray(rows, np.float64).reshape(-1, 6)
-    pts, cols = arr[:, :3], arr[:, 3:].astype(np.uint8)
-  return _colmap_poses(path, qt, cams, cam_ids, names, pts, cols)
-
-
-def _read_colmap_bin(d: pathlib.Path) -> Poses:
-  cams = {}
+  binary = colmap_model.is_binary(d)
+  if not binary and not (d / "images.txt").exists():
+    raise FormatError(f"{d}: has neither images.txt nor images.bin (not a "
+                      "COLMAP model)")
   try:
-    with open(d / "cameras.bin", "rb") as f:
-      (n,) = struct.unpack("<Q", f.read(8))
-      for _ in range(n):
-        cid, mid, w, h = struct.unpack("<iiQQ", f.read(24))
-        name, npar = _MODEL_BY_ID[mid]
-        params = struct.unpack(f"<{npar}d", f.read(8 * npar))
-        cams[cid] = {"model": name, "width": w, "height": h,
-                     "params": list(params)}
-    qt, cam_ids, names = [], [], []
-    with open(d / "images.bin", "rb") as f:
-      (n,) = struct.unpack("<Q", f.read(8))
-      for _ in range(n):
-        vals = struct.unpack("<i7di", f.read(64))
-        qt.append(vals[1:8])
-        cam_ids.append(vals[8])
-        name = b""
-        while (c := f.read(1)) not in (b"\0", b""):
-          name += c
-        names.append(name.decode())
-        (npts,) = struct.unpack("<Q", f.read(8))
-        f.seek(24 * npts, 1)
-    pts = cols = None
-    if (d / "points3D.bin").exists():
-      xyz, rgb = [], []
-      with open(d / "points3D.bin", "rb") as f:
-        (n,) = struct.unpack("<Q", f.read(8))
-        for _ in range(n):
-          vals = struct.unpack("<Q3d3BdQ", f.read(51))
-          xyz.append(vals[1:4])
-          rgb.append(vals[4:7])
-          f.seek(8 * vals[8], 1)
-      pts = np.asarray(xyz, np.float64).reshape(-1, 3)
-      cols = np.asarray(rgb, np.uint8).reshape(-1, 3)
-  except (struct.error, KeyError, OSError) as e:
-    raise FormatError(f"{d}: corrupt or unsupported COLMAP binary model "
-                      f"({type(e).__name__}: {e})") from None
-  return _colmap_poses(d, qt, cams, cam_ids, names, pts, cols)
-
-
-def _colmap_rows(poses: Poses):
-  r_cw = np.swapaxes(poses.r_wc, -1, -2)
-  q = geometry.quat_from_matrix(r_cw)
-  t = geometry.colmap_t_from_center(r_cw, poses.p)
-  return q, t
+    model = colmap_model.read(d)
+  except colmap_model.ColmapError as e:
+    raise FormatError(str(e)) from None
+  ids = model.camera_ids
+  camera = model.cameras.get(ids[0]) if ids else None
+  if len(set(ids)) > 1:
+    camera = None  # several cameras: no single intrinsics to report
+  r_wc = np.swapaxes(model.r_cw, -1, -2)
+  p = geometry.center_from_colmap(model.r_cw, model.t)
+  return _checked(d if binary else d / "images.txt",
+                  Poses([_stem(n) for n in model.names], r_wc, p, camera,
+                        model.points, model.colors))
 
 
 def write_colmap(model_dir, poses: Poses, binary: bool = False,
@@ -328,44 +224,17 @@ def write_colmap(model_dir, poses: Poses, binary: bool = False,
   if poses.camera is None:
     raise FormatError(f"{model_dir}: a COLMAP model needs the camera "
                       "intrinsics")
-  d = pathlib.Path(model_dir)
-  d.mkdir(parents=True, exist_ok=True)
-  cam = poses.camera
-  q, t = _colmap_rows(poses)
+  r_cw = np.swapaxes(poses.r_wc, -1, -2)
   pts = poses.points if poses.points is not None else np.zeros((0, 3))
   cols = poses.colors if poses.colors is not None else np.full(
       (len(pts), 3), 128, np.uint8)
-  if binary:
-    mid, npar = CAMERA_MODELS[cam["model"]]
-    blobs = {
-        "cameras.bin": struct.pack("<QiiQQ", 1, 1, mid, cam["width"],
-                                   cam["height"]) +
-                       struct.pack(f"<{npar}d", *cam["params"]),
-        "images.bin": struct.pack("<Q", len(poses.names)) + b"".join(
-            struct.pack("<i7di", k + 1, *q[k], *t[k], 1) +
-            f"{name}{suffix}".encode() + b"\0" + struct.pack("<Q", 0)
-            for k, name in enumerate(poses.names)),
-        "points3D.bin": struct.pack("<Q", len(pts)) + b"".join(
-            struct.pack("<Q3d3BdQ", k + 1, *pts[k], *cols[k], 0.0, 0)
-            for k in range(len(pts))),
-    }
-    for name, blob in blobs.items():
-      atomic.write_bytes(d / name, blob)
-    return
-  params = " ".join(f"{v:.17g}" for v in cam["params"])
-  _atomic_text(d / "cameras.txt", "# Camera list: CAMERA_ID, MODEL, WIDTH, "
-               f"HEIGHT, PARAMS[]\n1 {cam['model']} {cam['width']} "
-               f"{cam['height']} {params}\n")
-  lines = ["# IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
-           "# POINTS2D[] as (X, Y, POINT3D_ID)"]
-  for k, name in enumerate(poses.names):
-    vals = " ".join(f"{v:.17g}" for v in (*q[k], *t[k]))
-    lines += [f"{k + 1} {vals} 1 {name}{suffix}", ""]
-  _atomic_text(d / "images.txt", "\n".join(lines) + "\n")
-  _atomic_text(d / "points3D.txt", "# POINT3D_ID, X, Y, Z, R, G, B, ERROR, "
-               "TRACK[]\n" + "".join(
-                   f"{k + 1} {x:.17g} {y:.17g} {z:.17g} {r} {g} {b} 0\n"
-                   for k, ((x, y, z), (r, g, b)) in enumerate(zip(pts, cols))))
+  try:
+    colmap_model.write(model_dir, [f"{n}{suffix}" for n in poses.names],
+                       geometry.quat_from_matrix(r_cw),
+                       geometry.colmap_t_from_center(r_cw, poses.p),
+                       poses.camera, pts, cols, binary)
+  except colmap_model.ColmapError as e:
+    raise FormatError(str(e)) from None
 
 
 # --- Cambridge Landmarks dataset_*.txt ---------------------------------------

@@ -7,7 +7,7 @@ Coverage is the fraction of a photo's pixels where the dense model was drawn
 position, and a testB made of them measures nothing. Holes are the part of
 the background that does not reach the photo's border: sky seen through a
 wall the dense model left open, which coverage alone lets pass
-(synthesize.enclosed_holes). Synthesis records both per photo in its shard
+(synth.photos.enclosed_holes). Synthesis records both per photo in its shard
 record (manifest.json); for a synth dir made before that, the photos' depth
 is rendered again at their labels (the scene dir is the synth dir's
 grandparent). Prints the distributions per split. `python -m
@@ -43,23 +43,23 @@ def rendered(synth_dir: pathlib.Path, split: str,
   """Per-photo (coverage, holes), rendering each photo's depth at its
   label."""
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
-  from posejax import geometry, synthesize  # pylint: disable=g-import-not-at-top
-  from posejax.synth import dense  # pylint: disable=g-import-not-at-top
-  scene = synthesize.load_scene(synth_dir.parent.parent)
+  from posejax import geometry  # pylint: disable=g-import-not-at-top
+  from posejax.synth import dense_model, photos, scenes  # pylint: disable=g-import-not-at-top
+  scene = scenes.load_scene(synth_dir.parent.parent)
   manifest = shards.read_manifest(synth_dir)
   preset = manifest.get("config", {}).get("preset", "demo")
-  gl_scene = synthesize.model_scene(scene, "dense", preset)
-  renderer = synthesize.single_sample_renderer(scene.cam, scene.unit)
+  gl_scene = scenes.model_scene(scene, "dense", preset)
+  renderer = scenes.single_sample_renderer(scene.cam, scene.unit)
   rows = shards.ShardedSplit(synth_dir, split).all_poses().astype(np.float64)
   out, holes = np.zeros(len(rows)), np.zeros(len(rows))
   try:
     for i, row in enumerate(tqdm(rows, desc=f"coverage {split}", unit="img",
                                  disable=not progress)):
       r_wc, p = geometry.pose_from_label(row)
-      dense.cull(gl_scene, scene.cam, r_wc, p)
+      dense_model.cull(gl_scene, scene.cam, r_wc, p)
       _, depth = renderer.render(gl_scene, r_wc, p, flat=True)
-      out[i] = synthesize.coverage(depth)
-      holes[i] = synthesize.enclosed_holes(depth)
+      out[i] = photos.coverage(depth)
+      holes[i] = photos.enclosed_holes(depth)
   finally:
     renderer.close()
   return out, holes

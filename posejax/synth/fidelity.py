@@ -33,7 +33,7 @@ from scipy import ndimage
 
 from posejax import atomic, geometry, shards
 from posejax.scene import labels
-from posejax.synth import dense, sampler, scenes, shaders
+from posejax.synth import dense, dense_model, sampler, scenes, shaders
 
 SPLITS = ("testA", "train")
 
@@ -168,7 +168,7 @@ def evaluate(scene_dir, split: str = "testA", preset: str = "demo",
         if leave_out:
           gl_scene = whole.leave_out(name).pyrender_scene()
         r_wc, p = geometry.pose_from_label(row)
-        dense.cull(gl_scene, cam, r_wc, p)
+        dense_model.cull(gl_scene, cam, r_wc, p)
         rgb, depth = renderer.render(gl_scene, r_wc, p, flat=True)
         geo = masks[name]
         drawn = (depth > 0) & geo
@@ -237,7 +237,7 @@ def variants_figure(scene_dir, preset, path, variants=shaders.ALL,
       cost = (np.linalg.norm(p_s - p_r, axis=1) / scene.unit
               + geometry.rotation_error_deg(r_s, r_r[None]) / 30.0)
       j = int(np.argmin(cost))
-      dense.cull(gl_scene, scene.cam, r_s[j], p_s[j])
+      dense_model.cull(gl_scene, scene.cam, r_s[j], p_s[j])
       rgb, depth = renderer.render(gl_scene, r_s[j], p_s[j], flat=True)
       cells = [_label(real[int(k)]["image"], "nearest real")]
       for v in variants:

@@ -24,9 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from posejax.geometry import Pinhole
+from posejax.camera import Pinhole
 from posejax.synth import texturing
-from posejax.synth.stereo import DenseConfig, DenseError, Views
+from posejax.synth.dense_config import DenseConfig, DenseError
+from posejax.synth.stereo_views import Views
 
 
 @dataclasses.dataclass

@@ -25,10 +25,10 @@ import time
 
 import numpy as np
 
-from posejax import atomic, geometry, imaging, shards, synthesize
+from posejax import atomic, geometry, imaging, shards
 from posejax.scene import labels
 from posejax.scene import scene_dir as sd
-from posejax.synth import shaders
+from posejax.synth import scenes, shaders
 
 # Train labels further than this from their true poses (median) mean the
 # scene frame is not the true one, and a true render would not match.
@@ -136,7 +136,7 @@ def run(scene_dir, name: str = "demo", out_name: str | None = None,
           variant = names_all[lo + k] if names_all else "plain"
           images[k] = shaders.shade(
               variant, small, small_depth, shard_cam, r_wc,
-              synthesize.photo_rng(seed, split, lo + k), unit)
+              scenes.photo_rng(seed, split, lo + k), unit)
           cover[k] = float((small_depth > 0).mean())
         shards.write_shard(out, split, index, images, rows, names,
                            extra={"coverage": np.round(cover, 4).tolist()})

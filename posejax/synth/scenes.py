@@ -1,9 +1,8 @@
 """A scene directory as synthesis sees it, and the renderer it draws with.
 
-posejax.synthesize (the command), posejax.synth.fidelity, .coverage and
-.oracle all render a scene's dense model or sparse cloud with the square
-shard camera; this module holds what they share, so that none of them
-imports a command.
+posejax.synth.photos, .fidelity, .coverage and .oracle all render a
+scene's dense model or sparse cloud with the square shard camera; this
+module holds what they share, so that none of them imports a command.
 """
 
 from __future__ import annotations
@@ -14,7 +13,8 @@ import pathlib
 
 import numpy as np
 
-from posejax.geometry import Pinhole
+from posejax import ply
+from posejax.camera import Pinhole
 from posejax.render import Renderer
 from posejax.scene import scene_dir as sd
 from posejax.synth import dense, sampler
@@ -75,7 +75,8 @@ def single_sample_renderer(cam: Pinhole, unit: float,
 def sparse_scene(scene_dir):
   """The sparse SfM cloud (points.ply) as a pyrender scene of points."""
   import pyrender  # pylint: disable=g-import-not-at-top
-  xyz, rgb = dense.read_points(pathlib.Path(scene_dir) / "points.ply")
+  xyz, rgb = ply.read_points(pathlib.Path(scene_dir) / "points.ply",
+                             error=dense.DenseError)
   scene = pyrender.Scene(ambient_light=(1.0, 1.0, 1.0))
   scene.add(pyrender.Mesh.from_points(xyz.astype(np.float32),
                                       colors=rgb.astype(np.float32) / 255.0))

@@ -24,7 +24,7 @@ import functools
 
 import numpy as np
 
-from posejax.geometry import Pinhole
+from posejax.camera import Pinhole
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,149 +1,27 @@
 """Plane-sweep stereo for synth.dense: a filtered depth map per train frame.
 
-The train frames at the depth-map resolution with their poses (`Views`),
-each frame's depth range and best-overlapping neighbours, the jitted sweep
-(zero-mean NCC over a small window, the best half of the neighbours that
-see the pixel, winner-take-all over fronto-parallel and ground-parallel
-planes with a parabolic sub-plane refinement), the geometric consistency
-count, and `stereo_depths`, which runs them over every frame.
-posejax.synth.dense turns the depths into the textured mesh (the pipeline is
-in its docstring and docs/synthesis.md).
+On the train frames at the depth-map resolution with their poses
+(posejax.synth.stereo_views.Views): each frame's depth range and
+best-overlapping neighbours, the jitted sweep (zero-mean NCC over a small
+window, the best half of the neighbours that see the pixel, winner-take-all
+over fronto-parallel and ground-parallel planes with a parabolic sub-plane
+refinement), the geometric consistency count, and `stereo_depths`, which
+runs them over every frame. posejax.synth.depth_fill cleans the depths and
+posejax.synth.dense turns them into the textured mesh (the pipeline is in
+its docstring and docs/synthesis.md).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import pathlib
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from PIL import Image
 
-from posejax import atomic, geometry, imaging
-from posejax.geometry import Pinhole
-from posejax.scene import labels
-from posejax.scene import scene_dir as sd
-
-
-@dataclasses.dataclass(frozen=True)
-class DenseConfig:
-  """Parameters of the dense model (stereo depths, fusion, mesh); the
-  presets are in posejax.synth.dense.PRESETS."""
-  long_side: int = 160        # depth-map resolution (long side, pixels)
-  num_depths: int = 64        # fronto-parallel planes (inverse depth)
-  ground_planes: int = 32     # ground-parallel planes (inverse height)
-  num_sources: int = 4        # neighbours per reference frame
-  window: int = 5             # NCC window (pixels, odd)
-  min_ncc: float = 0.5        # best-half mean NCC a depth must reach
-  min_std: float = 0.01       # ref-window std (0..1 grey): textureless below
-  check_views: int = 6        # neighbours used for the consistency check
-  min_consistent: int = 1     # of which this many must agree
-  reproj_px: float = 2.0      # consistency: reprojection error (pixels)
-  rel_depth: float = 0.02     # consistency: relative depth difference
-  jump_base: float = 0.1      # mesh: relative depth jump allowed, plus
-  jump_per_stride: float = 0.05  # this much per grid stride
-  fill_px: int = 4            # fill holes up to this radius before meshing
-  plane_fill_tol: float = 0.03  # fill enclosed holes whose rim fits a plane
-                                # to this relative inverse depth (0: off)
-  plane_fill_max: float = 0.3   # ... up to this fraction of the depth map
-  dedupe_drawn: bool = False  # dedupe against what meshes draw at the stride
-  max_faces: int = 120_000    # mesh budget (the stride grows to fit)
-  texture_short: int = 512    # texture short side (pixels)
-  # The surface: "fused" fuses every depth map into one TSDF surface
-  # textured by the frame that sees each triangle best (posejax.synth.fusion);
-  # "views" meshes each frame's own depth grid, which on real captures
-  # overlap in fins (fox testA: 15.0 against 20.3 dB, gradient NCC 0.25
-  # against 0.71; docs/synthesis.md, "A fused surface").
-  surface: str = "fused"
-  max_voxels: int = 16_000_000  # fused: TSDF grid budget
-  tsdf_band: float = 0.03     # fused: truncation band, relative to depth
-  tsdf_min_weight: float = 2.0  # fused: views a sample needs to be surface
-  texture_min_cos: float = 0.05  # fused: a texturing view faces the triangle
-                                 # (0.2 left the stadium's far ground bare)
-  occlusion_tol: float = 0.03   # fused: relative depth slack of visibility
-  max_points: int = 400_000   # fused cloud cap
-
-
-class DenseError(ValueError):
-  """A scene directory the dense model cannot be built from or read."""
-
-# ---------------------------------------------------------------- views --
-
-
-@dataclasses.dataclass
-class Views:
-  """The train frames at the depth-map resolution, with their poses."""
-  names: list[str]
-  cam: Pinhole          # working camera (depth-map size)
-  grey: np.ndarray      # [N, H, W] float32 in [0, 1]
-  rgb: np.ndarray       # [N, H, W, 3] uint8 (point colours)
-  r_wc: np.ndarray      # [N, 3, 3]
-  p: np.ndarray         # [N, 3]
-  frame_paths: list[pathlib.Path]
-  remap: np.ndarray | None  # stored frame -> scene pinhole (read_frame)
-
-
-def read_frame(path: pathlib.Path, remap: np.ndarray | None) -> np.ndarray:
-  """A stored frame resampled onto the scene's pinhole camera (bilinear)."""
-  return imaging.undistort(np.asarray(Image.open(path).convert("RGB")), remap)
-
-
-def frame_camera(scene_dir) -> tuple[Pinhole, np.ndarray | None]:
-  """The scene's pinhole and the map that undistorts its stored frames onto
-  it (None when they are already pinhole)."""
-  try:
-    scene = sd.SceneDir(scene_dir)
-    cam, camera = scene.pinhole, scene.frame_camera
-  except sd.SceneError as e:
-    raise DenseError(str(e)) from None
-  if camera is None:
-    return cam, None
-  try:
-    return cam, imaging.undistort_map(camera, cam)
-  except imaging.ImageError as e:
-    raise DenseError(f"{scene_dir}/scene.json: {e}") from None
-
-
-def load_views(scene_dir, long_side: int) -> Views:
-  scene_dir = pathlib.Path(scene_dir)
-  cam, remap = frame_camera(scene_dir)
-  names, rows = labels.read(scene_dir / "labels" / "train.csv")
-  if len(names) < 2:
-    raise DenseError(f"{scene_dir}/labels/train.csv: {len(names)} frames; "
-                     "dense stereo needs at least 2")
-  r_wc, p = geometry.pose_from_label(rows)
-  work = cam.scaled(long_side / max(cam.width, cam.height))
-  scene = sd.SceneDir(scene_dir)  # frame_camera above: it exists
-  grey, rgb, paths = [], [], []
-  for name in names:
-    path = atomic.inside(scene_dir / "frames", name,
-                         scene_dir / "labels" / "train.csv", ".jpg", DenseError)
-    if not path.exists():
-      raise DenseError(f"{path}: frame listed in labels/train.csv is missing")
-    try:
-      scene.check_frame(path)
-    except sd.SceneError as e:
-      raise DenseError(str(e)) from None
-    arr = read_frame(path, remap)
-    if arr.shape[:2] != (cam.height, cam.width):
-      raise DenseError(f"{path}: {arr.shape[1]}x{arr.shape[0]}, but "
-                       f"scene.json's pinhole is {cam.width}x{cam.height} "
-                       "and its camera entry does not map one to the other")
-    small = np.asarray(Image.fromarray(arr).resize((work.width, work.height),
-                                                   Image.Resampling.BOX))
-    rgb.append(small)
-    grey.append(small.astype(np.float32) @ [0.299, 0.587, 0.114] / 255.0)
-    paths.append(path)
-  return Views(names, work, np.stack(grey).astype(np.float32), np.stack(rgb),
-               r_wc, p, paths, remap)
-
-
-def relative(r_wc, p, i, j):
-  """(R, t) with X_j = R X_i + t for camera coordinates of views i and j."""
-  rot = r_wc[j].T @ r_wc[i]
-  return rot, r_wc[j].T @ (p[i] - p[j])
+from posejax.camera import Pinhole
+from posejax.synth.dense_config import DenseConfig
+from posejax.synth.stereo_views import Views, relative
 
 
 def depth_ranges(views: Views, points: np.ndarray | None) -> np.ndarray:
@@ -368,93 +246,6 @@ def consistent_count(depth_i, depths_j, rot_ij, trans_ij, *, cam,
     return ok.astype(jnp.int32)
 
   return jax.vmap(one)(depths_j, rot_ij, trans_ij).sum(0)
-
-
-def median3(depth: np.ndarray) -> np.ndarray:
-  """3x3 median of the valid depths around each valid pixel.
-
-  WTA depth has isolated plane-sized steps; the median removes them without
-  blurring occlusion edges, so textures from neighbouring frames meet.
-  """
-  pad = np.pad(np.where(depth > 0, depth, np.nan), 1, constant_values=np.nan)
-  win = np.lib.stride_tricks.sliding_window_view(pad, (3, 3)).reshape(
-      depth.shape + (9,))
-  with np.errstate(all="ignore"):
-    import warnings  # pylint: disable=g-import-not-at-top
-    with warnings.catch_warnings():
-      warnings.simplefilter("ignore", RuntimeWarning)
-      med = np.nanmedian(win, axis=-1)
-  return np.where(depth > 0, med, 0.0).astype(np.float32)
-
-
-def fill_holes(depth: np.ndarray, radius: int) -> np.ndarray:
-  """Fills holes up to `radius` pixels from valid depth (inverse-depth mean).
-
-  Gaps the NCC rejected inside a surface (specular spots, repeated texture)
-  otherwise become holes in the mesh; larger gaps stay empty (sky).
-  """
-  inv = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-9), 0.0)
-  valid = (depth > 0).astype(np.float64)
-  out = depth.copy()
-  for _ in range(radius):
-    pad_i, pad_v = np.pad(inv, 1), np.pad(valid, 1)
-    s = sum(pad_i[1 + dy:pad_i.shape[0] - 1 + dy, 1 + dx:pad_i.shape[1] - 1 + dx]
-            for dy in (-1, 0, 1) for dx in (-1, 0, 1))
-    c = sum(pad_v[1 + dy:pad_v.shape[0] - 1 + dy, 1 + dx:pad_v.shape[1] - 1 + dx]
-            for dy in (-1, 0, 1) for dx in (-1, 0, 1))
-    grow = (valid == 0) & (c >= 3)  # only into concave gaps, not off edges
-    inv = np.where(grow, s / np.maximum(c, 1), inv)
-    valid = np.where(grow, 1.0, valid)
-  out = np.where(valid > 0, 1.0 / np.maximum(inv, 1e-12), 0.0)
-  return out.astype(np.float32)
-
-
-def fill_planar(depth: np.ndarray, tol: float, max_fraction: float,
-                rim_px: int = 2) -> np.ndarray:
-  """Fills each enclosed hole whose rim is one plane with that plane.
-
-  Plain plaster or paint has no texture for NCC, so a facade comes out of
-  the sweep with holes far wider than `fill_holes` reaches, and the sky box
-  showed through them in synthesized photos (the courtyard,
-  docs/synthesis.md). A plane's inverse depth is affine in the pixel
-  coordinates, so a hole whose rim of valid pixels fits 1/d = a u + b v + c
-  (median relative residual <= tol, 90th percentile <= 3 tol) is taken to
-  be that plane and filled. A hole that touches the image border may be sky
-  and is left; so is one whose rim spans two surfaces (a corner, a roof
-  line against a farther wall), since no one plane fits it.
-  """
-  from scipy import ndimage  # pylint: disable=g-import-not-at-top
-  valid = depth > 0
-  holes, count, edge = imaging.enclosed_regions(~valid)
-  if not count or tol <= 0:
-    return depth
-  h, w = depth.shape
-  border = set(edge.tolist())
-  inv = np.where(valid, 1.0 / np.maximum(depth, 1e-9), 0.0)
-  out = depth.astype(np.float32, copy=True)
-  for k, box in enumerate(ndimage.find_objects(holes), start=1):
-    if k in border or box is None:
-      continue
-    y0, y1 = max(box[0].start - rim_px, 0), min(box[0].stop + rim_px, h)
-    x0, x1 = max(box[1].start - rim_px, 0), min(box[1].stop + rim_px, w)
-    hole = holes[y0:y1, x0:x1] == k
-    if hole.sum() > max_fraction * h * w:
-      continue
-    rim = ndimage.binary_dilation(hole, iterations=rim_px) & valid[y0:y1, x0:x1]
-    if rim.sum() < 8:
-      continue
-    v, u = np.mgrid[y0:y1, x0:x1] + 0.5
-    a = np.stack([u[rim], v[rim], np.ones(int(rim.sum()))], -1)
-    b = inv[y0:y1, x0:x1][rim]
-    plane = np.linalg.lstsq(a, b, rcond=None)[0]
-    rel = np.abs(a @ plane - b) / b
-    if np.median(rel) > tol or np.percentile(rel, 90) > 3 * tol:
-      continue
-    fill = np.stack([u[hole], v[hole], np.ones(int(hole.sum()))], -1) @ plane
-    if (fill <= 0).any():  # the plane passes behind the camera: not a wall
-      continue
-    out[y0:y1, x0:x1][hole] = 1.0 / fill
-  return out
 
 
 def stereo_depths(views: Views, cfg: DenseConfig, points=None, progress=True):

@@ -17,8 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from posejax.geometry import Pinhole
-from posejax.synth.stereo import DenseConfig, Views
+from posejax.camera import Pinhole
+from posejax.synth.dense_config import DenseConfig
+from posejax.synth.stereo_views import Views
 
 
 def surface_depths(verts, faces, views: Views) -> np.ndarray:
