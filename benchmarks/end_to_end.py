@@ -24,8 +24,9 @@ GOAL_S = 20 * 60  # the issue: the whole demo under 20 minutes on 2 cores
 def table(timings: dict) -> str:
   lines = [f"{'stage':<34} {'seconds':>8}  status"]
   total = 0.0
-  from posejax import demo  # pylint: disable=g-import-not-at-top
-  for stage, t in sorted(timings["stages"].items(), key=demo.stage_order):
+  from posejax.eval import demo_report  # pylint: disable=g-import-not-at-top
+  for stage, t in sorted(timings["stages"].items(),
+                         key=demo_report.stage_order):
     sec = t.get("seconds")
     total += sec or 0.0
     lines.append(f"{stage:<34} {'' if sec is None else f'{sec:8.1f}':>8}  "

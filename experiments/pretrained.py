@@ -16,7 +16,7 @@ over the seeds with the min–max beside it.
 
 from __future__ import annotations
 
-from posejax import sweep
+from posejax.eval import sweeps
 
 NAME = "pretrained"
 ARMS = ("googlepose_dagger", "effpose_dagger")
@@ -35,23 +35,23 @@ def get_sweep(ctx):
     points += [{"name": f"{arm}_seed{seed}",
                 "config": table.config_spec(arm, ctx.preset, ctx.scene_dir),
                 "eval": list(SPLITS), "overrides": {**overrides, "seed": seed}}
-               for seed in sweep.seeds(ctx)]
+               for seed in sweeps.seeds(ctx)]
   return points
 
 
 def report(records, ctx):
   import numpy as np  # pylint: disable=g-import-not-at-top
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  from posejax.eval import training_curves  # pylint: disable=g-import-not-at-top
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  results = sweep.over_seeds(records)
+  results = sweeps.over_seeds(records)
   head = ["arm", "steps", "train s (median)"] + [
       s.replace("+refine", " refined") for s in SPLITS]
-  lines = [f"Seeds {','.join(map(str, sweep.seeds(ctx)))}; median position "
+  lines = [f"Seeds {','.join(map(str, sweeps.seeds(ctx)))}; median position "
            "(m) / rotation (°), each the median over the seeds with the "
            "(min–max).", "", "| " + " | ".join(head) + " |",
            "|" + "---|" * len(head)]
   for arm in ARMS:
-    mine = [r for r in records if sweep.point_of(r["name"]) == arm]
+    mine = [r for r in records if sweeps.point_of(r["name"]) == arm]
     if not mine or arm not in results:
       continue
     secs = [r["train_s"] for r in mine if r.get("train_s")]
@@ -60,12 +60,12 @@ def report(records, ctx):
     cells = [table.pose_cell(row.get(s)) for s in SPLITS]
     lines.append(f"| {table.label(arm)} | {steps} | "
                  f"{np.median(secs):.0f} | " + " | ".join(cells) + " |")
-  lines += sweep.unfinished(records)
-  return "\n".join(lines + figures.sweep_curves(records, ctx.results_dir,
-                                                NAME))
+  lines += sweeps.unfinished(records)
+  return "\n".join(lines + training_curves.sweep_curves(
+      records, ctx.results_dir, NAME))
 
 
 def summarize(records, ctx):
   del ctx
-  return {"results": sweep.over_seeds(records),
+  return {"results": sweeps.over_seeds(records),
           "train_s": {r["name"]: r.get("train_s") for r in records}}

@@ -27,7 +27,7 @@ import sys
 
 import numpy as np
 
-from posejax import sweep
+from posejax.eval import sweeps
 
 NAME = "robustness"
 LIGHTINGS = ("noon", "overcast", "dusk")
@@ -46,8 +46,8 @@ def build_test_sets(scene_dir: pathlib.Path) -> list[str]:
   scene = prepared.meta
   source = scene.get("source", {})
   if source.get("kind") != "procedural":
-    raise sweep.SweepError(f"{scene_dir}: robustness needs a procedural scene "
-                           "(prepare --scene ...) to re-light its testA frames")
+    raise sweeps.SweepError(f"{scene_dir}: robustness needs a procedural scene "
+                            "(prepare --scene ...) to re-light its testA frames")
   names, rows = labels.read(scene_dir / "labels" / "testA_gt.csv")
   r_wc, p = geometry.pose_from_label(rows)
   cam = prepared.pinhole
@@ -82,7 +82,7 @@ def get_sweep(ctx):
   return [{"name": f"{arm}_seed{seed}", "config": spec,
            "eval": ["testA"] + specs,
            "overrides": {"synth_name": synth[arm], "seed": seed}}
-          for arm in ARMS for seed in sweep.seeds(ctx)]
+          for arm in ARMS for seed in sweeps.seeds(ctx)]
 
 
 def answer(results: dict) -> str:
@@ -109,8 +109,8 @@ def answer(results: dict) -> str:
 def figure(results: dict, out: pathlib.Path) -> bool:
   """Error on each test lighting per arm, medians with min–max bars."""
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
-  plt = figures.plt  # headless (Agg), as every posejax figure
+  from posejax.eval import plotting  # pylint: disable=g-import-not-at-top
+  plt = plotting.plt  # headless (Agg), as every posejax figure
   arms = [a for a in ARMS if a in results]
   if not arms:
     return False
@@ -129,15 +129,15 @@ def figure(results: dict, out: pathlib.Path) -> bool:
     ax.legend(fontsize=8)
   fig.suptitle("robustness to lighting: median over seeds, min–max bars")
   fig.tight_layout()
-  figures.save(fig, out)
+  plotting.save(fig, out)
   return True
 
 
 def report(records, ctx):
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  results = sweep.over_seeds(records)
+  results = sweeps.over_seeds(records)
   lines = [answer(results), "",
-           f"Seeds {','.join(map(str, sweep.seeds(ctx)))}; median position (m) / "
+           f"Seeds {','.join(map(str, sweeps.seeds(ctx)))}; median position (m) / "
            "rotation (°) on testA, each the median over the seeds with the "
            "(min–max):", "",
            "| trained on | " + " | ".join(HEADS) + " |",
@@ -147,7 +147,7 @@ def report(records, ctx):
              f"{table.cell(splits.get(s), 'median_rotation_deg', '{:.2f}')}"
              for s in SPLITS]
     lines.append(f"| {arm} | " + " | ".join(cells) + " |")
-  lines += sweep.unfinished(records)
+  lines += sweeps.unfinished(records)
   png = pathlib.Path(ctx.results_dir) / f"{NAME}.png"
   if figure(results, png):
     lines += ["", f"![error per test lighting]({png.name})"]
@@ -156,5 +156,5 @@ def report(records, ctx):
 
 def summarize(records, ctx):
   del ctx
-  results = sweep.over_seeds(records)
+  results = sweeps.over_seeds(records)
   return {"results": results, "answer": answer(results)}

@@ -22,7 +22,7 @@ import pathlib
 import subprocess
 import sys
 
-from posejax import sweep
+from posejax.eval import sweeps
 
 NAME = "sampler_coverage"
 # Arm -> the --sampler settings over the demo preset's (synth.sampler.
@@ -37,7 +37,7 @@ def _arms(ctx) -> list[str]:
   arms = str(ctx.extra.get("arms", ",".join(ARMS))).split(",")
   unknown = [a for a in arms if a not in ARMS]
   if unknown:
-    raise sweep.SweepError(f"--set arms: unknown {unknown}; use {list(ARMS)}")
+    raise sweeps.SweepError(f"--set arms: unknown {unknown}; use {list(ARMS)}")
   return arms
 
 
@@ -65,7 +65,7 @@ def get_sweep(ctx):
     points += [{"name": f"{arm}_seed{seed}", "config": spec, "eval":
                 list(SPLITS), "overrides": {"synth_name": _synth_name(ctx, arm),
                                             "seed": seed}}
-               for seed in sweep.seeds(ctx)]
+               for seed in sweeps.seeds(ctx)]
   return points
 
 
@@ -94,11 +94,11 @@ def _coverage(ctx, arm: str) -> str:
 
 def report(records, ctx):
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  results = sweep.over_seeds(records)
+  results = sweeps.over_seeds(records)
   lookup = _retrieval(ctx)
   head = ["arm", "sampler", "photos"] + [s.replace("+refine", " refined")
                                          for s in SPLITS]
-  lines = [f"Seeds {','.join(map(str, sweep.seeds(ctx)))}; GoogLePose† "
+  lines = [f"Seeds {','.join(map(str, sweeps.seeds(ctx)))}; GoogLePose† "
            "median position (m) / rotation (°), each the median over the "
            "seeds with the (min–max); under it, retrieval on the arm's "
            "photos.", "", "| " + " | ".join(head) + " |",
@@ -109,12 +109,12 @@ def report(records, ctx):
       cells = [table.pose_cell(row.get(s)) for s in SPLITS]
       lines.append(f"| {arm} ({who}) | `{ARMS[arm] or 'preset'}` | "
                    f"{_coverage(ctx, arm)} | " + " | ".join(cells) + " |")
-  lines += sweep.unfinished(records)
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
-  return "\n".join(lines + figures.sweep_curves(records, ctx.results_dir,
-                                                NAME))
+  lines += sweeps.unfinished(records)
+  from posejax.eval import training_curves  # pylint: disable=g-import-not-at-top
+  return "\n".join(lines + training_curves.sweep_curves(
+      records, ctx.results_dir, NAME))
 
 
 def summarize(records, ctx):
-  return {"results": sweep.over_seeds(records), "retrieval": _retrieval(ctx),
+  return {"results": sweeps.over_seeds(records), "retrieval": _retrieval(ctx),
           "arms": {a: ARMS[a] for a in _arms(ctx)}}

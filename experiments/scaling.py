@@ -31,7 +31,7 @@ import sys
 
 import numpy as np
 
-from posejax import sweep
+from posejax.eval import sweeps
 
 NAME = "scaling"
 DEFAULTS = {"sizes": "1000,3000,10000,30000", "budgets": "fixed,grow",
@@ -51,8 +51,8 @@ def _budgets(ctx) -> list[str]:
   chosen = _opt(ctx, "budgets")
   unknown = set(chosen) - set(BUDGETS)
   if unknown:
-    raise sweep.SweepError(f"--set budgets: {sorted(unknown)} not known; use "
-                           "fixed, grow")
+    raise sweeps.SweepError(f"--set budgets: {sorted(unknown)} not known; use "
+                            "fixed, grow")
   return chosen
 
 
@@ -107,8 +107,8 @@ def _base_steps(ctx) -> int:
   config = configlib.load(table.config_spec("googlepose", ctx.preset,
                                             ctx.scene_dir))
   if not config.total_steps:
-    raise sweep.SweepError(f"preset {ctx.preset}: its config counts epochs, "
-                           "not steps; scaling needs a step budget")
+    raise sweeps.SweepError(f"preset {ctx.preset}: its config counts epochs, "
+                            "not steps; scaling needs a step budget")
   return int(config.total_steps)
 
 
@@ -143,13 +143,13 @@ def get_sweep(ctx):
 
 
 def _parse(name: str) -> tuple[int, int]:
-  n, steps = sweep.point_of(name).split("_")
+  n, steps = sweeps.point_of(name).split("_")
   return int(n.split("=")[1]), int(steps.split("=")[1])
 
 
 def aggregate(records, ctx) -> dict:
   """{budget: {N: {split: summary over seeds}}}."""
-  agg = sweep.over_seeds(records)
+  agg = sweeps.over_seeds(records)
   base, ref = _base_steps(ctx), _preset_photos(ctx)
   out = {}
   for key, splits in agg.items():
@@ -195,8 +195,8 @@ def answer(results: dict) -> str:
 def figure(results: dict, out: pathlib.Path) -> bool:
   """Error against photos, log-log, position and rotation, per budget."""
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
-  plt = figures.plt  # headless (Agg), as every posejax figure
+  from posejax.eval import plotting  # pylint: disable=g-import-not-at-top
+  plt = plotting.plt  # headless (Agg), as every posejax figure
   if not results:
     return False
   fig, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -219,7 +219,7 @@ def figure(results: dict, out: pathlib.Path) -> bool:
     ax.legend(fontsize=8)
   fig.suptitle("scaling: median over seeds, min–max bars")
   fig.tight_layout()
-  figures.save(fig, out)
+  plotting.save(fig, out)
   return True
 
 
@@ -240,13 +240,13 @@ def report(records, ctx):
                   table.cell(e, "median_rotation_deg", "{:.2f}")]
       lines.append(f"| {budget} | {n} | {s['steps']} | " + " | ".join(cells)
                    + " |")
-  lines += sweep.unfinished(records)
+  lines += sweeps.unfinished(records)
   png = pathlib.Path(ctx.results_dir) / f"{NAME}.png"
   if figure(results, png):
     lines += ["", f"![error against photos]({png.name})"]
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
-  return "\n".join(lines + figures.sweep_curves(records, ctx.results_dir,
-                                                NAME))
+  from posejax.eval import training_curves  # pylint: disable=g-import-not-at-top
+  return "\n".join(lines + training_curves.sweep_curves(
+      records, ctx.results_dir, NAME))
 
 
 def summarize(records, ctx):

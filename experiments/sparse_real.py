@@ -30,7 +30,7 @@ import functools
 import pathlib
 
 from posejax import shards
-from posejax import sweep
+from posejax.eval import sweeps
 
 NAME = "sparse_real"
 MODELS = ("posenet_star", "googlepose_dagger")
@@ -43,7 +43,7 @@ def _every(ctx) -> list[int]:
   ks = [int(k) for k in str(ctx.extra.get("every", DEFAULTS["every"]))
         .split(",")]
   if any(k < 1 for k in ks):
-    raise sweep.SweepError(f"--set every={ks}: each k must be >= 1")
+    raise sweeps.SweepError(f"--set every={ks}: each k must be >= 1")
   return ks
 
 
@@ -51,8 +51,8 @@ def _models(ctx) -> list[str]:
   keys = str(ctx.extra.get("models", ",".join(MODELS))).split(",")
   unknown = [k for k in keys if k not in MODELS]
   if unknown:
-    raise sweep.SweepError(f"--set models: unknown {unknown}; use "
-                           f"{list(MODELS)}")
+    raise sweeps.SweepError(f"--set models: unknown {unknown}; use "
+                            f"{list(MODELS)}")
   return keys
 
 
@@ -67,7 +67,7 @@ def get_sweep(ctx):
            "config": table.config_spec(key, ctx.preset, ctx.scene_dir),
            "overrides": {"data.real_every": k, "seed": seed}}
           for k in _every(ctx) for key in _models(ctx)
-          for seed in sweep.seeds(ctx)]
+          for seed in sweeps.seeds(ctx)]
 
 
 @functools.lru_cache(maxsize=None)
@@ -75,7 +75,7 @@ def _retrieval(scene_dir: str, preset: str, workdir_root: str,
                every: tuple) -> dict:
   """{k: testA summary} of the retrieval baseline on every k-th real frame,
   and "synth": on the synthesized photos (seconds; once per sweep)."""
-  from posejax import evaluate  # pylint: disable=g-import-not-at-top
+  from posejax.eval import evaluation  # pylint: disable=g-import-not-at-top
   from posejax.eval import retrieval  # pylint: disable=g-import-not-at-top
   out = {}
   root = pathlib.Path(workdir_root) / NAME
@@ -83,11 +83,11 @@ def _retrieval(scene_dir: str, preset: str, workdir_root: str,
     predictor = retrieval.Predictor(scene_dir, "real", preset=preset, every=k)
     work = root / f"retrieval_real_every={k}"
     predictor.write_config(work)
-    out[k] = evaluate.evaluate(predictor, work, "testA", progress=False)
+    out[k] = evaluation.evaluate(predictor, work, "testA", progress=False)
   predictor = retrieval.Predictor(scene_dir, "synth", preset=preset)
   work = root / "retrieval_synth"
   predictor.write_config(work)
-  out["synth"] = evaluate.evaluate(predictor, work, "testA", progress=False)
+  out["synth"] = evaluation.evaluate(predictor, work, "testA", progress=False)
   return out
 
 
@@ -95,7 +95,7 @@ def results(records, ctx) -> dict:
   """{k: {"frames": n, model: {split: summary over seeds}, "retrieval_real":
   testA summary, "ratio": {"position", "rotation"}}}, and "retrieval_synth"."""
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  agg = sweep.over_seeds(records)
+  agg = sweeps.over_seeds(records)
   ret = _retrieval(str(ctx.scene_dir), ctx.preset, str(ctx.workdir_root),
                    tuple(_every(ctx)))
   out = {}
@@ -133,9 +133,9 @@ def answer(res: dict) -> str:
 
 def figure(res: dict, out: pathlib.Path) -> bool:
   """testA error against the real frames kept, log x, per method."""
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  from posejax.eval import plotting  # pylint: disable=g-import-not-at-top
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  plt = figures.plt
+  plt = plotting.plt
   rows = res["every"]
   if not any(m in r for r in rows.values() for m in MODELS):
     return False
@@ -163,7 +163,7 @@ def figure(res: dict, out: pathlib.Path) -> bool:
     ax.legend(fontsize=8)
   fig.suptitle("sparse real frames: median over seeds, min–max bars")
   fig.tight_layout()
-  figures.save(fig, out)
+  plotting.save(fig, out)
   return True
 
 
@@ -171,7 +171,7 @@ def report(records, ctx):
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
   res = results(records, ctx)
   lines = [answer(res), "",
-           f"Seeds {','.join(map(str, sweep.seeds(ctx)))}; each cell is the "
+           f"Seeds {','.join(map(str, sweeps.seeds(ctx)))}; each cell is the "
            "median over the seeds with the (min–max); retrieval has no "
            "seeds. Ratio: PoseNet*'s median over GoogLePose†'s.", "",
            "| real frames (every k) | method | testA m | testA ° | testB m | "
@@ -197,13 +197,13 @@ def report(records, ctx):
   lines.append(f"| – | Retrieval, synthesized photos | "
                f"{syn['median_position_m']:.2f} | "
                f"{syn['median_rotation_deg']:.2f} | – | – |")
-  lines += sweep.unfinished(records)
+  lines += sweeps.unfinished(records)
   png = pathlib.Path(ctx.results_dir) / f"{NAME}.png"
   if figure(res, png):
     lines += ["", f"![testA error against real frames kept]({png.name})"]
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
-  return "\n".join(lines + figures.sweep_curves(records, ctx.results_dir,
-                                                NAME))
+  from posejax.eval import training_curves  # pylint: disable=g-import-not-at-top
+  return "\n".join(lines + training_curves.sweep_curves(
+      records, ctx.results_dir, NAME))
 
 
 def summarize(records, ctx):

@@ -161,6 +161,7 @@ def _localize(scene_dir: str, seed: int = 0) -> dict:
 def _accuracy(scene_dir: pathlib.Path, poses: dict) -> dict:
   from posejax import geometry  # pylint: disable=g-import-not-at-top
   from posejax.eval import metrics  # pylint: disable=g-import-not-at-top
+  from posejax.scene import fitting  # pylint: disable=g-import-not-at-top
   from posejax.scene import labels  # pylint: disable=g-import-not-at-top
   from posejax.scene import scene_dir as sd  # pylint: disable=g-import-not-at-top
   scene = sd.SceneDir(scene_dir).meta
@@ -176,8 +177,8 @@ def _accuracy(scene_dir: pathlib.Path, poses: dict) -> dict:
   t = np.array([poses[n][1] for n in got])
   r_wc_sfm = np.swapaxes(r_cw, -1, -2)
   p_sfm = geometry.center_from_colmap(r_cw, t)
-  r_wc, p = geometry.apply_sim3(al["scale"], np.asarray(al["R"]),
-                                np.asarray(al["t"]), r_wc_sfm, p_sfm)
+  r_wc, p = fitting.apply_sim3(al["scale"], np.asarray(al["R"]),
+                               np.asarray(al["t"]), r_wc_sfm, p_sfm)
   pred = geometry.label_from_pose(r_wc, p)
   out = metrics.evaluate_rows(pred, np.array([truth[n] for n in got]))
   out["reference"] = ref.name
@@ -203,9 +204,9 @@ def _regressor_times(root) -> dict:
 def run(ctx):
   scene_dir = pathlib.Path(ctx.scene_dir)
   if not (scene_dir / "sfm" / "0").exists():
-    from posejax import sweep  # pylint: disable=g-import-not-at-top
-    raise sweep.SweepError(f"{scene_dir}: no SfM model at sfm/0; run "
-                           "python -m posejax.prepare first")
+    from posejax.eval import sweeps  # pylint: disable=g-import-not-at-top
+    raise sweeps.SweepError(f"{scene_dir}: no SfM model at sfm/0; run "
+                            "python -m posejax.prepare first")
   # A child process: pycolmap must not share one with Pillow's PNG writer.
   with tempfile.TemporaryDirectory() as tmp:
     out = pathlib.Path(tmp) / "localize.json"

@@ -21,7 +21,7 @@ testC]} aggregated summaries, and "per_seed" keeps every run's own.
 import functools
 import pathlib
 
-from posejax import sweep
+from posejax.eval import sweeps
 from posejax.eval import report as table
 
 NAME = "table2"
@@ -29,7 +29,7 @@ DEFAULT_SEEDS = "0,1,2"
 
 
 def _seeds(ctx) -> list[int]:
-  return sweep.seeds(ctx, DEFAULT_SEEDS)
+  return sweeps.seeds(ctx, DEFAULT_SEEDS)
 
 
 def _models(ctx) -> list[str]:
@@ -54,7 +54,7 @@ def get_sweep(ctx):
 
 
 def _key(record) -> str:
-  return sweep.point_of(record["name"])
+  return sweeps.point_of(record["name"])
 
 
 def _per_seed(records) -> dict:
@@ -80,7 +80,7 @@ def _results(records, ctx):
 
 def _cdfs(records, ctx) -> list[str]:
   """Error CDFs of every finished run of the first seed per test set."""
-  from posejax import evaluate  # pylint: disable=g-import-not-at-top
+  from posejax.eval import evaluation  # pylint: disable=g-import-not-at-top
   from posejax.eval import figures  # pylint: disable=g-import-not-at-top
   lines = []
   first = f"_seed{_seeds(ctx)[0]}"
@@ -89,13 +89,13 @@ def _cdfs(records, ctx) -> list[str]:
     for r in records:
       path = pathlib.Path(r["workdir"]) / "eval" / f"{split}.csv"
       if r["name"].endswith(first) and split in r["eval"] and path.exists():
-        f = evaluate.read_frames_csv(path)
+        f = evaluation.read_frames_csv(path)
         curves[table.label(_key(r))] = (f["position_error_m"],
                                         f["rotation_error_deg"])
     for key in table.RETRIEVAL:
       path = pathlib.Path(ctx.workdir_root) / key / "eval" / f"{split}.csv"
       if path.exists():
-        f = evaluate.read_frames_csv(path)
+        f = evaluation.read_frames_csv(path)
         curves[table.label(key)] = (f["position_error_m"],
                                     f["rotation_error_deg"])
     if curves:
@@ -123,9 +123,10 @@ def report(records, ctx):
       lines += ["", table.beats_retrieval(results, s)]
   if failed:
     lines += ["", "Not finished: " + ", ".join(failed)]
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
+  from posejax.eval import training_curves  # pylint: disable=g-import-not-at-top
   return "\n".join(lines + _cdfs(records, ctx)
-                   + figures.sweep_curves(records, ctx.results_dir, NAME))
+                   + training_curves.sweep_curves(records, ctx.results_dir,
+                                                  NAME))
 
 
 def summarize(records, ctx):

@@ -27,7 +27,8 @@ import sys
 
 import numpy as np
 
-from posejax import sweep
+from posejax.eval import runner
+from posejax.eval import sweeps
 
 NAME = "transfer"
 LEVELS = (2.0, 1.5, 1.1)
@@ -55,11 +56,11 @@ def get_sweep(ctx):
   if not (source / "sweep.json").exists():
     point = {"name": source.name, "overrides": {}, "eval": ["testA"],
              "config": table.config_spec("googlepose", ctx.preset, stadium)}
-    rec = sweep.run_point(point, source.parent, "posejax.train",
-                          "posejax.evaluate", show_output=True)
+    rec = runner.run_point(point, source.parent, "posejax.train",
+                           "posejax.evaluate", show_output=True)
     if rec["status"] != "ok":
-      raise sweep.SweepError(f"{source}: training the stadium source model "
-                             f"failed ({rec['status']})")
+      raise sweeps.SweepError(f"{source}: training the stadium source model "
+                              f"failed ({rec['status']})")
   init = export_init(source, pathlib.Path(ctx.workdir_root) / NAME /
                      "stadium_init.npz")
   spec = table.config_spec("googlepose", ctx.preset, target)
@@ -67,7 +68,7 @@ def get_sweep(ctx):
   # Seed by seed, both arms: a sweep stopped early leaves matched pairs.
   return [{"name": f"{arm}_seed{seed}", "config": spec, "eval": ["testA"],
            "overrides": {**init_of[arm], "seed": seed}}
-          for seed in sweep.seeds(ctx) for arm in ARMS]
+          for seed in sweeps.seeds(ctx) for arm in ARMS]
 
 
 def export_init(workdir: pathlib.Path, out: pathlib.Path) -> pathlib.Path:
@@ -106,7 +107,7 @@ def _logs(records) -> dict:
 
 def _final(records, arm) -> list[float]:
   return [r["eval"]["testA"]["median_position_m"] for r in records
-          if sweep.point_of(r["name"]) == arm and r["status"] == "ok"
+          if sweeps.point_of(r["name"]) == arm and r["status"] == "ok"
           and "testA" in r["eval"]]
 
 
@@ -123,7 +124,7 @@ def results(records) -> dict:
   logs = _logs(records)
   out = {}
   for arm in ARMS:
-    runs = [r for r in records if sweep.point_of(r["name"]) == arm
+    runs = [r for r in records if sweeps.point_of(r["name"]) == arm
             and r["status"] == "ok" and "testA" in r["eval"]]
     if not runs:
       continue
@@ -171,8 +172,8 @@ def answer(res: dict) -> str:
 
 def figure(records, out: pathlib.Path) -> bool:
   """testA median position against steps, one line per run."""
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
-  plt = figures.plt  # headless (Agg), as every posejax figure
+  from posejax.eval import plotting  # pylint: disable=g-import-not-at-top
+  plt = plotting.plt  # headless (Agg), as every posejax figure
   logs = _logs(records)
   if not logs:
     return False
@@ -181,7 +182,7 @@ def figure(records, out: pathlib.Path) -> bool:
   for name, log in sorted(logs.items()):
     pts = [(r["step"], r[KEY]) for r in log if KEY in r]
     if pts:
-      arm = sweep.point_of(name)
+      arm = sweeps.point_of(name)
       ax.plot(*zip(*pts), "o-", ms=3, color=colours.get(arm, "gray"),
               label=arm.replace("_", " ") if name.endswith("seed0") else None)
   for f, m in levels(records):
@@ -193,7 +194,7 @@ def figure(records, out: pathlib.Path) -> bool:
   ax.legend(fontsize=8)
   ax.set_title("transfer: every seed, levels from the from-scratch final")
   fig.tight_layout()
-  figures.save(fig, out)
+  plotting.save(fig, out)
   return True
 
 
@@ -201,7 +202,7 @@ def report(records, ctx):
   res = results(records)
   lv = levels(records)
   lines = [answer(res), "",
-           f"Seeds {','.join(map(str, sweep.seeds(ctx)))}; final testA median "
+           f"Seeds {','.join(map(str, sweeps.seeds(ctx)))}; final testA median "
            "over seeds (min–max); steps to reach each level, median over "
            "seeds (min–max).", "",
            "| run | final testA m | final testA ° | " +
@@ -213,7 +214,7 @@ def report(records, ctx):
              f"{rot[0]:.2f} ({rot[1]:.2f}–{rot[2]:.2f})"]
     cells += [_steps_cell(row["steps_to"][f"x{f:g}"]) for f, _ in lv]
     lines.append(f"| {arm} | " + " | ".join(cells) + " |")
-  lines += sweep.unfinished(records)
+  lines += sweeps.unfinished(records)
   if not any(KEY in x for log in _logs(records).values() for x in log):
     lines += ["", "(metrics.jsonl has no testA/median_position_m: the "
               "trainer did not evaluate during training)"]

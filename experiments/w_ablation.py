@@ -23,7 +23,7 @@ where their seed ranges do not overlap.
 
 import pathlib
 
-from posejax import sweep
+from posejax.eval import sweeps
 
 NAME = "w_ablation"
 DEFAULTS = {"seeds": "0,1,2", "w": "0.1,0.3,1,3,10,30",
@@ -48,8 +48,8 @@ def arms(ctx) -> list[tuple[str, float | None, dict]]:
   chosen = _opt(ctx, "arms").split(",")
   unknown = set(chosen) - {"euler", "learned", "posenet"}
   if unknown:
-    raise sweep.SweepError(f"--set arms: {sorted(unknown)} not known; use "
-                           "euler, learned, posenet")
+    raise sweeps.SweepError(f"--set arms: {sorted(unknown)} not known; use "
+                            "euler, learned, posenet")
   if "euler" in chosen:
     out += [("euler", w, {**EULER, "loss.w": (1.0, 1.0, 1.0, w, w, w)})
             for w in _floats(ctx, "w")]
@@ -76,7 +76,7 @@ def get_sweep(ctx):
 
 
 def _aggregate(records, ctx) -> dict:
-  agg = sweep.over_seeds(records)
+  agg = sweeps.over_seeds(records)
   return {_point_key(a, v): agg[_point_key(a, v)] for a, v, _ in arms(ctx)
           if _point_key(a, v) in agg}
 
@@ -108,8 +108,8 @@ def figure(results: dict, out: pathlib.Path) -> bool:
   """Error against w (log x), position and rotation on two axes, the
   PoseNet arm at beta / 500 and the learned balance as lines."""
   from posejax.eval import report as table  # pylint: disable=g-import-not-at-top
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
-  plt = figures.plt  # headless (Agg), as every posejax figure
+  from posejax.eval import plotting  # pylint: disable=g-import-not-at-top
+  plt = plotting.plt  # headless (Agg), as every posejax figure
   fig, axes = plt.subplots(1, 2, figsize=(10, 4))
   drawn = False
   for ax, key, label in ((axes[0], "median_position_m", "testA median m"),
@@ -137,7 +137,7 @@ def figure(results: dict, out: pathlib.Path) -> bool:
   if drawn:
     fig.suptitle("w ablation: median over seeds, min–max bars")
     fig.tight_layout()
-    figures.save(fig, out)
+    plotting.save(fig, out)
   else:
     plt.close(fig)
   return drawn
@@ -160,7 +160,7 @@ def report(records, ctx):
       cells += [table.cell(s, "median_position_m", "{:.3f}"),
                 table.cell(s, "median_rotation_deg", "{:.2f}")]
     lines.append(f"| {key} | " + " | ".join(cells) + " |")
-  lines += sweep.unfinished(records)
+  lines += sweeps.unfinished(records)
   png = pathlib.Path(ctx.results_dir) / f"{NAME}.png"
   if figure(results, png):
     lines += ["", f"![error against w]({png.name})"]

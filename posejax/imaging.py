@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image
 
-from posejax.geometry import Pinhole
+from posejax.camera import Pinhole
 
 
 def _square_box(width: int, height: int, size: int):
@@ -57,8 +57,8 @@ def enclosed_regions(mask: np.ndarray) -> tuple[np.ndarray, int, np.ndarray]:
   the mask), their count, and the labels that reach the image border.
 
   A region of empty pixels that reaches the border may be sky; one that
-  does not is a hole in something drawn (synthesize.enclosed_holes,
-  stereo.fill_planar).
+  does not is a hole in something drawn (synth.photos.enclosed_holes,
+  synth.depth_fill.fill_planar).
   """
   from scipy import ndimage  # pylint: disable=g-import-not-at-top
   regions, count = ndimage.label(mask)

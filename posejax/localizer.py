@@ -37,8 +37,9 @@ import warnings
 
 import numpy as np
 
-from posejax import atomic, geometry, imaging
+from posejax import atomic, imaging
 from posejax import poses as poses_lib
+from posejax.camera import Pinhole
 
 MAGIC = b"\x89POSEJAX-LOCALIZER\r\n\x1a\n"
 FORMAT_VERSION = 1
@@ -255,7 +256,7 @@ class Localizer:
                       "camera's shape; it is squared without undistortion")
         self._maps[(w, h)] = None
       else:
-        pin = geometry.Pinhole.from_dict(pinhole)
+        pin = Pinhole.from_dict(pinhole)
         if (w, h) != (cw, ch):
           pin = pin.scaled(w / cw)
         self._maps[(w, h)] = imaging.undistort_map(

@@ -7,10 +7,10 @@ knobs beside the code that reads them:
 | stage | where its preset table is | what it sets |
 |---|---|---|
 | procedural capture | scene.procedural.capture.PRESETS, and the walks in stadium.py / courtyard.py | frames, resolution, path |
-| prepare | prepare.SIFT | SIFT image size and feature budget |
+| prepare | scene.pipeline.SIFT | SIFT image size and feature budget |
 | dense model | synth.dense.PRESETS | depth maps, mesh size |
 | sampler | synth.sampler.PRESETS | photo count, grid, yaw window, coverage |
-| synthesize | synthesize.SHARD_IMAGES | photos per shard |
+| synthesize | synth.photos.SHARD_IMAGES | photos per shard |
 | training | configs/common.py:base_config | width, batch, steps, schedule, logging |
 
 The sizes that tie stages together are said once, here: the side of the

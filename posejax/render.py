@@ -16,7 +16,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import numpy as np  # pylint: disable=g-import-not-at-top,wrong-import-position
 
 from posejax import geometry  # pylint: disable=wrong-import-position
-from posejax.geometry import Pinhole  # pylint: disable=wrong-import-position
+from posejax.camera import Pinhole  # pylint: disable=wrong-import-position
 
 
 def gl_camera_pose(r_wc, p) -> np.ndarray:

@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from posejax import evaluate
 from posejax import geometry
 from posejax.eval import ensemble
+from posejax.eval import evaluation
 
 
 def _write_member(workdir, names, pred, true, split="testA"):
   pos_err, rot_err = geometry.label_errors(pred, true)
   (workdir / "eval").mkdir(parents=True)
-  evaluate.write_frames_csv(workdir / "eval" / f"{split}.csv", names, pred,
-                            true, pos_err, rot_err)
+  evaluation.write_frames_csv(workdir / "eval" / f"{split}.csv", names,
+                              pred, true, pos_err, rot_err)
 
 
 def _frames(n, rng):
@@ -53,7 +53,7 @@ def test_opposite_errors_cancel_and_the_summary_names_its_members(tmp_path):
   assert s["member_median_rotation_deg"] == pytest.approx([2.0, 2.0], rel=1e-4)
   assert s["members"] == [str(members[0] / "eval" / "testA.csv"),
                           str(step_dir / "testA.csv")]
-  frames = evaluate.read_frames_csv(out / "eval" / "testA.csv")
+  frames = evaluation.read_frames_csv(out / "eval" / "testA.csv")
   assert frames["names"] == names
   np.testing.assert_allclose(frames["true"], true, atol=1e-6)
 
@@ -65,9 +65,9 @@ def test_members_that_scored_other_frames_or_labels_are_named(tmp_path, capsys):
   _write_member(tmp_path / "w0", names, true, true)
   _write_member(tmp_path / "w1", ["a", "c", "b"], true, true)
   _write_member(tmp_path / "w2", names, true, _frames(3, rng))
-  with pytest.raises(evaluate.EvalError, match="w1.*frames"):
+  with pytest.raises(evaluation.EvalError, match="w1.*frames"):
     ensemble.score([tmp_path / "w0", tmp_path / "w1"], tmp_path / "e")
-  with pytest.raises(evaluate.EvalError, match="w2.*other labels"):
+  with pytest.raises(evaluation.EvalError, match="w2.*other labels"):
     ensemble.score([tmp_path / "w0", tmp_path / "w2"], tmp_path / "e")
   assert ensemble.main([str(tmp_path / "w0"), str(tmp_path / "missing"),
                         "--out", str(tmp_path / "e")]) == 2

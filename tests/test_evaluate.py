@@ -20,6 +20,7 @@ from posejax import evaluate
 from posejax import geometry
 from posejax import poses, predict
 from posejax import shards
+from posejax.eval import evaluation
 from posejax.eval import metrics
 from posejax.scene import labels
 
@@ -74,7 +75,7 @@ def test_evaluate_writes_known_summary_and_frames(tmp_path):
   scene, rows = _scene(tmp_path)
   pred = IndexPredictor(scene, rows)
   work = tmp_path / "run"
-  s = evaluate.evaluate(pred, work, "testA", batch_size=5, progress=False)
+  s = evaluation.evaluate(pred, work, "testA", batch_size=5, progress=False)
   want_pos = np.arange(N) * 0.01
   want_rot = 1.1 * np.arange(N)  # a yaw turn is its geodesic angle
   assert s["count"] == N
@@ -89,7 +90,7 @@ def test_evaluate_writes_known_summary_and_frames(tmp_path):
   on_disk = json.loads((work / "eval" / "testA.json").read_text())
   assert on_disk["median_rotation_deg"] == pytest.approx(
       s["median_rotation_deg"])
-  frames = evaluate.read_frames_csv(work / "eval" / "testA.csv")
+  frames = evaluation.read_frames_csv(work / "eval" / "testA.csv")
   assert frames["names"][3] == "frame_000003"
   np.testing.assert_allclose(frames["position_error_m"], want_pos, atol=1e-6)
   np.testing.assert_allclose(frames["rotation_error_deg"], want_rot, atol=1e-4)
@@ -102,12 +103,12 @@ def test_an_explicit_step_is_scored_beside_the_final_scores(tmp_path):
   scene, rows = _scene(tmp_path)
   pred = IndexPredictor(scene, rows)
   work = tmp_path / "run"
-  assert evaluate.eval_dir(work) == work / "eval"
-  evaluate.evaluate(pred, work, "testA", progress=False)
+  assert evaluation.eval_dir(work) == work / "eval"
+  evaluation.evaluate(pred, work, "testA", progress=False)
   final = (work / "eval" / "testA.json").read_bytes()
-  step_dir = evaluate.eval_dir(work, 800)
+  step_dir = evaluation.eval_dir(work, 800)
   assert step_dir == work / "eval" / "step_800"
-  evaluate.evaluate(pred, work, "testA", progress=False, out_dir=step_dir)
+  evaluation.evaluate(pred, work, "testA", progress=False, out_dir=step_dir)
   assert (step_dir / "testA.json").exists() and (step_dir / "testA.csv").exists()
   assert (work / "eval" / "testA.json").read_bytes() == final
 
@@ -116,17 +117,17 @@ def test_split_specs_resolve_to_the_scene_layout(tmp_path):
   scene, rows = _scene(tmp_path)
   pred = IndexPredictor(scene, rows)
   # PoseNet* has no synth_name; testB falls back to the preset's synthesis.
-  root, split, name = evaluate.resolve_split(pred.config, "testB")
+  root, split, name = evaluation.resolve_split(pred.config, "testB")
   assert root == scene / "synth" / "tiny" and (split, name) == ("testB",
                                                                "testB")
-  s = evaluate.evaluate(pred, tmp_path / "run", "synth/tiny:testB",
-                        progress=False)
+  s = evaluation.evaluate(pred, tmp_path / "run", "synth/tiny:testB",
+                          progress=False)
   assert (tmp_path / "run" / "eval" / "tiny-testB.json").exists()
   assert s["count"] == N
-  with pytest.raises(evaluate.EvalError, match="no split 'train'"):
-    evaluate.evaluate(pred, tmp_path / "run", f"{scene / 'shards'}:train")
-  with pytest.raises(evaluate.EvalError, match="DIR:SPLIT"):
-    evaluate.resolve_split(pred.config, "testD")
+  with pytest.raises(evaluation.EvalError, match="no split 'train'"):
+    evaluation.evaluate(pred, tmp_path / "run", f"{scene / 'shards'}:train")
+  with pytest.raises(evaluation.EvalError, match="DIR:SPLIT"):
+    evaluation.resolve_split(pred.config, "testD")
 
 
 def test_evaluate_cli_rejects_a_non_workdir(tmp_path, capsys):
@@ -299,7 +300,7 @@ def test_tiny_demo_end_to_end(tmp_path):
   assert "posejax.export --workdir" in report_md
   model = out / "googlepose_dagger.posejax"
   assert model.exists()
-  frames_csv = evaluate.read_frames_csv(
+  frames_csv = evaluation.read_frames_csv(
       out / "googlepose_dagger" / "eval" / "testA.csv")
   names8 = list(frames_csv["names"][:8])
   (tmp_path / "queries").mkdir()
@@ -349,9 +350,9 @@ def test_tiny_demo_end_to_end(tmp_path):
   assert "render-and-refine" in report_md
   # The experiments that need a real scene but no training: testA re-lit
   # by the procedural place, and structure-based localization.
-  from posejax import sweep
+  from posejax.eval import sweeps
   scene = out / "scene"
-  specs = sweep.load_experiment("experiments/robustness.py").build_test_sets(
+  specs = sweeps.load_experiment("experiments/robustness.py").build_test_sets(
       scene)
   noon = shards.ShardedSplit(scene / "robustness" / "noon", "testA")
   real = shards.ShardedSplit(scene / "shards", "testA")
@@ -360,9 +361,9 @@ def test_tiny_demo_end_to_end(tmp_path):
   diff = np.abs(noon[0]["image"].astype(int) - real[0]["image"]).mean()
   assert diff < 12, diff
   assert len(specs) == 3
-  ctx = sweep.Context(preset="tiny", scene_dir=str(scene),
-                      results_dir=str(tmp_path / "results"))
-  text, data = sweep.load_experiment("experiments/structure_based.py").run(ctx)
+  ctx = sweeps.Context(preset="tiny", scene_dir=str(scene),
+                       results_dir=str(tmp_path / "results"))
+  text, data = sweeps.load_experiment("experiments/structure_based.py").run(ctx)
   assert data["accuracy"]["count"] >= 1, text
   assert data["accuracy"]["median_position_m"] < 1.0, text
   assert [m["points"] for m in data["maps"]] == sorted(
@@ -406,8 +407,8 @@ def test_retrieval_copies_the_nearest_train_frames_pose(tmp_path):
   scene, rows, base = _retrieval_scene(tmp_path)
   predictor = retrieval.Predictor(scene, "real")
   np.testing.assert_allclose(predictor(base[::-1]), rows[::-1])
-  summary = evaluate.evaluate(predictor, tmp_path / "w", "testA",
-                              progress=False)
+  summary = evaluation.evaluate(predictor, tmp_path / "w", "testA",
+                                progress=False)
   assert summary["median_position_m"] < 1e-5
   assert summary["model"] == "retrieval_real"
 

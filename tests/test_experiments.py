@@ -11,6 +11,7 @@ import sys
 import textwrap
 
 from posejax import sweep
+from posejax.eval import sweeps
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from test_sweep import TRAIN  # pylint: disable=wrong-import-position
@@ -74,7 +75,7 @@ def test_w_ablation_reports_medians_spread_answer_and_figure(tmp_path,
   assert "the worst euler=30" in answer and "do not overlap" in answer
   assert "In rotation the best is euler=30" in answer
   md = (results / "w_ablation.md").read_text()
-  assert md.split("\n\n")[2].startswith("In position the best is euler=1")
+  assert md.split("\n\n")[3].startswith("In position the best is euler=1")
   assert "| euler=1 | 1.100 (1.000–1.200) |" in md
   assert (results / "w_ablation.png").stat().st_size > 10_000
   assert "![error against w](w_ablation.png)" in md
@@ -83,7 +84,7 @@ def test_w_ablation_reports_medians_spread_answer_and_figure(tmp_path,
 def test_robustness_reports_each_lighting_over_seeds(tmp_path):
   """Medians and spread per arm and lighting; the answer says an arm is
   better only where the seed ranges are apart."""
-  exp = sweep.load_experiment(REPO / "experiments" / "robustness.py")
+  exp = sweeps.load_experiment(REPO / "experiments" / "robustness.py")
 
   def run(arm, seed):
     # Without shaders, dusk is 1 m worse in position for every seed (apart);
@@ -98,7 +99,7 @@ def test_robustness_reports_each_lighting_over_seeds(tmp_path):
   records = [run(a, s) for a in exp.ARMS for s in range(3)]
   records.append({"name": "with_shaders_seed3", "status": "failed",
                   "eval": {}})
-  ctx = sweep.Context(results_dir=str(tmp_path), extra={"seeds": "0,1,2,3"})
+  ctx = sweeps.Context(results_dir=str(tmp_path), extra={"seeds": "0,1,2,3"})
   md = exp.report(records, ctx)
   answer = md.split("\n\n")[0]
   assert answer == exp.summarize(records, ctx)["answer"]
@@ -113,7 +114,7 @@ def test_robustness_reports_each_lighting_over_seeds(tmp_path):
   assert (tmp_path / "robustness.png").stat().st_size > 10_000
   assert "![error per test lighting](robustness.png)" in md
   # An arm with no finished seed gives no answer rather than a wrong one.
-  assert exp.answer(sweep.over_seeds(records[:3])) == \
+  assert exp.answer(sweeps.over_seeds(records[:3])) == \
       "One arm did not finish: no answer."
 
 
@@ -121,7 +122,7 @@ def test_transfer_counts_steps_to_each_level_over_seeds(tmp_path):
   """Levels from the from-scratch runs' median final error; steps to reach
   them per seed, their median and range; a seed that never gets there
   leaves no median."""
-  exp = sweep.load_experiment(REPO / "experiments" / "transfer.py")
+  exp = sweeps.load_experiment(REPO / "experiments" / "transfer.py")
 
   def run(arm, seed, curve):
     workdir = tmp_path / f"{arm}_seed{seed}"
@@ -144,7 +145,7 @@ def test_transfer_counts_steps_to_each_level_over_seeds(tmp_path):
   x2 = res["from_stadium"]["steps_to"]["x2"]
   assert x2["per_seed"] == [200, 100, None] and x2["median"] is None
   assert x2["min"] == 100
-  md = exp.report(records, sweep.Context(results_dir=str(tmp_path / "r")))
+  md = exp.report(records, sweeps.Context(results_dir=str(tmp_path / "r")))
   assert md.startswith("Started from the stadium model, the courtyard "
                        "reaches the from-scratch final testA position error "
                        "times 2x in 2 of 3 seeds (first at 100) steps "
@@ -158,10 +159,10 @@ def test_transfer_counts_steps_to_each_level_over_seeds(tmp_path):
 
 
 def test_pretrained_trains_effpose_for_fewer_steps_and_reports_them(tmp_path):
-  exp = sweep.load_experiment(REPO / "experiments" / "pretrained.py")
-  ctx = sweep.Context(scene_dir=str(tmp_path), results_dir=str(tmp_path),
-                      extra={"seeds": "0,1", "synth_name": "wide",
-                             "effpose_steps": "300"})
+  exp = sweeps.load_experiment(REPO / "experiments" / "pretrained.py")
+  ctx = sweeps.Context(scene_dir=str(tmp_path), results_dir=str(tmp_path),
+                       extra={"seeds": "0,1", "synth_name": "wide",
+                              "effpose_steps": "300"})
   points = exp.get_sweep(ctx)
   assert [p["name"] for p in points] == [
       "googlepose_dagger_seed0", "googlepose_dagger_seed1",
@@ -180,12 +181,12 @@ def test_pretrained_trains_effpose_for_fewer_steps_and_reports_them(tmp_path):
 
 
 def test_sampler_coverage_trains_googlepose_dagger_on_each_arm(tmp_path):
-  exp = sweep.load_experiment(REPO / "experiments" / "sampler_coverage.py")
+  exp = sweeps.load_experiment(REPO / "experiments" / "sampler_coverage.py")
   for name in ("demo", "path"):  # made already: nothing is synthesized
     (tmp_path / "synth" / name).mkdir(parents=True)
     (tmp_path / "synth" / name / "manifest.json").write_text("{}")
-  ctx = sweep.Context(scene_dir=str(tmp_path),
-                      extra={"seeds": "0", "arms": "path,wide3k"})
+  ctx = sweeps.Context(scene_dir=str(tmp_path),
+                       extra={"seeds": "0", "arms": "path,wide3k"})
   points = exp.get_sweep(ctx)
   # The demo preset's own sampler is the "wide3k" arm.
   assert [(p["name"], p["overrides"]["synth_name"]) for p in points] == [

@@ -19,6 +19,7 @@ import pytest
 
 from posejax import geometry, shards, synthesize
 from posejax.scene import labels
+from posejax.synth import photos
 from test_dense import room_with_dense  # pylint: disable=g-bad-import-order
 from test_train import FAST_XLA, REPO, _params, make_scene, run_train  # pylint: disable=g-bad-import-order
 
@@ -156,12 +157,12 @@ def test_synthesize_killed_anywhere_ends_bit_exact(room, seed):
   t0 = time.perf_counter()
   subprocess.run(cmd("ref"), check=True, capture_output=True)
   took = time.perf_counter() - t0  # start-up included: kills land anywhere
-  ref = synthesize.run(room, "tiny", name="ref", progress=False)
+  ref = photos.run(room, "tiny", name="ref", progress=False)
   assert ref["manifest"] and ref["rendered"] == 0  # done by the CLI run
   name = f"killed{seed}"
   delay = float(np.random.default_rng(seed).uniform(0.05, 0.95)) * took
   assert _kill_after(cmd(name), delay), "finished before the kill"
-  again = synthesize.run(room, "tiny", name=name, progress=False)
+  again = photos.run(room, "tiny", name=name, progress=False)
   assert again["manifest"]
   a = shards.read_manifest(room / "synth" / "ref")
   b = shards.read_manifest(room / "synth" / name)
@@ -528,7 +529,7 @@ def test_non_finite_or_impossible_scene_numbers_are_named(tmp_path):
       sd.SceneDir(tmp_path).pinhole  # pylint: disable=expression-not-assigned
   # An edited shard camera disagrees with the pinhole it was made from.
   from posejax import imaging  # pylint: disable=g-import-not-at-top
-  from posejax.geometry import Pinhole  # pylint: disable=g-import-not-at-top
+  from posejax.camera import Pinhole  # pylint: disable=g-import-not-at-top
   shard = imaging.square_camera(Pinhole.from_dict(cam), 32).to_dict()
   meta = {"pinhole": cam, "shard_size": 32, "shard_camera": shard}
   (tmp_path / "scene.json").write_text(json.dumps(meta))
@@ -611,15 +612,16 @@ def test_a_flipped_byte_in_a_frame_is_named_by_the_dense_build(tmp_path):
   silently wrong picture; prepare's frames.sha256.json catches it where
   synthesize first reads the frames."""
   from posejax.scene import scene_dir as sd  # pylint: disable=g-import-not-at-top
-  from posejax.synth import stereo  # pylint: disable=g-import-not-at-top
+  from posejax.synth import dense_config, stereo_views  # pylint: disable=g-import-not-at-top
   from test_dense import make_room_dir  # pylint: disable=g-import-not-at-top
   scene = make_room_dir(tmp_path / "room")
   sd.write_frame_sums(scene)
-  assert len(stereo.load_views(scene, 64).names) == 16
+  assert len(stereo_views.load_views(scene, 64).names) == 16
   frame = scene / "frames" / "train_003.jpg"
   _flip_byte(frame, frame.stat().st_size // 2)
-  with pytest.raises(stereo.DenseError, match="train_003.jpg: its checksum"):
-    stereo.load_views(scene, 64)
+  with pytest.raises(dense_config.DenseError,
+                     match="train_003.jpg: its checksum"):
+    stereo_views.load_views(scene, 64)
 
 
 def test_too_short_a_video_says_how_many_frames_posejax_needs(tmp_path):

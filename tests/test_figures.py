@@ -9,6 +9,8 @@ from PIL import Image
 from posejax import atomic
 from posejax import geometry
 from posejax.eval import figures
+from posejax.eval import plotting
+from posejax.eval import training_curves
 
 
 def _path_rows(n=30, seed=0):
@@ -67,19 +69,19 @@ def test_cdf_and_curves(tmp_path):
       json.dumps({"step": s, "train/loss": 10 / (s + 1),
                   **({"testA/median_position_m": 5 / (s + 1)} if s % 5 == 0
                      else {})}) for s in range(20)))
-  recs = figures.read_metrics(run / "metrics.jsonl")
+  recs = training_curves.read_metrics(run / "metrics.jsonl")
   assert len(recs) == 20
-  out = figures.curves_figure(tmp_path / "curves.png", {"run": recs})
+  out = training_curves.curves_figure(tmp_path / "curves.png", {"run": recs})
   assert Image.open(out).format == "PNG"
-  with pytest.raises(figures.FigureError, match="none of"):
-    figures.curves_figure(tmp_path / "x.png", {"run": [{"step": 0}]})
+  with pytest.raises(plotting.FigureError, match="none of"):
+    training_curves.curves_figure(tmp_path / "x.png", {"run": [{"step": 0}]})
 
 
 def test_bad_metrics_file_names_the_line(tmp_path):
   p = tmp_path / "metrics.jsonl"
   p.write_text('{"step": 0}\nnot json\n')
-  with pytest.raises(figures.FigureError, match=r"metrics.jsonl:2"):
-    figures.read_metrics(p)
+  with pytest.raises(plotting.FigureError, match=r"metrics.jsonl:2"):
+    training_curves.read_metrics(p)
 
 
 def test_run_curves_draw_every_logged_part(tmp_path):
@@ -93,10 +95,10 @@ def test_run_curves_draw_every_logged_part(tmp_path):
     if step % 100 == 0:
       row.update({"testA/median_position_m": 3.0, "testB/median_rotation_deg": 6.0})
     rows.append(row)
-  out = figures.run_curves_figure(tmp_path / "c.png", rows, title="run")
+  out = training_curves.run_curves_figure(tmp_path / "c.png", rows, title="run")
   assert Image.open(out).size[0] > 1000
-  with pytest.raises(figures.FigureError):
-    figures.run_curves_figure(tmp_path / "none.png", [])
+  with pytest.raises(plotting.FigureError):
+    training_curves.run_curves_figure(tmp_path / "none.png", [])
   assert not (tmp_path / "none.png").exists()
   # A sweep's results link each run's curves with its max / first loss.
   work = tmp_path / "runs" / "a_seed0"
@@ -104,7 +106,7 @@ def test_run_curves_draw_every_logged_part(tmp_path):
   rows[3]["train/loss"] = 4 * rows[0]["train/loss"]  # a spike at step 100
   (work / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n"
                                               for r in rows))
-  lines = figures.sweep_curves(
+  lines = training_curves.sweep_curves(
       [{"name": "a_seed0", "workdir": str(work)},
        {"name": "failed_seed0", "workdir": str(tmp_path / "gone")},
        {"name": "no_workdir"}], tmp_path / "results", "exp")
@@ -123,8 +125,8 @@ def test_run_curves_draw_every_logged_part(tmp_path):
   assert figures.main(["run_curves", str(work), "--out",
                        str(tmp_path / "cli.jpg")]) == 0
   assert Image.open(tmp_path / "cli.jpg").format == "JPEG"
-  with pytest.raises(figures.FigureError, match="cli.gif.*format"):
-    figures.run_curves_figure(tmp_path / "cli.gif", rows)
+  with pytest.raises(plotting.FigureError, match="cli.gif.*format"):
+    training_curves.run_curves_figure(tmp_path / "cli.gif", rows)
   assert not list(tmp_path.glob("cli.gif*"))
 
 
@@ -134,6 +136,6 @@ def test_photo_grid_shows_each_source_as_a_row(tmp_path):
           "synthesized": np.zeros((5, 32, 32, 3), np.uint8)}
   out = figures.photos_figure(tmp_path / "p.png", rows)
   assert Image.open(out).format == "PNG"
-  with pytest.raises(figures.FigureError, match="empty"):
+  with pytest.raises(plotting.FigureError, match="empty"):
     figures.photos_figure(tmp_path / "q.png",
                           {"empty": np.zeros((0, 8, 8, 3), np.uint8)})

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from posejax import camera
 from posejax import geometry
-from posejax.geometry import Pinhole
+from posejax.camera import Pinhole
+from posejax.scene import fitting
 
 angle = st.floats(-180.0, 180.0, allow_nan=False)
 pitch = st.one_of(st.floats(-90.0, 90.0), st.sampled_from(
@@ -152,7 +154,7 @@ def test_umeyama_recovers_a_known_similarity_from_noisy_points(scale, seed):
   t = rng.normal(size=3) * 50
   noise = rng.normal(size=src.shape) * 0.01 * scale
   dst = scale * src @ rot.T + t + noise
-  s_hat, r_hat, t_hat = geometry.umeyama_sim3(src, dst)
+  s_hat, r_hat, t_hat = fitting.umeyama_sim3(src, dst)
   np.testing.assert_allclose(s_hat, scale, rtol=1e-3)
   assert geometry.rotation_error_deg(r_hat, rot) < 0.05
   np.testing.assert_allclose(t_hat, t, atol=0.05 * scale)
@@ -160,10 +162,10 @@ def test_umeyama_recovers_a_known_similarity_from_noisy_points(scale, seed):
 
 def test_umeyama_rejects_degenerate_points():
   with pytest.raises(ValueError, match="degenerate"):
-    geometry.umeyama_sim3(np.ones((5, 3)), np.ones((5, 3)))
+    fitting.umeyama_sim3(np.ones((5, 3)), np.ones((5, 3)))
   line = np.outer(np.arange(5.0), [1, 2, 3])
   with pytest.raises(ValueError, match="collinear"):
-    geometry.umeyama_sim3(line, line)
+    fitting.umeyama_sim3(line, line)
 
 
 def test_slerp_ends_and_midpoint():
@@ -245,7 +247,7 @@ def test_jax_inputs_give_the_same_answers():
 
 
 def test_look_at_points_the_camera_at_the_target():
-  r = geometry.look_at([0, 0, 1.5], [10, 0, 1.5])
+  r = camera.look_at([0, 0, 1.5], [10, 0, 1.5])
   np.testing.assert_allclose(r[:, 2], [1, 0, 0], atol=1e-12)
   np.testing.assert_allclose(r[:, 1], [0, 0, -1], atol=1e-12)
   np.testing.assert_allclose(geometry.euler_from_matrix(r), [0, -90, 0],
@@ -294,8 +296,8 @@ def test_unproject_inverts_project_and_colmap_poses_round_trip():
   p = rng.normal(size=3)
   points = p + (r_wc @ np.stack([rng.uniform(-1, 1, 20), rng.uniform(-1, 1, 20),
                                  rng.uniform(2, 9, 20)])).T
-  uv, z = geometry.project(cam, r_wc, p, points)
-  np.testing.assert_allclose(geometry.unproject(cam, r_wc, p, uv, z), points,
+  uv, z = camera.project(cam, r_wc, p, points)
+  np.testing.assert_allclose(camera.unproject(cam, r_wc, p, uv, z), points,
                              atol=1e-9)
   r_cw = r_wc.T
   back = geometry.pose_from_colmap(r_cw, geometry.colmap_t_from_center(r_cw, p))

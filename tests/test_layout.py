@@ -31,8 +31,8 @@ FOLDER_STAGE = {
 # The shared base, at the top level: pose math and the camera model,
 # configs, shards, the renderer every stage draws with (procedural captures
 # too), atomic writes, point clouds, and what each preset name sets.
-BASE = {"geometry", "configlib", "shards", "imaging", "atomic", "render",
-        "ply", "presets"}
+BASE = {"geometry", "camera", "configlib", "shards", "imaging", "atomic",
+        "render", "ply", "presets"}
 
 # The commands, at the top level, each in the stage it drives.
 COMMANDS = {"prepare": "scene", "synthesize": "synth", "train": "train",
@@ -142,6 +142,42 @@ def backward_imports(graph: dict[str, set[str]]) -> list[str]:
   return bad
 
 
+# At most this many lines a module (DESIGN.md's style: modules of a few
+# hundred lines, named for what they hold).
+MAX_LINES = 400
+
+# The one module that may import the XLA:CPU forms: the backend seam. The
+# model families are written with plain flax layers (issue 43.5).
+XLA_CPU = "posejax.models.xla_cpu"
+XLA_CPU_SEAM = {"posejax.models.backends"}
+
+
+def command_imports(graph: dict[str, set[str]]) -> list[str]:
+  """'a -> b' for each module other than a command that imports a command:
+  library code lives in the stages, so a command is thin and nothing
+  depends on one."""
+  commands = {f"{ROOT.name}.{c}" for c in COMMANDS}
+  return [f"{mod} -> {d}" for mod, deps in sorted(graph.items())
+          if mod not in commands for d in sorted(deps & commands)]
+
+
+def long_modules(root: pathlib.Path, limit: int = MAX_LINES) -> list[str]:
+  """'path: N lines' for each module over `limit` lines."""
+  bad = []
+  for f in sorted(root.rglob("*.py")):
+    n = len(f.read_text().splitlines())
+    if n > limit:
+      bad.append(f"{root.name}/{f.relative_to(root)}: {n} lines")
+  return bad
+
+
+def xla_cpu_imports(graph: dict[str, set[str]]) -> list[str]:
+  """Modules other than the backend seam that import the XLA:CPU forms,
+  among the models (the families, layers) and anywhere else in posejax."""
+  return sorted(m for m, deps in graph.items()
+                if XLA_CPU in deps and m not in XLA_CPU_SEAM)
+
+
 def test_every_module_has_a_stage():
   bad = unplaced(ROOT)
   assert not bad, "modules with no stage:\n" + "\n".join(bad)
@@ -168,6 +204,24 @@ def test_no_import_loops():
 def test_no_import_from_a_later_stage():
   bad = backward_imports(import_graph(ROOT))
   assert not bad, "imports into a later stage:\n" + "\n".join(bad)
+
+
+def test_no_module_imports_a_command():
+  bad = command_imports(import_graph(ROOT))
+  assert not bad, "modules importing a command:\n" + "\n".join(bad)
+
+
+def test_no_module_is_over_400_lines():
+  bad = long_modules(ROOT)
+  assert not bad, f"modules over {MAX_LINES} lines:\n" + "\n".join(bad)
+
+
+def test_only_the_backend_seam_imports_the_xla_cpu_forms():
+  graph = import_graph(ROOT)
+  assert XLA_CPU in graph and XLA_CPU_SEAM <= graph.keys()
+  bad = xla_cpu_imports(graph)
+  assert not bad, f"import {XLA_CPU} (use posejax.models.backends):\n" + (
+      "\n".join(bad))
 
 
 def test_the_checks_see_a_loop_a_backward_import_and_a_stray(tmp_path):
@@ -201,3 +255,27 @@ def test_the_checks_see_a_loop_a_backward_import_and_a_stray(tmp_path):
       "posejax/helpers.py", "posejax/misc/__init__.py", "posejax/misc/util.py"]
   assert stage_of("posejax.helpers") is None
   assert stage_of("posejax.misc.util") is None
+
+
+
+def test_the_checks_see_a_command_import_a_long_module_and_xla_cpu(tmp_path):
+  pkg = tmp_path / "posejax"
+  (pkg / "models").mkdir(parents=True)
+  (pkg / "eval").mkdir()
+  for f in ("__init__.py", "models/__init__.py", "eval/__init__.py",
+            "models/xla_cpu.py", "evaluate.py"):
+    (pkg / f).write_text("")
+  (pkg / "models" / "backends.py").write_text(
+      "from posejax.models import xla_cpu\n")
+  (pkg / "models" / "vgg.py").write_text("from posejax.models import xla_cpu\n")
+  (pkg / "eval" / "report.py").write_text(
+      "def f():\n  from posejax import evaluate\n")
+  (pkg / "demo.py").write_text("from posejax import evaluate\n")
+  (pkg / "eval" / "long.py").write_text("x = 1\n" * (MAX_LINES + 1))
+  (pkg / "eval" / "fits.py").write_text("x = 1\n" * MAX_LINES)
+  graph = import_graph(pkg)
+  # demo is a command: a command may drive another.
+  assert command_imports(graph) == [
+      "posejax.eval.report -> posejax.evaluate"]
+  assert long_modules(pkg) == [f"posejax/eval/long.py: {MAX_LINES + 1} lines"]
+  assert xla_cpu_imports(graph) == ["posejax.models.vgg"]

@@ -23,8 +23,10 @@ from PIL import Image
 
 import posejax
 from posejax import configlib, geometry, imaging, localizer, poses, shards
-from posejax.models import layers
-from posejax.training import inference, input_pipeline, losses
+from posejax.camera import Pinhole
+from posejax.models import xla_cpu
+from posejax.scene import fitting
+from posejax.training import inference, input_pipeline, losses, preprocessing
 from posejax.training.checkpointing import Checkpointer
 from posejax import models
 import test_train as tt
@@ -47,8 +49,8 @@ def make_workdir(root: pathlib.Path, scene: pathlib.Path, name="googlepose",
       config.data.get("mean", ()))
   inference.write_facts(work, scene)
   model = models.build(config.model, kind)
-  side = input_pipeline.net_side(config)
-  variables = layers.init_params(model, (1, side, side, 3), 0)
+  side = preprocessing.net_side(config)
+  variables = xla_cpu.init_variables(model, (1, side, side, 3), 0)
   ckpt = Checkpointer(work / "checkpoints", 1, 2)
   ckpt.save(1, variables, [np.zeros((), np.int32)], {"next_batch": 1},
             force=True)
@@ -230,7 +232,7 @@ def test_a_distorted_camera_is_undistorted_first(trained, tmp_path):
   base = localizer.Localizer.from_workdir(work)
   camera = {"model": "SIMPLE_RADIAL", "width": 160, "height": 120,
             "params": [150.0, 80.0, 60.0, -0.08]}
-  pin = geometry.Pinhole(156, 116, 150.0, 150.0, 78.0, 58.0)
+  pin = Pinhole(156, 116, 150.0, 150.0, 78.0, 58.0)
   loc = localizer.Localizer(base.config, base.variables, base.stats,
                             {**base.facts, "camera": camera,
                              "pinhole": pin.to_dict()}, 1, "test")
@@ -254,7 +256,7 @@ def test_poses_in_the_imported_frame(trained):
   _, work, _ = trained
   base = localizer.Localizer.from_workdir(work)
   rng = np.random.default_rng(0)
-  turn = geometry.rotation_between([0, 0, 1], [0, -1, 0])  # imported: y up
+  turn = fitting.rotation_between([0, 0, 1], [0, -1, 0])  # imported: y up
   r_imp = geometry.random_rotations(4, rng)
   p_imp = rng.normal(size=(4, 3))
   rows = geometry.label_from_pose(turn.T @ r_imp, p_imp @ turn)

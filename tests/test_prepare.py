@@ -12,7 +12,7 @@ import pytest
 from PIL import Image
 
 from posejax import geometry, imaging, prepare
-from posejax.scene import align, labels, sfm, video
+from posejax.scene import align, fitting, labels, sfm, video
 from posejax.scene import scene_dir as sd
 from test_video import write_video
 
@@ -44,7 +44,7 @@ def _to_sfm(r_wc, p, pts, seed=1):
   """The same scene in an arbitrary SfM frame: x_sfm = s R x + t."""
   rng = np.random.default_rng(seed)
   s, rot, t = 0.37, geometry.random_rotations(1, rng)[0], rng.normal(size=3)
-  r2, p2 = geometry.apply_sim3(s, rot, t, r_wc, p)
+  r2, p2 = fitting.apply_sim3(s, rot, t, r_wc, p)
   return r2, p2, s * pts @ rot.T + t
 
 
@@ -125,31 +125,31 @@ def test_gravity_from_cameras_holds_where_the_mean_image_up_fails():
   a degree (the hand's 1.5 deg roll averages out)."""
   r_wc, _, _ = _orbit(n=40, arc_deg=180.0)
   mean_up = (-r_wc[:, :, 1]).mean(0)
-  assert geometry.angle_between_deg(mean_up, [0, 0, 1]) > 15.0
-  up, info = geometry.gravity_from_cameras(r_wc)
+  assert fitting.angle_between_deg(mean_up, [0, 0, 1]) > 15.0
+  up, info = fitting.gravity_from_cameras(r_wc)
   assert info["method"] == "level_image_right"
-  assert geometry.angle_between_deg(up, [0, 0, 1]) < 0.7
+  assert fitting.angle_between_deg(up, [0, 0, 1]) < 0.7
   # A walk in one direction: the right axes are parallel, and the mean
   # image-up is used within the plane they leave free (as good as the
   # pitches average out: here +-5 deg, so exactly).
   r_line = geometry.matrix_from_euler(np.stack(
       [np.tile([-5.0, 5.0], 5), np.full(10, 30.0), np.zeros(10)], -1))
-  up, info = geometry.gravity_from_cameras(r_line)
+  up, info = fitting.gravity_from_cameras(r_line)
   assert info["method"] == "mean_image_up_in_plane"
-  assert geometry.angle_between_deg(up, [0, 0, 1]) < 1e-6
+  assert fitting.angle_between_deg(up, [0, 0, 1]) < 1e-6
 
 
 def test_rotation_between_is_the_smallest_turn():
   rng = np.random.default_rng(0)
   for a, b in [*rng.normal(size=(5, 2, 3)), ([0, 0, 1], [0, 0, -1]),
                ([1, 0, 0], [1, 0, 0])]:
-    rot = geometry.rotation_between(a, b)
+    rot = fitting.rotation_between(a, b)
     np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-9)
     assert abs(np.linalg.det(rot) - 1) < 1e-9
-    assert geometry.angle_between_deg(rot @ np.asarray(a), b) < 1e-6
+    assert fitting.angle_between_deg(rot @ np.asarray(a), b) < 1e-6
     # Its angle is the angle between the two vectors (nothing more).
     turn = np.rad2deg(np.arccos(np.clip((np.trace(rot) - 1) / 2, -1, 1)))
-    assert abs(turn - geometry.angle_between_deg(a, b)) < 1e-5
+    assert abs(turn - fitting.angle_between_deg(a, b)) < 1e-5
 
 
 def test_freely_rolling_cameras_take_up_from_the_floor():
@@ -169,16 +169,16 @@ def test_freely_rolling_cameras_take_up_from_the_floor():
   wall = np.stack([rng.uniform(-4, 4, 1000), np.full(1000, -4.0)
                    + rng.normal(0, 0.003, 1000), rng.uniform(0, 3, 1000)], -1)
   pts = np.concatenate([floor, wall])
-  cam_up, info = geometry.gravity_from_cameras(r_wc)
+  cam_up, info = fitting.gravity_from_cameras(r_wc)
   sv = info["singular_values"]
   assert sv[2] > align.ROLLING_RATIO * sv[0]
-  assert geometry.angle_between_deg(cam_up, [0, 0, 1]) > 5.0
+  assert fitting.angle_between_deg(cam_up, [0, 0, 1]) > 5.0
   r_s, p_s, pts_s = _to_sfm(r_wc, p, pts)
   up, info = align.estimate_up(r_s, p_s, pts_s)
   assert info["source"] == "ground_plane_rolling_cameras"
   # _to_sfm's rotation (its rng's first draw) takes world up to SfM's.
   rot = geometry.random_rotations(1, np.random.default_rng(1))[0]
-  assert geometry.angle_between_deg(rot.T @ up, [0, 0, 1]) < 1.0
+  assert fitting.angle_between_deg(rot.T @ up, [0, 0, 1]) < 1.0
   # A level hand-held capture keeps the cameras' (and ground's) answer.
   r_l, p_l, pts_l = _orbit()
   assert align.estimate_up(r_l, p_l, pts_l)[1]["source"] == "ground_plane"
@@ -193,7 +193,7 @@ def test_level_turns_an_imported_frame_to_gravity_up():
   turn = geometry.matrix_from_euler(np.array([90.0, 0.0, 0.0])) @ \
       geometry.R0.T  # a pure 90 deg turn about x
   np.testing.assert_allclose(turn @ [0, 0, 1], [0, -1, 0], atol=1e-12)
-  r_imp, p_imp = geometry.apply_sim3(1.0, turn, np.zeros(3), r_wc, p)
+  r_imp, p_imp = fitting.apply_sim3(1.0, turn, np.zeros(3), r_wc, p)
   pts_imp = pts @ turn.T
   r_s, p_s, pts_s = _to_sfm(r_imp, p_imp, pts_imp)
   imported = align.from_true_poses(r_s, p_s, r_imp, p_imp)
@@ -207,7 +207,7 @@ def test_level_turns_an_imported_frame_to_gravity_up():
   np.testing.assert_allclose(geometry.euler_from_matrix(r_w)[:, 0],
                              geometry.euler_from_matrix(r_wc)[:, 0], atol=0.2)
   ground = align.ground_plane(got.points(pts_s), [0, 0, 1], p_w)
-  assert geometry.angle_between_deg(ground["normal"], [0, 0, 1]) < 0.2
+  assert fitting.angle_between_deg(ground["normal"], [0, 0, 1]) < 0.2
   # R_scene_from_imported takes the imported frame to the scene's.
   rot = np.asarray(lv["R_scene_from_imported"])
   np.testing.assert_allclose(p_imp @ rot.T, p_w, atol=1e-6)
@@ -524,8 +524,8 @@ def _orbit_imported_turned_90_about_x(tmp_path, path: str):
                           progress=False)
   names, rows = labels.read(cap / "poses_gt.csv")
   r_wc, p = geometry.pose_from_label(rows)
-  turn = geometry.rotation_between([0, 0, 1], [0, -1, 0])  # 90 about x
-  r_imp, p_imp = geometry.apply_sim3(1.0, turn, np.zeros(3), r_wc, p)
+  turn = fitting.rotation_between([0, 0, 1], [0, -1, 0])  # 90 about x
+  r_imp, p_imp = fitting.apply_sim3(1.0, turn, np.zeros(3), r_wc, p)
   cam = json.loads((cap / "camera.json").read_text())
   formats.write_transforms(tmp_path / "transforms.json", formats.Poses(
       names, r_imp, p_imp, {"model": "PINHOLE", "width": cam["width"],
@@ -543,7 +543,7 @@ def _orbit_imported_turned_90_about_x(tmp_path, path: str):
   r_true = r_wc[[names.index(n) for n in l_names]]
   u, _, vt = np.linalg.svd((r_got @ np.swapaxes(r_true, -1, -2)).sum(0))
   frame = u @ vt
-  return scene, rows, geometry.angle_between_deg(frame @ [0, 0, 1], [0, 0, 1])
+  return scene, rows, fitting.angle_between_deg(frame @ [0, 0, 1], [0, 0, 1])
 
 
 @pytest.mark.slow
@@ -561,7 +561,7 @@ def test_orbit_imported_turned_90_about_x_comes_out_z_up(tmp_path):
   xyz, _ = sd.SceneDir(scene.path).points()
   ground = align.ground_plane(xyz, [0, 0, 1], geometry.pose_from_label(
       l_rows)[1])
-  assert geometry.angle_between_deg(ground["normal"], [0, 0, 1]) < 2.0
+  assert fitting.angle_between_deg(ground["normal"], [0, 0, 1]) < 2.0
   # The *_gt labels are the true poses turned into the scene's frame too.
   acc = scene.meta["label_accuracy"]["testA"]
   assert acc["median_rotation_deg"] < 1.0, acc
@@ -644,7 +644,7 @@ def test_ground_plane_of_a_dense_cloud():
   pts = np.concatenate([rng.uniform(-5, 5, (200_000, 2)),
                         rng.normal(0, 0.01, (200_000, 1))], 1)
   plane = align.ground_plane(pts, [0.0, 0.05, 1.0], np.array([[0, 0, 1.5]]))
-  assert geometry.angle_between_deg(plane["normal"], [0, 0, 1]) < 0.05
+  assert fitting.angle_between_deg(plane["normal"], [0, 0, 1]) < 0.05
   assert plane["fraction"] > 0.9
 
 
@@ -721,9 +721,9 @@ def test_a_second_capture_registers_as_testC(tmp_path):
   true_names, true = labels.read(made / "capture" / "poses_gt.csv")
   _, p_true = geometry.pose_from_label(true[[true_names.index(n)
                                              for n in t_names]])
-  s, rot, t = geometry.umeyama_sim3(geometry.pose_from_label(t_rows)[1],
-                                    p_true)
-  r_c, p_c = geometry.apply_sim3(s, rot, t, *geometry.pose_from_label(rows))
+  s, rot, t = fitting.umeyama_sim3(geometry.pose_from_label(t_rows)[1],
+                                   p_true)
+  r_c, p_c = fitting.apply_sim3(s, rot, t, *geometry.pose_from_label(rows))
   r_g, p_g = geometry.pose_from_label(np.array(
       [true_c[n[len("query_"):]] for n in names]))
   assert np.median(np.linalg.norm(p_c - p_g, axis=1)) < 0.15

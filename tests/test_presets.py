@@ -7,19 +7,20 @@ from configs import common
 from posejax import configlib
 from posejax import prepare
 from posejax import presets
-from posejax import synthesize
+from posejax.scene import pipeline
 from posejax.synth import dense
+from posejax.synth import photos
 from posejax.synth import sampler
 
 
 def test_every_preset_table_uses_the_known_names():
-  tables = {"prepare.SIFT": prepare.SIFT, "dense.PRESETS": dense.PRESETS,
+  tables = {"pipeline.SIFT": pipeline.SIFT, "dense.PRESETS": dense.PRESETS,
             "sampler.PRESETS": sampler.PRESETS,
-            "synthesize.SHARD_IMAGES": synthesize.SHARD_IMAGES,
+            "photos.SHARD_IMAGES": photos.SHARD_IMAGES,
             "presets.SHARD_SIZE": presets.SHARD_SIZE}
   for name, table in tables.items():
     assert set(table) <= set(presets.NAMES), name
-  assert set(prepare.SIFT) == set(presets.PREPARE)
+  assert set(pipeline.SIFT) == set(presets.PREPARE)
   with pytest.raises(configlib.ConfigError, match="preset 'huge'"):
     common.base_config("huge", "", "", "googlenet")
 

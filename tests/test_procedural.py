@@ -8,7 +8,9 @@ import sys
 import numpy as np
 import pytest
 
+from posejax import camera
 from posejax import geometry
+from posejax.scene import fitting
 from posejax.scene import labels
 from posejax.scene import procedural
 from posejax.scene.procedural import capture
@@ -44,7 +46,7 @@ def test_capture_is_a_decodable_video_with_one_pose_per_frame(tiny):
       "camera.json", "poses_gt.csv", "poses_gt.csv.sha256",
       "video.mp4"]  # no temporaries left
   frames = _decode(out / "video.mp4")
-  cam = geometry.Pinhole.from_dict(json.loads((out / "camera.json").read_text()))
+  cam = camera.Pinhole.from_dict(json.loads((out / "camera.json").read_text()))
   assert frames.shape == (FRAMES, cam.height, cam.width, 3) == (
       info["num_frames"], 240, 320, 3)
   assert json.loads((out / "camera.json").read_text())["fps"] == 30
@@ -62,7 +64,7 @@ def test_capture_is_a_decodable_video_with_one_pose_per_frame(tiny):
 def test_render_views_reproduces_the_video_frames(tiny):
   out, _ = tiny
   frames = _decode(out / "video.mp4")
-  cam = geometry.Pinhole.from_dict(json.loads((out / "camera.json").read_text()))
+  cam = camera.Pinhole.from_dict(json.loads((out / "camera.json").read_text()))
   _, rows = labels.read(out / "poses_gt.csv")
   r_wc, p = geometry.pose_from_label(rows)
   idx = [0, FRAMES // 2, FRAMES - 1]
@@ -228,7 +230,7 @@ def test_tiny_capture_is_matchable_by_sfm(scene, tmp_path):
   gt = dict(zip(names, rows[:, :3]))
   src = np.array(list(out["centres"].values()))
   dst = np.array([gt[n] for n in out["centres"]])
-  s, rot, t = geometry.umeyama_sim3(src, dst)
+  s, rot, t = fitting.umeyama_sim3(src, dst)
   err = np.linalg.norm(s * src @ rot.T + t - dst, axis=1)
   assert np.median(err) < 0.05
 
@@ -257,7 +259,7 @@ def test_phone_capture_blurs_noises_and_drifts_exposure(tmp_path):
   meta = json.loads((out / "camera.json").read_text())
   assert meta["phone"]["shutter"] == 0.5
   frames = _decode(out / "video.mp4")
-  cam = geometry.Pinhole.from_dict(meta)
+  cam = camera.Pinhole.from_dict(meta)
   _, rows = labels.read(out / "poses_gt.csv")
   r_wc, p = geometry.pose_from_label(rows)
   idx = [10, 40, 70]

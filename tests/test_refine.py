@@ -4,9 +4,9 @@ import ml_collections
 import numpy as np
 import pytest
 
-from posejax import evaluate
 from posejax import geometry
 from posejax import shards
+from posejax.eval import evaluation
 from posejax.eval import refine
 
 from test_dense import room_with_dense  # pylint: disable=g-bad-import-order
@@ -41,10 +41,10 @@ def room(tmp_path_factory):
 
 def test_refine_pulls_a_nearby_pose_onto_the_truth(room, tmp_path):
   nudged = Nudged(room, 0.25, 4.0)
-  before = evaluate.evaluate(nudged, tmp_path, "testA", progress=False)
+  before = evaluation.evaluate(nudged, tmp_path, "testA", progress=False)
   refiner = refine.Refiner(nudged, upsample=4)
   try:
-    after = evaluate.evaluate(refiner, tmp_path, "testA", progress=False)
+    after = evaluation.evaluate(refiner, tmp_path, "testA", progress=False)
   finally:
     refiner.close()
   assert before["median_position_m"] > 0.24

@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from posejax import geometry, imaging, render, shards
+from posejax import camera, geometry, imaging, render, shards
 from posejax.scene import labels
 
 
@@ -110,13 +110,13 @@ def test_labels_csv_round_trip_and_errors(tmp_path):
 
 
 def test_square_crop_keeps_projection_consistent():
-  cam = geometry.Pinhole(640, 360, 500.0, 505.0, 321.5, 178.25)
+  cam = camera.Pinhole(640, 360, 500.0, 505.0, 321.5, 178.25)
   small = imaging.square_camera(cam, 128)
   assert (small.width, small.height) == (128, 128)
   rng = np.random.default_rng(4)
   pts = np.c_[rng.uniform(-2, 2, (50, 2)), rng.uniform(4, 9, 50)]
-  uv_big, _ = geometry.project(cam, np.eye(3), np.zeros(3), pts)
-  uv_small, _ = geometry.project(small, np.eye(3), np.zeros(3), pts)
+  uv_big, _ = camera.project(cam, np.eye(3), np.zeros(3), pts)
+  uv_small, _ = camera.project(small, np.eye(3), np.zeros(3), pts)
   scale = 128 / 360
   left = (round(640 * scale) - 128) // 2
   np.testing.assert_allclose(uv_small, uv_big * [228 / 640, scale] - [left, 0],
@@ -128,7 +128,7 @@ def test_square_crop_keeps_projection_consistent():
 def test_renderer_matches_opencv_projection():
   import pyrender  # pylint: disable=g-import-not-at-top
   import trimesh  # pylint: disable=g-import-not-at-top
-  cam = geometry.Pinhole(160, 120, 100.0, 110.0, 70.3, 50.7)
+  cam = camera.Pinhole(160, 120, 100.0, 110.0, 70.3, 50.7)
   target = np.array([1.0, 8.0, 0.5])
   ball = trimesh.creation.icosphere(radius=0.05)
   ball.apply_translation(target)
@@ -138,7 +138,7 @@ def test_renderer_matches_opencv_projection():
   with render.Renderer(cam) as renderer:
     _, depth = renderer.render(scene, r_wc, p, flat=True)
   ys, xs = np.nonzero(depth > 0)
-  uv, z = geometry.project(cam, r_wc, p, target[None])
+  uv, z = camera.project(cam, r_wc, p, target[None])
   # Pixel centres sit at integer + 0.5 in OpenCV's continuous image frame.
   np.testing.assert_allclose([xs.mean() + 0.5, ys.mean() + 0.5], uv[0],
                              atol=0.5)
@@ -148,7 +148,7 @@ def test_renderer_matches_opencv_projection():
 def test_closing_one_renderer_leaves_the_others_working():
   import pyrender  # pylint: disable=g-import-not-at-top
   import trimesh  # pylint: disable=g-import-not-at-top
-  cam = geometry.Pinhole(32, 24, 30.0, 30.0, 16.0, 12.0)
+  cam = camera.Pinhole(32, 24, 30.0, 30.0, 16.0, 12.0)
   def scene():
     s = pyrender.Scene(ambient_light=np.ones(3))
     s.add(pyrender.Mesh.from_trimesh(trimesh.creation.box(extents=(4, 4, 4))))

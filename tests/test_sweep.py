@@ -13,6 +13,8 @@ import textwrap
 import pytest
 
 from posejax import sweep
+from posejax.eval import runner
+from posejax.eval import sweeps
 
 TRAIN = textwrap.dedent("""
     import json, pathlib, sys
@@ -42,18 +44,19 @@ EVALUATE = textwrap.dedent("""
 
 
 def test_product_zip_and_names():
-  pts = sweep.product(sweep.sweep("a", [1, 2]), sweep.sweep("b", ["x", "y"]))
+  pts = sweeps.product(sweeps.sweep("a", [1, 2]),
+                       sweeps.sweep("b", ["x", "y"]))
   assert pts == [{"a": 1, "b": "x"}, {"a": 1, "b": "y"}, {"a": 2, "b": "x"},
                  {"a": 2, "b": "y"}]
-  assert sweep.zipit(sweep.sweep("a", [1, 2]), sweep.sweep("b", [3, 4])) == [
+  assert sweeps.zipit(sweeps.sweep("a", [1, 2]), sweeps.sweep("b", [3, 4])) == [
       {"a": 1, "b": 3}, {"a": 2, "b": 4}]
-  with pytest.raises(sweep.SweepError, match="one length"):
-    sweep.zipit(sweep.sweep("a", [1, 2]), sweep.sweep("b", [3]))
-  assert sweep.point_name({"loss.w_rot": 0.3, "model.name": "x/y"}) == \
+  with pytest.raises(sweeps.SweepError, match="one length"):
+    sweeps.zipit(sweeps.sweep("a", [1, 2]), sweeps.sweep("b", [3]))
+  assert sweeps.point_name({"loss.w_rot": 0.3, "model.name": "x/y"}) == \
       "w_rot=0.3,name=x_y"
-  with pytest.raises(sweep.SweepError, match="named"):
-    sweep.normalize([{"config": "c", "name": "a"},
-                     {"config": "c", "name": "a"}], "e.py")
+  with pytest.raises(sweeps.SweepError, match="named"):
+    sweeps.normalize([{"config": "c", "name": "a"},
+                      {"config": "c", "name": "a"}], "e.py")
 
 
 @pytest.fixture
@@ -66,11 +69,11 @@ def stand_ins(tmp_path, monkeypatch):
                      f"{os.environ.get('PYTHONPATH', '')}")
   exp = tmp_path / "exp.py"
   exp.write_text(textwrap.dedent("""
-      from posejax import sweep
+      from posejax.eval import sweeps
       def get_sweep(ctx):
         return [{"config": "configs/x.py:preset=" + ctx.preset,
                  "overrides": o, "eval": ["testA", "testB"]}
-                for o in sweep.sweep("loss.w", [0.5, 2.0])]
+                for o in sweeps.sweep("loss.w", [0.5, 2.0])]
   """))
   return tmp_path, exp
 
@@ -108,10 +111,10 @@ def test_sweep_runs_collects_and_skips_finished(stand_ins, capsys):
 
 
 def test_progress_counts_points_and_guesses_from_the_trained_ones():
-  assert sweep.progress(2, 6, 2, 600.0) == " | 2 done, 4 left, ETA 20 min"
-  assert sweep.progress(2, 6, 2, 600.0, parallel=2).endswith("ETA 10 min")
-  assert sweep.progress(3, 6, 0, 5.0) == " | 3 done, 3 left"
-  assert sweep.progress(6, 6, 6, 60.0) == " | 6 done, 0 left"
+  assert runner.progress(2, 6, 2, 600.0) == " | 2 done, 4 left, ETA 20 min"
+  assert runner.progress(2, 6, 2, 600.0, parallel=2).endswith("ETA 10 min")
+  assert runner.progress(3, 6, 0, 5.0) == " | 3 done, 3 left"
+  assert runner.progress(6, 6, 6, 60.0) == " | 6 done, 0 left"
 
 
 def test_failed_run_is_reported_and_others_finish(stand_ins, capsys):
@@ -154,7 +157,7 @@ def test_dry_run_prints_commands(stand_ins, capsys):
 def test_scaling_prefixes_are_whole_shards_without_copies(tmp_path):
   import numpy as np
   from posejax import shards
-  exp = sweep.load_experiment("experiments/scaling.py")
+  exp = sweeps.load_experiment("experiments/scaling.py")
   src = tmp_path / "scene" / "synth" / "tiny"
   poses = np.zeros((10, 10), np.float32)
   poses[:, 3] = 1
@@ -167,8 +170,8 @@ def test_scaling_prefixes_are_whole_shards_without_copies(tmp_path):
   prefix = shards.ShardedSplit(src.parent / name, "train", verify=True)
   assert len(prefix) == 20 and prefix[19]["name"] == "p1_9"
   assert (src.parent / name / "train" / "00000.images.npy").is_symlink()
-  ctx = sweep.Context(preset="tiny", scene_dir=str(tmp_path / "scene"),
-                      extra={"sizes": "5,20,30", "seeds": "0,1"})
+  ctx = sweeps.Context(preset="tiny", scene_dir=str(tmp_path / "scene"),
+                       extra={"sizes": "5,20,30", "seeds": "0,1"})
   points = exp.get_sweep(ctx)
   # tiny trains 30 steps on its 30 photos: the grown budget is N steps, and
   # at N = 30 it is the fixed one, trained once.
@@ -201,7 +204,7 @@ def test_scaling_prefixes_are_whole_shards_without_copies(tmp_path):
                        "apart)")
   assert "| grow | 10 | 10 | 1.05 (1.00–1.10) | 4.90 (4.90–4.90) |" in md
   assert (tmp_path / "r" / "scaling.png").stat().st_size > 10_000
-  with pytest.raises(sweep.SweepError, match="budgets"):
+  with pytest.raises(sweeps.SweepError, match="budgets"):
     exp.get_sweep(dataclasses.replace(ctx, extra={"budgets": "double"}))
 
 
@@ -209,7 +212,7 @@ def test_sparse_real_thins_both_methods_and_reports_the_ratio_per_k(tmp_path):
   import numpy as np
   from posejax import geometry
   from posejax import shards
-  exp = sweep.load_experiment("experiments/sparse_real.py")
+  exp = sweeps.load_experiment("experiments/sparse_real.py")
   rng = np.random.default_rng(0)
   scene = tmp_path / "scene"
   rows = geometry.label_from_pose(geometry.random_rotations(12, rng),
@@ -223,10 +226,10 @@ def test_sparse_real_thins_both_methods_and_reports_the_ratio_per_k(tmp_path):
                         {"image_size": 40})
   shards.write_manifest(scene / "synth" / "tiny", {"train": 1},
                         {"image_size": 40})
-  ctx = sweep.Context(preset="tiny", scene_dir=str(scene),
-                      workdir_root=str(tmp_path / "runs"),
-                      results_dir=str(tmp_path / "r"),
-                      extra={"every": "1,4", "seeds": "0,1"})
+  ctx = sweeps.Context(preset="tiny", scene_dir=str(scene),
+                       workdir_root=str(tmp_path / "runs"),
+                       results_dir=str(tmp_path / "r"),
+                       extra={"every": "1,4", "seeds": "0,1"})
   points = exp.get_sweep(ctx)
   assert [p["name"] for p in points][:3] == [
       "posenet_star_every=1_seed0", "posenet_star_every=1_seed1",
@@ -259,5 +262,32 @@ def test_sparse_real_thins_both_methods_and_reports_the_ratio_per_k(tmp_path):
                        "rotation)")
   assert "| 3 (every 4) | **ratio** | **7.93x** |" in md
   assert (tmp_path / "r" / "sparse_real.png").stat().st_size > 10_000
-  with pytest.raises(sweep.SweepError, match="k must be"):
+  with pytest.raises(sweeps.SweepError, match="k must be"):
     exp.get_sweep(dataclasses.replace(ctx, extra={"every": "0"}))
+
+
+def test_results_name_the_scene_and_runs_by_role(tmp_path):
+  """The Made-by line and every run's command say SCENE and RUNS, not this
+  machine's paths, and the results say what machine made them."""
+  import json
+  scene, runs = tmp_path / "scene", tmp_path / "runs"
+  ctx = sweeps.Context(preset="tiny", scene_dir=str(scene),
+                       workdir_root=str(runs), results_dir=str(tmp_path / "r"))
+  command = (f"python -m posejax.sweep experiments/x.py --scene_dir {scene} "
+             f"--workdir_root {runs}")
+  data = {"runs": [{"train_command": (
+      f"python -m posejax.train --config c.py:scene_dir={scene} "
+      f"--workdir {runs}/x/a"), "eval_commands": [
+          f"python -m posejax.evaluate --workdir {runs}/x/a"]}]}
+  md, js = sweeps.write_results("x", "body", data, ctx, command)
+  text = md.read_text()
+  assert str(tmp_path) not in text, text
+  assert ("Made by `python -m posejax.sweep experiments/x.py --scene_dir "
+          "SCENE --workdir_root RUNS`") in text
+  assert "scene_dir=SCENE --workdir RUNS/x/a" in text
+  assert f"Machine: {sweeps.machine()}." in text
+  record = json.loads(js.read_text())
+  assert record["command"].endswith("--scene_dir SCENE --workdir_root RUNS")
+  assert record["context"]["scene_dir"] == "SCENE"
+  # A path that only starts like the scene's is another path.
+  assert sweeps.by_role(f"{scene}2 {scene}/a", ctx) == f"{scene}2 SCENE/a"

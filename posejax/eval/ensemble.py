@@ -22,9 +22,9 @@ import sys
 
 import numpy as np
 
-from posejax import evaluate
 from posejax import geometry
 from posejax import shards
+from posejax.eval import evaluation
 from posejax.eval import metrics
 
 
@@ -32,11 +32,11 @@ def read_member(member, spec: str) -> dict:
   """A member's per-frame predictions on `spec`: a workdir's `eval/`, or an
   eval folder itself (`W/eval/step_N/`, `evaluate --step N`)."""
   member = pathlib.Path(member)
-  name = f"{evaluate.eval_name(spec)}.csv"
+  name = f"{evaluation.eval_name(spec)}.csv"
   for path in (member / "eval" / name, member / name):
     if path.is_file():
-      return {"path": path, **evaluate.read_frames_csv(path)}
-  raise evaluate.EvalError(
+      return {"path": path, **evaluation.read_frames_csv(path)}
+  raise evaluation.EvalError(
       f"{member / 'eval' / name}: no per-frame predictions; run python -m "
       f"posejax.evaluate --workdir {member} --split {spec} first")
 
@@ -50,12 +50,12 @@ def average(members: list[dict]) -> tuple[np.ndarray, np.ndarray]:
   first = members[0]
   for m in members[1:]:
     if m["names"] != first["names"]:
-      raise evaluate.EvalError(
+      raise evaluation.EvalError(
           f"{m['path']}: its frames are not those of {first['path']} "
           f"({len(m['names'])} against {len(first['names'])} rows, or "
           "another order)")
     if not np.allclose(m["true"], first["true"], atol=1e-6):
-      raise evaluate.EvalError(
+      raise evaluation.EvalError(
           f"{m['path']}: its true poses differ from {first['path']}'s: "
           "scored against other labels")
   r, p = geometry.pose_from_label(np.stack([m["pred"] for m in members]))
@@ -68,7 +68,7 @@ def score(workdirs, out, spec: str = "testA") -> dict:
   """Averages the members' predictions on `spec`; writes and returns the
   summary."""
   if len(workdirs) < 2:
-    raise evaluate.EvalError("an ensemble needs at least two members")
+    raise evaluation.EvalError("an ensemble needs at least two members")
   members = [read_member(w, spec) for w in workdirs]
   pred, true = average(members)
   pos_err, rot_err = metrics.errors(pred, true)
@@ -79,11 +79,11 @@ def score(workdirs, out, spec: str = "testA") -> dict:
                  float(np.median(m["position_error_m"])) for m in members],
              "member_median_rotation_deg": [
                  float(np.median(m["rotation_error_deg"])) for m in members]}
-  out_dir = evaluate.eval_dir(out)
+  out_dir = evaluation.eval_dir(out)
   out_dir.mkdir(parents=True, exist_ok=True)
-  name = evaluate.eval_name(spec)
-  evaluate.write_frames_csv(out_dir / f"{name}.csv", members[0]["names"],
-                            pred, true, pos_err, rot_err)
+  name = evaluation.eval_name(spec)
+  evaluation.write_frames_csv(out_dir / f"{name}.csv", members[0]["names"],
+                              pred, true, pos_err, rot_err)
   shards.write_json_atomic(out_dir / f"{name}.json", summary)
   return summary
 
@@ -103,7 +103,7 @@ def main(argv=None) -> int:
   for spec in args.split or ["testA"]:
     try:
       s = score(args.workdirs, args.out, spec)
-    except (evaluate.EvalError, ValueError) as e:
+    except (evaluation.EvalError, ValueError) as e:
       print(f"error: {e}", file=sys.stderr)
       return 2
     members = ", ".join(

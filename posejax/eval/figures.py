@@ -1,5 +1,6 @@
-"""Result figures, PNG or as the name says: scene maps, error CDFs,
-training curves, where the synthesized photos stand and look.
+"""Result figures, PNG or as the name says: scene maps, error CDFs, where
+the synthesized photos stand and look; and the command that draws them and
+the training curves (those are in `training_curves`).
 
     python -m posejax.eval.figures map --workdir runs/x [--split testA] \
         --out map.png
@@ -16,63 +17,24 @@ metrics.jsonl), so a figure can be redrawn without a model or a GPU.
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import sys
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")  # headless; must precede pyplot
-
-import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top,wrong-import-position
-import numpy as np  # pylint: disable=g-import-not-at-top,wrong-import-position
-
-from posejax import atomic  # pylint: disable=wrong-import-position
-from posejax import geometry  # pylint: disable=wrong-import-position
-from posejax import ply  # pylint: disable=wrong-import-position
-from posejax.eval import metrics  # pylint: disable=wrong-import-position
-
-
-class FigureError(ValueError):
-  """An input a figure cannot be drawn from."""
-
-
-# The image format follows the name, so a curves.jpg is a JPEG (docs
-# commit curves as JPEG, a third of the PNG's bytes).
-FORMATS = {".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg", ".svg": "svg",
-           ".pdf": "pdf"}
-
-
-def save(fig, out) -> pathlib.Path:
-  """fig at out in the format its suffix names (FORMATS), written to a
-  temporary name and renamed; closed."""
-  out = pathlib.Path(out)
-  try:
-    fmt = FORMATS.get(out.suffix.lower())
-    if fmt is None:
-      raise FigureError(f"{out}: cannot tell the image format from "
-                        f"{out.suffix or 'no suffix'!r}; name it "
-                        f"{', '.join(FORMATS)}")
-    with atomic.writing(out) as f:
-      fig.savefig(f, format=fmt, dpi=110, bbox_inches="tight")
-  finally:
-    plt.close(fig)
-  return out
+from posejax import geometry
+from posejax import ply
+from posejax.eval import metrics
+from posejax.eval import training_curves
+from posejax.eval.plotting import FigureError, plt, save
 
 
 def read_points(path, max_points: int = 60_000, seed: int = 0):
   """points.ply (a point cloud or a mesh's vertices) -> ([N, 3], [N, 3] rgb
-  0-1), subsampled to max_points for drawing."""
-  try:
-    xyz, rgb = ply.read(path)
-  except ply.PlyError as e:
-    raise FigureError(str(e)) from None
-  xyz, colors = xyz.astype(np.float64), rgb.astype(np.float64) / 255.0
-  if len(xyz) > max_points:
-    keep = np.random.default_rng(seed).choice(len(xyz), max_points,
-                                              replace=False)
-    xyz, colors = xyz[keep], colors[keep]
-  return xyz, colors
+  0-1), subsampled to max_points for drawing (ply.read_points); the 0-1
+  colours are what matplotlib takes."""
+  xyz, rgb = ply.read_points(path, max_points, seed, FigureError)
+  return xyz, rgb.astype(np.float64) / 255.0
 
 
 def headings(rows) -> np.ndarray:
@@ -144,125 +106,6 @@ def cdf_figure(out, curves: dict, title: str = "") -> pathlib.Path:
     ax.legend(loc="lower right", fontsize=8)
   fig.suptitle(title or "error CDF")
   return save(fig, out)
-
-
-def read_metrics(path) -> list[dict]:
-  path = pathlib.Path(path)
-  if not path.exists():
-    raise FigureError(f"{path} does not exist")
-  out = []
-  for lineno, line in enumerate(path.read_text().splitlines(), start=1):
-    if line.strip():
-      try:
-        out.append(json.loads(line))
-      except json.JSONDecodeError as e:
-        raise FigureError(f"{path}:{lineno}: not JSON: {e}") from None
-  return out
-
-
-def curves_figure(out, runs: dict, keys=("train/loss",
-                                         "testA/median_position_m",
-                                         "testA/median_rotation_deg")
-                  ) -> pathlib.Path:
-  """Training curves from metrics.jsonl: {label: [records]}, one panel a key."""
-  present = [k for k in keys if any(k in r for recs in runs.values()
-                                    for r in recs)]
-  if not present:
-    raise FigureError(f"none of {list(keys)} is logged in the runs given")
-  fig, axes = plt.subplots(1, len(present), figsize=(5 * len(present), 4),
-                           squeeze=False)
-  for ax, key in zip(axes[0], present):
-    for label, recs in runs.items():
-      pts = [(r["step"], r[key]) for r in recs if key in r and "step" in r]
-      if pts:
-        s, v = zip(*pts)
-        ax.plot(s, v, label=label)
-    ax.set_xlabel("step")
-    ax.set_title(key)
-    if key.endswith("loss"):
-      ax.set_yscale("log")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-  return save(fig, out)
-
-
-# One run's curves, a panel each: (title, metric keys, log y).
-RUN_PANELS = (
-    ("loss by part", ("train/loss", "train/loss_main_position",
-                      "train/loss_main_rotation", "train/loss_aux1",
-                      "train/loss_aux2", "train/loss_main_anchor",
-                      "train/loss_main_rotation_anchor"), True),
-    ("main head |residual| per dimension", "train/abs_residual_", True),
-    ("gradient norm", ("train/grad_norm",), True),
-    ("learning rate", ("train/lr",), False),
-    ("median position error (m)", ("train/median_position_m",
-                                   "testB/median_position_m",
-                                   "testA/median_position_m"), True),
-    ("median rotation error (deg)", ("train/median_rotation_deg",
-                                     "testB/median_rotation_deg",
-                                     "testA/median_rotation_deg"), True),
-)
-
-
-def run_curves_figure(out, records: list[dict], title: str = ""
-                      ) -> pathlib.Path:
-  """One run's metrics.jsonl as six panels: the loss by part, the main
-  head's residual per target dimension, the gradient norm, the learning
-  rate, and the median errors on train batches, testB and testA by step."""
-  if not records:
-    raise FigureError("no logged rows to draw")
-  fig, axes = plt.subplots(2, 3, figsize=(16, 8))
-  for ax, (name, keys, log) in zip(axes.ravel(), RUN_PANELS):
-    if isinstance(keys, str):  # a prefix: every key that starts with it
-      keys = sorted({k for r in records for k in r if k.startswith(keys)})
-    drawn = False
-    for key in keys:
-      pts = [(r["step"], r[key]) for r in records if key in r]
-      if pts:
-        s, v = zip(*pts)
-        ax.plot(s, v, marker="." if len(pts) < 30 else None,
-                label=key.split("/", 1)[0] + "/" + key.split("/", 1)[1]
-                .replace("abs_residual_", "").replace("loss_", ""))
-        drawn = True
-    ax.set_title(name)
-    ax.set_xlabel("step")
-    if log and drawn:
-      ax.set_yscale("log")
-    ax.grid(alpha=0.3)
-    if drawn:
-      ax.legend(fontsize=7)
-  if title:
-    fig.suptitle(title)
-  return save(fig, out)
-
-
-def loss_ratio(records: list[dict]) -> float | None:
-  """Max over first logged train loss (None: fewer than one): the number
-  the divergence guard (config.max_loss_ratio) watches."""
-  losses = [r["train/loss"] for r in records if "train/loss" in r]
-  return max(losses) / losses[0] if losses and losses[0] > 0 else None
-
-
-def sweep_curves(records, results_dir, name: str) -> list[str]:
-  """Each sweep run's curves as `<results_dir>/<name>/curves_<run>.png`.
-
-  Markdown lines linking them, each with the run's max / first logged
-  loss, so a results file shows at a glance that no run diverged.
-  """
-  lines = ["", "Training curves per run (loss by part, gradient norm, "
-           "learning rate, train/testB/testA medians by step; max / first "
-           "logged loss):", ""]
-  for r in records:
-    path = pathlib.Path(r.get("workdir") or "-") / "metrics.jsonl"
-    if not path.exists():
-      continue
-    rows = read_metrics(path)
-    out = pathlib.Path(results_dir) / name / f"curves_{r['name']}.png"
-    run_curves_figure(out, rows, title=r["name"])
-    ratio = loss_ratio(rows)
-    lines.append(f"- [{r['name']}]({name}/{out.name})"
-                 + (f" (max / first loss {ratio:.2f})" if ratio else ""))
-  return lines
 
 
 def photos_figure(out, rows: dict, per_row: int = 8) -> pathlib.Path:
@@ -348,7 +191,7 @@ def _run_label(workdir: pathlib.Path) -> str:
 
 def main(argv=None) -> int:
   from posejax import configlib  # pylint: disable=g-import-not-at-top
-  from posejax import evaluate  # pylint: disable=g-import-not-at-top
+  from posejax.eval import evaluation  # pylint: disable=g-import-not-at-top
   parser = argparse.ArgumentParser(prog="python -m posejax.eval.figures",
                                    description=__doc__.split("\n")[0])
   sub = parser.add_subparsers(dest="kind", required=True)
@@ -374,8 +217,8 @@ def main(argv=None) -> int:
     if args.kind == "map":
       w = pathlib.Path(args.workdir)
       config = configlib.from_json_file(w / "config.json")
-      _, _, name = evaluate.resolve_split(config, args.split)
-      frames = evaluate.read_frames_csv(w / "eval" / f"{name}.csv")
+      _, _, name = evaluation.resolve_split(config, args.split)
+      frames = evaluation.read_frames_csv(w / "eval" / f"{name}.csv")
       ply = pathlib.Path(str(config.scene_dir)) / "points.ply"
       pts, cols = read_points(ply) if ply.exists() else (None, None)
       map_figure(args.out, frames["true"], frames["pred"], pts, cols,
@@ -384,22 +227,24 @@ def main(argv=None) -> int:
       curves = {}
       for w in map(pathlib.Path, args.workdirs):
         config = configlib.from_json_file(w / "config.json")
-        _, _, name = evaluate.resolve_split(config, args.split)
-        f = evaluate.read_frames_csv(w / "eval" / f"{name}.csv")
+        _, _, name = evaluation.resolve_split(config, args.split)
+        f = evaluation.read_frames_csv(w / "eval" / f"{name}.csv")
         curves[_run_label(w)] = (f["position_error_m"], f["rotation_error_deg"])
       cdf_figure(args.out, curves, title=f"error CDF on {args.split}")
     elif args.kind == "coverage":
       coverage_map_figure(args.synth_dir, args.out)
     elif args.kind == "run_curves":
       w = pathlib.Path(args.workdir)
-      run_curves_figure(args.out, read_metrics(w / "metrics.jsonl"),
-                        title=w.name)
+      training_curves.run_curves_figure(
+          args.out, training_curves.read_metrics(w / "metrics.jsonl"),
+          title=w.name)
     else:
       runs = {_run_label(pathlib.Path(w)):
-              read_metrics(pathlib.Path(w) / "metrics.jsonl")
+              training_curves.read_metrics(pathlib.Path(w) / "metrics.jsonl")
               for w in args.workdirs}
-      curves_figure(args.out, runs)
-  except (FigureError, evaluate.EvalError, configlib.ConfigError, OSError) as e:
+      training_curves.curves_figure(args.out, runs)
+  except (FigureError, evaluation.EvalError, configlib.ConfigError,
+          OSError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 2
   print(f"wrote {args.out}")

@@ -53,7 +53,7 @@ def binned(values, errors, edges) -> list[tuple[int, float]]:
 def table(runs: dict[str, dict], train_rows, by: str = "offset") -> str:
   """Markdown: one row per method, one column per bin, "m / °" medians.
 
-  runs: {method label: evaluate.read_frames_csv dict}.
+  runs: {method label: evaluation.read_frames_csv dict}.
   """
   edges, names = ((OFFSET_EDGES, OFFSET_LABELS) if by == "offset"
                   else (TURN_EDGES, TURN_LABELS))
@@ -77,8 +77,8 @@ def table(runs: dict[str, dict], train_rows, by: str = "offset") -> str:
 def figure(runs: dict[str, dict], train_rows, out, split: str = "testC",
            units: str = "m") -> pathlib.Path:
   """Median position and rotation error per bin of offset and of turn."""
-  from posejax.eval import figures  # pylint: disable=g-import-not-at-top
-  plt = figures.plt
+  from posejax.eval import plotting  # pylint: disable=g-import-not-at-top
+  plt = plotting.plt
   fig, axes = plt.subplots(2, 2, figsize=(10, 7))
   for col, (by, edges, names) in enumerate((
       ("offset", OFFSET_EDGES, OFFSET_LABELS),
@@ -101,16 +101,16 @@ def figure(runs: dict[str, dict], train_rows, out, split: str = "testC",
   fig.suptitle(f"{split}: error against the photo's offset and turn from "
                "the capture path")
   fig.tight_layout()
-  return figures.save(fig, out)
+  return plotting.save(fig, out)
 
 
 def _runs(workdirs, split: str) -> tuple[dict, pathlib.Path]:
-  from posejax import evaluate  # pylint: disable=g-import-not-at-top
+  from posejax.eval import evaluation  # pylint: disable=g-import-not-at-top
   runs, scene = {}, None
   for w in map(pathlib.Path, workdirs):
     config = json.loads((w / "config.json").read_text())
     scene = scene or pathlib.Path(config["scene_dir"])
-    runs[w.name] = evaluate.read_frames_csv(w / "eval" / f"{split}.csv")
+    runs[w.name] = evaluation.read_frames_csv(w / "eval" / f"{split}.csv")
   return runs, scene
 
 

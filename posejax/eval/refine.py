@@ -22,8 +22,9 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image
 
+from posejax import camera
 from posejax import geometry
-from posejax.geometry import Pinhole
+from posejax.camera import Pinhole
 
 MIN_INLIERS = 15     # fewer: the query keeps the pose it had
 MAX_ERROR_PX = 4.0   # RANSAC threshold at the upsampled resolution
@@ -100,10 +101,10 @@ class Refiner:
   def _solve(self, query, label) -> tuple[np.ndarray, int]:
     """One render-match-PnP step from `label`: (new label, inliers), or
     (label, 0) where it cannot solve."""
-    from posejax.synth import dense  # pylint: disable=g-import-not-at-top
+    from posejax.synth import dense_model  # pylint: disable=g-import-not-at-top
     q_xy, q_desc = query
     r_wc, p = geometry.pose_from_label(label)
-    dense.cull(self._gl, self.cam, r_wc, p)
+    dense_model.cull(self._gl, self.cam, r_wc, p)
     rgb, depth = self._renderer.render(self._gl, r_wc, p, flat=True)
     r_xy, r_desc = self._features(rgb)
     qi, ri = ratio_matches(q_desc, r_desc)
@@ -113,7 +114,7 @@ class Refiner:
     qi, ri, z = qi[z > 0], ri[z > 0], z[z > 0]
     if len(qi) < MIN_INLIERS:
       return label, 0
-    points = geometry.unproject(self.cam, r_wc, p, r_xy[ri], z)
+    points = camera.unproject(self.cam, r_wc, p, r_xy[ri], z)
     options = self._pycolmap.AbsolutePoseEstimationOptions()
     options.ransac.max_error = MAX_ERROR_PX
     res = self._pycolmap.estimate_and_refine_absolute_pose(

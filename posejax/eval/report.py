@@ -72,7 +72,7 @@ def score_retrieval(scene_dir, preset: str, out_root, synth_name: str = "",
   so maps and CDFs draw them alike. Cheap (seconds): no training; a
   `+refine` split renders and refines each answer (posejax.eval.refine).
   """
-  from posejax import evaluate  # pylint: disable=g-import-not-at-top
+  from posejax.eval import evaluation  # pylint: disable=g-import-not-at-top
   from posejax.eval import refine  # pylint: disable=g-import-not-at-top
   from posejax.eval import retrieval  # pylint: disable=g-import-not-at-top
   out = {}
@@ -80,15 +80,15 @@ def score_retrieval(scene_dir, preset: str, out_root, synth_name: str = "",
     predictor = retrieval.Predictor(scene_dir, database, synth_name, preset)
     workdir = pathlib.Path(out_root) / key
     predictor.write_config(workdir)
-    out[key] = {split: evaluate.evaluate(predictor, workdir, split,
-                                         progress=False)
+    out[key] = {split: evaluation.evaluate(predictor, workdir, split,
+                                           progress=False)
                 for split in splits if not split.endswith(REFINED)}
     refined = [s[:-len(REFINED)] for s in splits if s.endswith(REFINED)]
     if refined:
       refiner = refine.Refiner(predictor)
       try:
         for split in refined:
-          out[key][split + REFINED] = evaluate.evaluate(
+          out[key][split + REFINED] = evaluation.evaluate(
               refiner, workdir, split, progress=False)
       finally:
         refiner.close()

@@ -5,7 +5,7 @@ Two ways to find it, as in the paper's pipeline:
   comparison): against known poses (procedural scenes, imported
   transforms.json / COLMAP models) -- the paper's differential-GPS
   analogue; the world frame is then theirs.
-- `from_gravity`: up from the cameras (`geometry.gravity_from_cameras`)
+- `from_gravity`: up from the cameras (`fitting.gravity_from_cameras`)
   checked against the dominant ground plane (`estimate_up`); the densest
   horizontal layer of points below the cameras is the ground, and the
   cameras' height above it sets the scale from `camera_height`. Yaw is free:
@@ -25,6 +25,7 @@ import dataclasses
 import numpy as np
 
 from posejax import geometry
+from posejax.scene import fitting
 
 
 class AlignError(ValueError):
@@ -43,7 +44,7 @@ class Alignment:
 
   def apply(self, r_wc, p):
     """Poses (R_WC, centre) in SfM coordinates -> world."""
-    return geometry.apply_sim3(self.scale, self.R, self.t, r_wc, p)
+    return fitting.apply_sim3(self.scale, self.R, self.t, r_wc, p)
 
   def points(self, xyz):
     return self.scale * np.asarray(xyz) @ self.R.T + self.t
@@ -60,7 +61,7 @@ def from_true_centres(sfm_centres, true_centres, metric: bool = True,
   sfm_centres = np.asarray(sfm_centres, np.float64)
   true_centres = np.asarray(true_centres, np.float64)
   try:
-    s, rot, t = geometry.umeyama_sim3(sfm_centres, true_centres)
+    s, rot, t = fitting.umeyama_sim3(sfm_centres, true_centres)
   except ValueError as e:
     raise AlignError(f"cannot align to the true poses: {e}") from None
   resid = geometry.position_error_m(s * sfm_centres @ rot.T + t, true_centres)
@@ -272,7 +273,7 @@ def estimate_up(r_wc, centres, points, agree_deg: float = 3.0,
                 seed: int = 0):
   """Gravity, from the cameras and the ground checked against each other.
 
-  The cameras' up (`geometry.gravity_from_cameras`) holds for any hand-held
+  The cameras' up (`fitting.gravity_from_cameras`) holds for any hand-held
   capture; the ground plane is the sharper measurement when there is one
   (thousands of points, no hand shake), so it is used when the two agree
   within agree_deg, and the cameras' up otherwise (a sloped street, a
@@ -281,7 +282,7 @@ def estimate_up(r_wc, centres, points, agree_deg: float = 3.0,
   (free_ground_plane). Returns (up [3], info for scene.json).
   """
   try:
-    cam_up, info = geometry.gravity_from_cameras(r_wc)
+    cam_up, info = fitting.gravity_from_cameras(r_wc)
   except ValueError as e:
     raise AlignError(f"cannot find gravity: {e}") from None
   info = {"cameras": info, "camera_up": cam_up.tolist()}
@@ -296,14 +297,14 @@ def estimate_up(r_wc, centres, points, agree_deg: float = 3.0,
                         "support": plane["support"],
                         "fraction": round(plane["fraction"], 4),
                         "angle_to_camera_up_deg": float(
-                            geometry.angle_between_deg(plane["normal"],
-                                                       cam_up))}
+                            fitting.angle_between_deg(plane["normal"],
+                                                      cam_up))}
       info["source"] = "ground_plane_rolling_cameras"
       return plane["normal"], info
   plane = ground_plane(points, cam_up, centres, seed=seed)
   up, source = cam_up, "cameras"
   if plane is not None:
-    angle = float(geometry.angle_between_deg(plane["normal"], cam_up))
+    angle = float(fitting.angle_between_deg(plane["normal"], cam_up))
     info["ground"] = {"normal": plane["normal"].tolist(),
                       "support": plane["support"],
                       "fraction_below_cameras": round(plane["fraction"], 4),
@@ -331,8 +332,8 @@ def level(alignment: Alignment, r_wc, centres, points,
   """
   r_w, c_w = alignment.apply(r_wc, centres)
   up, info = estimate_up(r_w, c_w, alignment.points(points), seed=seed)
-  tilt = float(geometry.angle_between_deg(up, [0.0, 0.0, 1.0]))
-  rot = geometry.rotation_between(up, [0.0, 0.0, 1.0])
+  tilt = float(fitting.angle_between_deg(up, [0.0, 0.0, 1.0]))
+  rot = fitting.rotation_between(up, [0.0, 0.0, 1.0])
   applied = tilt > LEVEL_MIN_DEG
   if not applied:
     rot = np.eye(3)

@@ -21,7 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from posejax import atomic, imaging, ply, shards
-from posejax.geometry import Pinhole
+from posejax.camera import Pinhole
 from posejax.scene import labels
 
 MAX_PER_SHARD = 1000

@@ -5,7 +5,7 @@
 
 writes DIR/video.mp4 (H.264, 30 fps: the kind of file a user brings),
 DIR/poses_gt.csv (posejax.scene.labels rows, one per video frame,
-`frame_{i:06d}`) and DIR/camera.json (geometry.Pinhole.to_dict() plus fps
+`frame_{i:06d}`) and DIR/camera.json (camera.Pinhole.to_dict() plus fps
 and provenance).
 `render_views` renders the same true scene at any poses.
 """
@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from posejax import geometry
+from posejax import camera
 from posejax import render
 from posejax.scene import labels
 from posejax.scene.procedural import courtyard
@@ -47,10 +47,10 @@ CRF = 17  # x264 quality: keeps codec loss well under the textures' detail
 
 
 def phone_camera(width: int, height: int,
-                 hfov_deg: float = HFOV_DEG) -> geometry.Pinhole:
+                 hfov_deg: float = HFOV_DEG) -> camera.Pinhole:
   """Square pixels, principal point at the image centre."""
   f = width / 2 / np.tan(np.deg2rad(hfov_deg) / 2)
-  return geometry.Pinhole(width, height, f, f, width / 2, height / 2)
+  return camera.Pinhole(width, height, f, f, width / 2, height / 2)
 
 
 def _check(scene: str, preset: str | None = None, lighting: str | None = None):
@@ -81,7 +81,7 @@ def close_renderer() -> None:
     _RENDERER.pop().close()
 
 
-def _view(scene: str, seed: int, lighting: str, cam: geometry.Pinhole):
+def _view(scene: str, seed: int, lighting: str, cam: camera.Pinhole):
   """The pyrender scene for a lighting and a renderer for the camera size.
 
   One renderer is kept (a new camera size replaces it): creating a GL
@@ -126,7 +126,7 @@ def walk_poses(scene: str, preset: str, seed: int = 0, path: str = "walk"):
                         FREE_ROLL_DEG if path == "orbit_rolling" else 0.0)
 
 
-def render_views(scene: str, seed: int, lighting: str, cam: geometry.Pinhole,
+def render_views(scene: str, seed: int, lighting: str, cam: camera.Pinhole,
                  r_wc, p, progress: bool = False):
   """Renders the true scene -> (rgb uint8 [N, H, W, 3], depth float32 [N, H, W]).
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from posejax import camera
 from posejax import geometry
 from posejax.scene.procedural import capture
 
@@ -63,7 +64,7 @@ def _shows_the_place(depth: np.ndarray) -> bool:
 
 
 def query_poses(scene: str, preset: str, seed: int, path: str,
-                lighting: str, cam: geometry.Pinhole):
+                lighting: str, cam: camera.Pinhole):
   """Off-path poses and their renders of the true place.
 
   Returns (R_WC [N, 3, 3], p [N, 3], rgb uint8 [N, H, W, 3], info) with
