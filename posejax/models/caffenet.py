@@ -19,16 +19,8 @@ _TORCHVISION = ((64, 11, 4, 2, 1), (192, 5, 1, 2, 1), (384, 3, 1, 1, 1),
                 (256, 3, 1, 1, 1), (256, 3, 1, 1, 1))
 
 
-class Model(nn.Module):
+class Model(layers.PoseRegressor):
   """Returns (pose [N, num_outputs], extras); extras["pre_logits"] is fc7."""
-  num_outputs: int = 6
-  width: float = 1.0
-  head_dim: int = 2048
-  dropout: bool = True
-  variant: str = "caffe"
-  norm: str = "none"
-  # The forms of its convs, ReLUs and max pools (posejax.models.backends).
-  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x, train: bool = False):

@@ -113,16 +113,9 @@ class MBConv(nn.Module):
     return y
 
 
-class Model(nn.Module):
+class Model(layers.PoseRegressor):
   """Returns (pose, {"pre_logits"}): the 1280 globally pooled features."""
-  num_outputs: int = 6
-  width: float = 1.0
-  head_dim: int = 2048
-  dropout: bool = True
   variant: str = "lite"
-  norm: str = "none"
-  # The forms of its convs and ReLUs (posejax.models.backends).
-  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x, train: bool = False):

@@ -108,14 +108,8 @@ class AuxHead(nn.Module):
                            name="head")(x, train)
 
 
-class Model(nn.Module):
+class Model(layers.PoseRegressor):
   """Returns (pose, {"aux1", "aux2", "pre_logits"})."""
-  num_outputs: int = 6
-  width: float = 1.0
-  head_dim: int = 2048
-  dropout: bool = True
-  variant: str = "caffe"
-  norm: str = "none"
   # The main head's input: 1 is the paper's global average pool; s > 1 pools
   # the last map to s x s bins and flattens them, so the head sees where
   # things are in the frame and not only what is there (yaw and pitch move
@@ -127,8 +121,6 @@ class Model(nn.Module):
   # pan, which only shifts the image, is not lost to the convolutions'
   # shift invariance and the global mean.
   coords: bool = False
-  # The forms of its convs, ReLUs and max pools (posejax.models.backends).
-  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x, train: bool = False):

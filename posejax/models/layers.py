@@ -257,3 +257,22 @@ class Ops:
 
 
 PLAIN = Ops()
+
+
+class PoseRegressor(nn.Module):
+  """The fields every family's `Model` shares (models.build sets them):
+  `Model(...)(images, train)` returns (pose [N, num_outputs], extras).
+
+  width scales every layer's channels (layers.scaled); head_dim is the
+  paper's added FC; dropout switches the family's own dropout layers;
+  variant picks the layer layout (Caffe's, or torchvision's for its
+  weights); norm="group" puts a GroupNorm after every conv; ops: the forms
+  of its convs, ReLUs and max pools (posejax.models.backends).
+  """
+  num_outputs: int = 6
+  width: float = 1.0
+  head_dim: int = 2048
+  dropout: bool = True
+  variant: str = "caffe"
+  norm: str = "none"
+  ops: Ops = PLAIN

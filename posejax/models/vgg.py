@@ -19,16 +19,8 @@ BLOCKS = ((64, 64), (128, 128), (256, 256, 256), (512, 512, 512),
           (512, 512, 512))
 
 
-class Model(nn.Module):
+class Model(layers.PoseRegressor):
   """Returns (pose, {"aux1", "pre_logits"})."""
-  num_outputs: int = 6
-  width: float = 1.0
-  head_dim: int = 2048
-  dropout: bool = True
-  variant: str = "caffe"
-  norm: str = "none"
-  # The forms of its convs, ReLUs and max pools (posejax.models.backends).
-  ops: layers.Ops = layers.PLAIN
 
   @nn.compact
   def __call__(self, x, train: bool = False):
