@@ -1,5 +1,6 @@
 """Pose file formats: every writer's output reads back to the same poses."""
 
+import dataclasses
 import json
 import re
 import subprocess
@@ -76,6 +77,26 @@ def test_colmap_files_keep_qw_non_negative_and_poses_alone_read(tmp_path):
   back = formats.read_colmap(tmp_path / "model")
   _same(poses, back, 1e-9)
   assert back.points is None
+
+
+def test_colmap_quaternions_are_normalized_and_spaced_names_refused(tmp_path):
+  """A file's quaternion of norm 1.001 reads as its rotation (geometry
+  normalizes it), and a name COLMAP would cut at its space is refused."""
+  poses = _poses(n=5)
+  formats.write_colmap(tmp_path / "model", poses)
+  images = tmp_path / "model" / "images.txt"
+  lines = images.read_text().splitlines()
+  for k, line in enumerate(lines):
+    f = line.split()
+    if line and not line.startswith("#") and len(f) >= 10:
+      f[1:5] = [repr(float(v) * 1.001) for v in f[1:5]]
+      lines[k] = " ".join(f)
+  images.write_text("\n".join(lines) + "\n")
+  _same(poses, formats.read_colmap(tmp_path / "model"), 1e-9)
+  spaced = dataclasses.replace(poses, names=["a b"] + poses.names[1:])
+  with pytest.raises(formats.FormatError, match="names with spaces"):
+    formats.write_colmap(tmp_path / "spaced", spaced)
+  assert not (tmp_path / "spaced").exists()
 
 
 @pytest.mark.parametrize("binary", [False, True])

@@ -446,15 +446,19 @@ def test_init_params_draws_what_the_modules_declare():
       assert (sa == 0) == (sb == 0), jax.tree_util.keystr(path)
 
 
-def test_the_backend_is_chosen_by_platform(monkeypatch):
-  """XLA:CPU's forms on the CPU, the plain ones elsewhere; POSEJAX_PLAIN_XLA=1
-  gives the CPU the plain layer forms but numpy's init (compiling
-  GoogLeNet's model.init takes minutes there)."""
+def test_the_backend_is_chosen_by_platform_and_keeps_the_init(monkeypatch):
+  """XLA:CPU's forms on the CPU, the plain ones elsewhere (and on the CPU
+  with POSEJAX_PLAIN_XLA=1); both draw the same initial variables for a
+  seed, so a GPU run starts from its CPU run's weights."""
   monkeypatch.delenv("POSEJAX_PLAIN_XLA", raising=False)
   assert backends.for_platform("cpu") is backends.XLA_CPU
   assert backends.for_platform("gpu") is backends.PLAIN
   assert backends.for_platform("tpu").ops is layers.PLAIN
   monkeypatch.setenv("POSEJAX_PLAIN_XLA", "1")
-  plain_cpu = backends.for_platform("cpu")
-  assert plain_cpu.ops is layers.PLAIN and not plain_cpu.conditional_update
-  assert plain_cpu.init_variables is xla_cpu.init_variables
+  assert backends.for_platform("cpu") is backends.PLAIN
+  assert not backends.PLAIN.conditional_update
+  model = get_model_cls("caffenet")(num_outputs=6, width=0.125, head_dim=64)
+  init = lambda b: b.init_variables(model.clone(ops=b.ops), (1, 56, 56, 3), 3)
+  for a, b in zip(jax.tree.leaves(init(backends.PLAIN)),
+                  jax.tree.leaves(init(backends.XLA_CPU))):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

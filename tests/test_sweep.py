@@ -289,5 +289,10 @@ def test_results_name_the_scene_and_runs_by_role(tmp_path):
   record = json.loads(js.read_text())
   assert record["command"].endswith("--scene_dir SCENE --workdir_root RUNS")
   assert record["context"]["scene_dir"] == "SCENE"
-  # A path that only starts like the scene's is another path.
+  assert record["runs"][0]["eval_commands"] == [
+      "python -m posejax.evaluate --workdir RUNS/x/a"]
+  # A path that only starts like the scene's is another path, and a root of
+  # "/" or "." names nothing.
   assert sweeps.by_role(f"{scene}2 {scene}/a", ctx) == f"{scene}2 SCENE/a"
+  odd = sweeps.Context(scene_dir="/", workdir_root=".")
+  assert sweeps.by_role("--workdir /tmp/a ./b", odd) == "--workdir /tmp/a ./b"

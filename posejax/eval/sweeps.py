@@ -181,9 +181,14 @@ def by_role(command: str, ctx: Context) -> str:
   same wherever it was made and its commands run once the two are set."""
   roles = {}
   for path, role in ((ctx.scene_dir, "SCENE"), (ctx.workdir_root, "RUNS")):
-    if path and str(path) not in ("SCENE", "RUNS"):
-      roles[str(path).rstrip("/")] = role
-      roles[str(pathlib.Path(path).resolve())] = role
+    # A root like "/" or "." would match every path: those stay as given.
+    given = str(path).rstrip("/")
+    if given in ("", ".", "SCENE", "RUNS"):
+      continue
+    roles[given] = role
+    resolved = str(pathlib.Path(path).resolve())
+    if resolved != "/":
+      roles[resolved] = role
   for path in sorted(roles, key=len, reverse=True):  # a longer path first
     # Whole arguments only: the path itself, or a path under it.
     command = re.sub(rf"(?<![^\s=,'\"]){re.escape(path)}(?=$|[/\s,'\"])",
@@ -210,6 +215,11 @@ def write_results(name: str, markdown: str, data: dict, ctx: Context,
   atomic.write_text(md, text)
   context = dict(dataclasses.asdict(ctx), scene_dir="SCENE",
                  workdir_root="RUNS")
+  data = dict(data, runs=[dict(r, **{
+      k: (by_role(r[k], ctx) if isinstance(r[k], str) else
+          [by_role(c, ctx) for c in r[k]])
+      for k in ("train_command", "eval_commands") if r.get(k)})
+                          for r in runs])
   shards.write_json_atomic(js, {"experiment": name, "command": command,
                                 "made": stamp, "machine": machine(),
                                 "context": context, **data})

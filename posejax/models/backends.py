@@ -23,7 +23,6 @@ import dataclasses
 import os
 from typing import Callable
 
-import flax.linen as nn
 import jax
 
 from posejax.models import layers, xla_cpu
@@ -34,7 +33,7 @@ class Backend:
   """The forms one backend runs.
 
   ops: the models' layers (layers.Ops). init_variables(model, input_shape,
-  seed): the model's initial variables. sum_rows(x): the sum over every
+  seed): the model's initial variables (numpy's on both, see PLAIN). sum_rows(x): the sum over every
   axis but the last (the gradient norm's sums). after(x, tree): x, once
   every leaf of tree is computed (orders the accumulated micro-batches).
   conditional_update: the guarded optimizer update as a conditional rather
@@ -48,14 +47,11 @@ class Backend:
   conditional_update: bool
 
 
-def _flax_init(model: nn.Module, input_shape, seed: int):
-  """model.init, compiled, with dropout's and params' keys from `seed`."""
-  x = jax.numpy.zeros(input_shape, jax.numpy.float32)
-  return jax.jit(model.init)(jax.random.key(seed), x)
-
-
+# Both draw the initial variables with numpy (xla_cpu.init_variables): it
+# exists for XLA:CPU's compile time, and on every platform it gives a seed
+# the same weights, so a GPU run starts where the CPU run of its config did.
 PLAIN = Backend(
-    name="plain", ops=layers.PLAIN, init_variables=_flax_init,
+    name="plain", ops=layers.PLAIN, init_variables=xla_cpu.init_variables,
     sum_rows=lambda x: x.reshape(-1, x.shape[-1]).sum(0),
     after=lambda x, tree: x, conditional_update=False)
 
@@ -65,15 +61,9 @@ XLA_CPU = Backend(
 
 
 def for_platform(platform: str | None = None) -> Backend:
-  """XLA_CPU on the CPU, PLAIN elsewhere.
-
-  With POSEJAX_PLAIN_XLA=1 the CPU gets the plain forms but keeps numpy's
-  init: compiling GoogLeNet's model.init takes minutes there.
-  """
+  """XLA_CPU on the CPU (PLAIN there with POSEJAX_PLAIN_XLA=1), PLAIN
+  elsewhere."""
   platform = platform or jax.default_backend()
-  if platform != "cpu":
-    return PLAIN
-  if os.environ.get("POSEJAX_PLAIN_XLA", "") == "1":
-    return dataclasses.replace(PLAIN, name="plain_cpu",
-                               init_variables=xla_cpu.init_variables)
-  return XLA_CPU
+  if platform == "cpu" and os.environ.get("POSEJAX_PLAIN_XLA", "") != "1":
+    return XLA_CPU
+  return PLAIN

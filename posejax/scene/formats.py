@@ -27,7 +27,9 @@ from posejax.scene import colmap_model, labels
 
 
 class FormatError(ValueError):
-  """A pose file that is missing or malformed; names the file and line."""
+  """A pose file that is missing or malformed; names the file (and the line,
+  in the files posejax parses itself; a COLMAP model pycolmap cannot read
+  is named by its folder)."""
 
 
 @dataclasses.dataclass
