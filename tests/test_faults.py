@@ -161,7 +161,15 @@ def test_synthesize_killed_anywhere_ends_bit_exact(room, seed):
   assert ref["manifest"] and ref["rendered"] == 0  # done by the CLI run
   name = f"killed{seed}"
   delay = float(np.random.default_rng(seed).uniform(0.05, 0.95)) * took
-  assert _kill_after(cmd(name), delay), "finished before the kill"
+  # The reference run's time includes one-off costs (a cold start), so a
+  # rerun can finish before a late kill: then a fresh start, killed sooner.
+  for _ in range(4):
+    if _kill_after(cmd(name), delay):
+      break
+    shutil.rmtree(room / "synth" / name)
+    delay /= 2
+  else:
+    pytest.fail(f"synthesize finished before every kill (last {delay:.2f} s)")
   again = photos.run(room, "tiny", name=name, progress=False)
   assert again["manifest"]
   a = shards.read_manifest(room / "synth" / "ref")
