@@ -196,6 +196,16 @@ def by_role(command: str, ctx: Context) -> str:
   return command
 
 
+def _run_by_role(run: dict, ctx: Context) -> dict:
+  """A run record with its commands by_role."""
+  run = dict(run)
+  if run.get("train_command"):
+    run["train_command"] = by_role(run["train_command"], ctx)
+  if run.get("eval_commands"):
+    run["eval_commands"] = [by_role(c, ctx) for c in run["eval_commands"]]
+  return run
+
+
 def write_results(name: str, markdown: str, data: dict, ctx: Context,
                   command: str) -> tuple[pathlib.Path, pathlib.Path]:
   out = pathlib.Path(ctx.results_dir)
@@ -207,19 +217,15 @@ def write_results(name: str, markdown: str, data: dict, ctx: Context,
   text = (f"# {name}\n\nMade by `{command}` ({stamp}; preset {ctx.preset}; "
           "SCENE: the scene directory, RUNS: the workdir root).\n\n"
           f"Machine: {machine()}.\n\n{markdown}\n")
-  runs = data.get("runs", [])
-  cmds = [by_role(c, ctx) for r in runs
+  if data.get("runs"):
+    data = dict(data, runs=[_run_by_role(r, ctx) for r in data["runs"]])
+  cmds = [c for r in data.get("runs", [])
           for c in [r.get("train_command")] + r.get("eval_commands", []) if c]
   if cmds:
     text += "\nCommands per run:\n\n```\n" + "\n".join(cmds) + "\n```\n"
   atomic.write_text(md, text)
   context = dict(dataclasses.asdict(ctx), scene_dir="SCENE",
                  workdir_root="RUNS")
-  data = dict(data, runs=[dict(r, **{
-      k: (by_role(r[k], ctx) if isinstance(r[k], str) else
-          [by_role(c, ctx) for c in r[k]])
-      for k in ("train_command", "eval_commands") if r.get(k)})
-                          for r in runs])
   shards.write_json_atomic(js, {"experiment": name, "command": command,
                                 "made": stamp, "machine": machine(),
                                 "context": context, **data})
